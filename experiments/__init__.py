@@ -1,0 +1,1 @@
+"""Thesis reproductions and benchmarks. Nothing in `jlmpc/`, `rollouts/` or `tests/` imports this."""

@@ -1,0 +1,198 @@
+"""Section 4.6.1: the convex LMPC (4.19) on the constrained LQR (4.25), N = 3, 20 iterations,
+from a suboptimal first feasible trajectory; compared with the CLQR optimum."""
+
+from __future__ import annotations
+
+import time
+
+import jax.numpy as jnp
+import numpy as np
+import scipy.linalg
+
+from experiments._output import save_figure
+from experiments._systems import clqr_problem
+from jlmpc.costs import quadratic_cost
+from jlmpc.ftocp import TerminalSet
+from jlmpc.learning import LinearProblem, Trajectory, learn, run_closed_loop
+from jlmpc.policies import MPC
+from jlmpc.sets import box
+from jlmpc.solvers import Status, solve_qp
+
+DESCRIPTION = "Sec. 4.6.1: convex LMPC on the constrained LQR (4.25), N=3, 20 iterations"
+
+THESIS = {
+    "x0_text": [-15.0, 1.0],
+    "x0_public_code": [-15.0, 0.0],
+    "N": 3,
+    "iterations": 20,
+    "converged_relative_gap": 1e-10,  # "within a 1e-8 % tolerance"
+    "iteration_cost_non_increasing": True,
+    "reference_code_seconds_20_iterations": 25.0,  # CVXPY, measured on this machine (issue)
+}
+
+
+def add_arguments(parser):
+    parser.add_argument("--N", type=int, default=3, help="LMPC horizon (thesis: 3)")
+    parser.add_argument("--iterations", type=int, default=20)
+    parser.add_argument("--backend", default="clarabel", choices=["clarabel", "osqp"],
+                        help="QP backend of the learning loop (see docs/ARCHITECTURE.md)")
+    parser.add_argument("--goal-tol", type=float, default=1e-8,
+                        help="task complete when |x|^2 <= goal-tol (thesis: 1e-8)")
+    parser.add_argument("--first-N", type=int, default=10,
+                        help="horizon of the MPC that makes the first feasible trajectory")
+    parser.add_argument("--first-q-scale", type=float, default=0.01,
+                        help="that MPC's state weight is first-q-scale * Q (suboptimal)")
+    parser.add_argument("--optimal-N", type=int, default=100,
+                        help="horizon of the long QP that computes the CLQR optimum")
+
+
+def first_trajectory(problem: LinearProblem, x0, N: int, q_scale: float,
+                     goal_tol: float) -> Trajectory:
+    """Iteration 0: an MPC with the terminal constraint x_N = 0 (recursively feasible) and a
+    deliberately low state weight q_scale * Q, run to the goal. Mirrors the authors' code
+    (an FTOCP with 0.01 Q, N = 10)."""
+    cost = quadratic_cost(q_scale * np.asarray(problem.cost.Q), problem.cost.R)
+    mpc = MPC(problem.system, cost, problem.state_set, problem.input_set, N,
+              TerminalSet(box(0.0, 0.0, dim=problem.system.n)))
+    traj, _, failure = run_closed_loop(mpc.host("clarabel").solve, problem, x0, goal_tol, 500)
+    if failure:
+        raise RuntimeError(f"first feasible trajectory: {failure}")
+    return traj
+
+
+def clqr_optimum(problem: LinearProblem, x0, N: int) -> dict:
+    """The infinite-horizon optimum of (4.25), independently of the LMPC: a horizon-N QP with
+    the unconstrained LQR cost-to-go x'P x (DARE) as terminal cost, solved by Clarabel. Exact
+    when the constraints are inactive after step N; checked by also solving with the
+    terminal constraint x_N = 0 (an upper bound) and 2N."""
+    A, B = np.asarray(problem.system.A), np.asarray(problem.system.B)
+    Q, R = np.asarray(problem.cost.Q), np.asarray(problem.cost.R)
+    P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    out = {}
+    for name, terminal, horizon in (
+            ("dare_terminal", TerminalSet(box(-np.inf, np.inf, dim=2), P), N),
+            ("dare_terminal_2N", TerminalSet(box(-np.inf, np.inf, dim=2), P), 2 * N),
+            ("zero_terminal", TerminalSet(box(0.0, 0.0, dim=2)), N)):
+        mpc = MPC(problem.system, problem.cost, problem.state_set, problem.input_set, horizon,
+                  terminal)
+        qp, lay = mpc.qp(jnp.asarray(x0))
+        res = solve_qp(*qp, backend="clarabel")
+        if res.status != Status.SOLVED:
+            raise RuntimeError(f"CLQR optimum ({name}): status {Status(res.status).name}")
+        out[name] = float(res.obj)
+        if name == "dare_terminal":
+            out["x"] = lay.states(res.x)
+    return out
+
+
+def run_one(problem, x0, args) -> dict:
+    traj0 = first_trajectory(problem, x0, args.first_N, args.first_q_scale, args.goal_tol)
+    t0 = time.perf_counter()
+    res = learn(problem, x0, traj0, args.N, args.iterations, backend=args.backend,
+                goal_tol=args.goal_tol)
+    wall = time.perf_counter() - t0
+    opt = clqr_optimum(problem, x0, args.optimal_N)
+    J = res.iteration_cost
+    steps = [len(s.step_time) for s in res.stats]
+    solve = np.concatenate([s.solve_time for s in res.stats]) if res.stats else np.zeros(0)
+    step = np.concatenate([s.step_time for s in res.stats]) if res.stats else np.zeros(0)
+    diffs = np.diff(J)
+    return {
+        "x0": list(map(float, x0)),
+        "ok": res.ok,
+        "failure": res.failure,
+        "iteration_cost": J.tolist(),
+        "optimal_cost": opt["dare_terminal"],
+        "optimal_cost_checks": {k: v for k, v in opt.items() if k != "x"},
+        "relative_gap": ((J - opt["dare_terminal"]) / opt["dare_terminal"]).tolist(),
+        "non_increasing": bool(np.all(diffs <= 1e-9 * np.abs(J[:-1]))),
+        "max_increase": float(diffs.max()) if diffs.size else 0.0,
+        "steps_per_iteration": steps,
+        "learning_wall_time_s": wall,
+        "setup_time_s": float(sum(s.setup_time for s in res.stats)),
+        "closed_loop_step_time_s": {"mean": float(step.mean()), "median": float(np.median(step)),
+                                    "max": float(step.max())} if step.size else None,
+        "qp_solve_time_s": {"mean": float(solve.mean()), "median": float(np.median(solve)),
+                            "total": float(solve.sum())} if solve.size else None,
+        "_trajectories": res.trajectories,
+        "_x_opt": np.asarray(opt["x"]),
+        "_memory": res.memory,
+    }
+
+
+def plot(runs, out_dir):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    for k, run in enumerate(runs):
+        trajs = run["_trajectories"]
+        fig, axes = plt.subplots(1, 4, figsize=(16, 3.8), sharey=True)
+        for ax, j in zip(axes, [1, 2, 4, len(trajs) - 1]):
+            if j >= len(trajs):
+                continue
+            ss = np.concatenate([t.x for t in trajs[:j]])
+            ax.plot(ss[:, 0], ss[:, 1], "o", ms=3, color="tab:blue", alpha=0.5,
+                    label="sampled safe set SS$^{j-1}$")
+            ax.plot(run["_x_opt"][:, 0], run["_x_opt"][:, 1], "-", color="k", lw=1,
+                    label="CLQR optimum")
+            ax.plot(trajs[j].x[:, 0], trajs[j].x[:, 1], "s-", ms=3, color="tab:red",
+                    label=f"LMPC, iteration {j}")
+            ax.set_title(f"iteration {j}")
+            ax.set_xlabel("$x_1$")
+            ax.legend(fontsize=7)
+        axes[0].set_ylabel("$x_2$")
+        fig.suptitle(f"Fig. 4.5 analogue, x0 = {run['x0']}")
+        save_figure(fig, out_dir, f"fig4_5_trajectories_run{k}")
+
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    for run in runs:
+        J = np.asarray(run["iteration_cost"])
+        a1.plot(np.arange(len(J)), J, "o-", label=f"x0 = {run['x0']}")
+        a1.axhline(run["optimal_cost"], ls="--", color="gray")
+        gap = np.maximum(np.asarray(run["relative_gap"]), 1e-16)
+        a2.semilogy(np.arange(len(J)), gap, "o-", label=f"x0 = {run['x0']}")
+    a1.set(xlabel="iteration j", ylabel="iteration cost $J^j_{0\\to\\infty}$",
+           title="Fig. 4.6 analogue")
+    a2.set(xlabel="iteration j", ylabel="relative gap to the CLQR optimum")
+    a2.axhline(1e-10, ls=":", color="k", label="thesis: 1e-8 %")
+    a1.legend()
+    a2.legend()
+    save_figure(fig, out_dir, "fig4_6_iteration_cost")
+
+
+def run(args) -> dict:
+    problem = clqr_problem()
+    runs = [run_one(problem, np.array(x0), args)
+            for x0 in (THESIS["x0_text"], THESIS["x0_public_code"])]
+    # The first run pays JAX compilation of the builders; time the thesis' case again, warm.
+    warm = run_one(problem, np.array(THESIS["x0_text"]), args)["learning_wall_time_s"]
+    plot(runs, args.out)
+    main = runs[0]
+    comparison = []
+    for r in runs:
+        comparison += [
+            {"quantity": f"x0={r['x0']}: final relative gap to CLQR optimum",
+             "ours": r["relative_gap"][-1], "thesis": THESIS["converged_relative_gap"]},
+            {"quantity": f"x0={r['x0']}: iteration cost non-increasing",
+             "ours": r["non_increasing"], "thesis": True},
+            {"quantity": f"x0={r['x0']}: J^0 -> J^final (optimum)",
+             "ours": f"{r['iteration_cost'][0]:.4f} -> {r['iteration_cost'][-1]:.6f} "
+                     f"({r['optimal_cost']:.6f})", "thesis": "-"},
+        ]
+    comparison.append({"quantity": f"learning loop, {args.iterations} iterations (s, warm)",
+                       "ours": warm, "thesis": THESIS["reference_code_seconds_20_iterations"],
+                       "note": f"{THESIS['reference_code_seconds_20_iterations'] / warm:.1f}x "
+                               "faster; first run incl. JAX compilation: "
+                               f"{main['learning_wall_time_s']:.2f} s"})
+    clean = [{k: v for k, v in r.items() if not k.startswith("_")} for r in runs]
+    return {
+        "iteration_cost": main["iteration_cost"],
+        "optimal_cost": main["optimal_cost"],
+        "relative_gap": main["relative_gap"],
+        "runs": clean,
+        "learning_wall_time_warm_s": warm,
+        "thesis": THESIS,
+        "comparison": comparison,
+    }

@@ -1,0 +1,3 @@
+"""jlmpc: Learning Model Predictive Control (Rosolia, 2019) in JAX."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,254 @@
+"""The finite-time optimal control problem (FTOCP) as a canonical QP.
+
+One builder serves the MPC (3.2), the convex LMPC (4.19) and the fixed-terminal-point
+subproblems of the mixed-integer LMPC (4.16). Decision vector, for horizon N:
+
+    z = [x_0, ..., x_N, u_0, ..., u_{N-1}, lam_1, ..., lam_K]
+
+Rows of `l <= A z <= u`, in order:
+
+    initial state   x_0 = x(t)                              n rows     (4.16e)
+    dynamics        x_{k+1} - A_k x_k - B_k u_k = c_k      n N rows   (4.16b)
+    state set       G_x x_k in [lo_x, hi_x], k = 1..N-1                (4.16c)
+    input set       G_u u_k in [lo_u, hi_u], k = 0..N-1                (4.16c)
+    terminal        one of the `Terminal*` blocks below                (3.2d)/(4.16d)/(4.19e)
+
+Only the first n rows depend on the measured state, so a receding-horizon loop updates
+`l[:n] = u[:n] = x(t)` and nothing else (`with_initial_state`). Shapes are fixed by
+(n, m, N, K), so the builder is a pure `jnp` function that `jit`s and `vmap`s.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jlmpc.costs import QuadraticCost
+from jlmpc.sets import Box, Polytope
+from jlmpc.solvers import INF, QP
+
+
+class NoTerminal(NamedTuple):
+    """(3.2) without terminal constraint or cost."""
+
+
+class TerminalSet(NamedTuple):
+    """x_N in `region` (3.2d) with optional terminal cost (x_N - x_ref)' P (x_N - x_ref)."""
+
+    region: Box | Polytope
+    P: object = None
+
+
+class TerminalHull(NamedTuple):
+    """(4.19e) x_N = sum lam_k x_k, sum lam_k = 1, lam >= 0, with terminal cost
+    sum lam_k J_k (4.19a): the convex safe set (4.8) and convex Q-function (4.14).
+
+    points [K, n], values [K], mask [K] (False entries are forced to lam = 0)."""
+
+    points: object
+    values: object
+    mask: object
+
+
+class TerminalPoint(NamedTuple):
+    """x_N = point: one integer choice of the mixed-integer LMPC (4.16d); its terminal cost
+    Q^{j-1}(point) is a constant added by the caller."""
+
+    point: object
+
+
+Terminal = NoTerminal | TerminalSet | TerminalHull | TerminalPoint
+
+
+class Layout(NamedTuple):
+    """Static sizes and slices of the decision vector."""
+
+    n: int
+    m: int
+    N: int
+    K: int
+
+    @property
+    def num_variables(self) -> int:
+        return self.n * (self.N + 1) + self.m * self.N + self.K
+
+    def states(self, z):
+        """z [..., nz] -> predicted states [..., N+1, n]."""
+        n, N = self.n, self.N
+        return z[..., : n * (N + 1)].reshape(*z.shape[:-1], N + 1, n)
+
+    def inputs(self, z):
+        """z [..., nz] -> predicted inputs [..., N, m]."""
+        s = self.n * (self.N + 1)
+        return z[..., s: s + self.m * self.N].reshape(*z.shape[:-1], self.N, self.m)
+
+    def multipliers(self, z):
+        """z [..., nz] -> lam [..., K]."""
+        return z[..., self.num_variables - self.K:]
+
+
+def _per_step(M, N):
+    M = jnp.asarray(M)
+    return jnp.broadcast_to(M, (N, *M.shape[-2:])) if M.ndim == 2 else M
+
+
+def _clip(v):
+    return jnp.clip(v, -INF, INF)
+
+
+def layout_of(n: int, m: int, N: int, terminal: Terminal) -> Layout:
+    K = int(np.shape(terminal.points)[0]) if isinstance(terminal, TerminalHull) else 0
+    return Layout(n, m, N, K)
+
+
+def build_ftocp(dynamics, cost: QuadraticCost, state_set: Box | Polytope,
+                input_set: Box | Polytope, N: int, x0, terminal: Terminal = NoTerminal(),
+                offset=None) -> tuple[QP, Layout]:
+    """Emits the FTOCP (3.2)/(4.16)/(4.19) for affine dynamics as a canonical QP.
+
+    Args:
+      dynamics: (A, B) with A [n, n] or [N, n, n], B [n, m] or [N, n, m] (time-varying for
+        linearised systems); or any object with `.A` and `.B`.
+      cost: stage cost h (quadratic); the objective is sum_{k<N} h(x_k, u_k) + terminal.
+      state_set, input_set: X and U.
+      N: horizon (static int).
+      x0 [n]: the measured state.
+      terminal: NoTerminal(), TerminalSet, TerminalHull or TerminalPoint.
+      offset: c_k [n] or [N, n], affine term of the dynamics (default 0).
+
+    Returns:
+      (qp, layout). `qp.obj + stage-cost constants` is the FTOCP value; use `ftocp_value`.
+    """
+    A_dyn, B_dyn = (dynamics.A, dynamics.B) if hasattr(dynamics, "A") else dynamics
+    A_dyn, B_dyn = jnp.asarray(A_dyn), jnp.asarray(B_dyn)
+    n, m = A_dyn.shape[-1], B_dyn.shape[-1]
+    if not isinstance(N, int) or N < 1:
+        raise ValueError(f"build_ftocp: argument 'N' must be a positive int, got {N!r}")
+    if np.shape(x0) != (n,):
+        raise ValueError(f"build_ftocp: argument 'x0' must have shape ({n},), got "
+                         f"{np.shape(x0)}")
+    if state_set.dim != n:
+        raise ValueError(f"build_ftocp: argument 'state_set' must have dimension {n}, got "
+                         f"{state_set.dim}")
+    if input_set.dim != m:
+        raise ValueError(f"build_ftocp: argument 'input_set' must have dimension {m}, got "
+                         f"{input_set.dim}")
+    if isinstance(terminal, TerminalSet) and terminal.region.dim != n:
+        raise ValueError(f"build_ftocp: terminal region must have dimension {n}, got "
+                         f"{terminal.region.dim}")
+    if isinstance(terminal, TerminalHull) and (np.ndim(terminal.points) != 2
+                                               or np.shape(terminal.points)[1] != n):
+        raise ValueError(f"build_ftocp: terminal hull 'points' must have shape (K, {n}), "
+                         f"got {np.shape(terminal.points)}")
+    if not isinstance(terminal, (NoTerminal, TerminalSet, TerminalHull, TerminalPoint)):
+        raise ValueError(f"build_ftocp: argument 'terminal' must be NoTerminal, TerminalSet, "
+                         f"TerminalHull or TerminalPoint, got {type(terminal).__name__}")
+    lay = layout_of(n, m, N, terminal)
+    return _build(A_dyn, B_dyn, cost, state_set, input_set, N, x0, terminal, offset), lay
+
+
+@partial(jax.jit, static_argnames=("N",))
+def _build(A_dyn, B_dyn, cost, state_set, input_set, N, x0, terminal, offset) -> QP:
+    n, m = A_dyn.shape[-1], B_dyn.shape[-1]
+    lay = layout_of(n, m, N, terminal)
+    dtype = jnp.result_type(A_dyn, B_dyn, jnp.asarray(x0), cost.Q)
+    As, Bs = _per_step(A_dyn, N).astype(dtype), _per_step(B_dyn, N).astype(dtype)
+    c = jnp.zeros((N, n), dtype) if offset is None else jnp.broadcast_to(
+        jnp.asarray(offset, dtype), (N, n))
+    nx, nu, K = n * (N + 1), m * N, lay.K
+    nz = lay.num_variables
+    eye_n = jnp.eye(n, dtype=dtype)
+
+    def blkdiag(Ms):  # [N, a, b] -> block-diagonal [N a, N b]
+        k, a, b = Ms.shape
+        return jnp.einsum("kl,kij->kilj", jnp.eye(k, dtype=dtype), Ms).reshape(k * a, k * b)
+
+    # cost: 1/2 z'Pz + q'z with P = 2 blkdiag(Q, ..., Q, P_f, R, ..., R, 0)
+    Q, R = cost.Q.astype(dtype), cost.R.astype(dtype)
+    Pf = (jnp.asarray(terminal.P, dtype) if isinstance(terminal, TerminalSet)
+          and terminal.P is not None else jnp.zeros((n, n), dtype))
+    Pxx = blkdiag(jnp.concatenate([jnp.broadcast_to(Q, (N, n, n)), Pf[None]]))
+    Puu = jnp.kron(jnp.eye(N, dtype=dtype), R)
+    P = jnp.zeros((nz, nz), dtype).at[:nx, :nx].set(2 * Pxx).at[nx:nx + nu, nx:nx + nu].set(
+        2 * Puu)
+    qx = jnp.concatenate([jnp.tile(-2 * Q @ cost.x_ref, N), -2 * Pf @ cost.x_ref])
+    qlam = (jnp.where(jnp.asarray(terminal.mask), jnp.asarray(terminal.values, dtype), 0.0)
+            if isinstance(terminal, TerminalHull) else jnp.zeros((0,), dtype))
+    q = jnp.concatenate([qx, jnp.tile(-2 * R @ cost.u_ref, N), qlam]).astype(dtype)
+
+    blocks_A, blocks_l, blocks_u = [], [], []
+
+    def add(rows, lo, hi):
+        blocks_A.append(rows)
+        blocks_l.append(jnp.broadcast_to(jnp.asarray(lo, dtype), rows.shape[:1]))
+        blocks_u.append(jnp.broadcast_to(jnp.asarray(hi, dtype), rows.shape[:1]))
+
+    def at_states(G, first, count):  # G acting on x_first .. x_{first+count-1}
+        rows = jnp.kron(jnp.eye(count, dtype=dtype), G)
+        return jnp.zeros((rows.shape[0], nz), dtype).at[
+            :, n * first: n * (first + count)].set(rows)
+
+    x0 = jnp.asarray(x0, dtype)
+    add(at_states(eye_n, 0, 1), x0, x0)
+    dyn = (jnp.zeros((n * N, nz), dtype)
+           .at[:, :n * N].set(-blkdiag(As))
+           .at[:, n:nx].add(jnp.eye(n * N, dtype=dtype))
+           .at[:, nx:nx + nu].set(-blkdiag(Bs)))
+    add(dyn, c.reshape(-1), c.reshape(-1))
+
+    Gx, lox, hix = state_set.rows()
+    if N > 1:
+        add(at_states(Gx, 1, N - 1), jnp.tile(_clip(lox), N - 1), jnp.tile(_clip(hix), N - 1))
+    Gu, lou, hiu = input_set.rows()
+    urows = jnp.zeros((Gu.shape[0] * N, nz), dtype).at[:, nx:nx + nu].set(
+        jnp.kron(jnp.eye(N, dtype=dtype), Gu))
+    add(urows, jnp.tile(_clip(lou), N), jnp.tile(_clip(hiu), N))
+
+    if isinstance(terminal, TerminalSet):
+        Gf, lof, hif = terminal.region.rows()
+        add(at_states(Gf, N, 1), _clip(lof), _clip(hif))
+    elif isinstance(terminal, TerminalPoint):
+        pt = jnp.asarray(terminal.point, dtype)
+        add(at_states(eye_n, N, 1), pt, pt)
+    elif isinstance(terminal, TerminalHull):
+        pts = jnp.asarray(terminal.points, dtype)
+        mask = jnp.asarray(terminal.mask)
+        hull = (jnp.zeros((n + 1, nz), dtype)
+                .at[:n, n * N: nx].set(eye_n)
+                .at[:n, nx + nu:].set(-pts.T)
+                .at[n, nx + nu:].set(1.0))
+        add(hull, jnp.zeros(n + 1, dtype).at[n].set(1.0), jnp.zeros(n + 1, dtype).at[n].set(1.0))
+        lam_rows = jnp.zeros((K, nz), dtype).at[:, nx + nu:].set(jnp.eye(K, dtype=dtype))
+        add(lam_rows, 0.0, jnp.where(mask, INF, 0.0))
+
+    return QP(P, q, jnp.concatenate(blocks_A), jnp.concatenate(blocks_l),
+              jnp.concatenate(blocks_u))
+
+
+def with_initial_state(qp: QP, x0) -> QP:
+    """The same FTOCP from another measured state: only `l[:n]`, `u[:n]` change."""
+    n = jnp.shape(x0)[-1]
+    if isinstance(qp.l, np.ndarray):
+        l, u = qp.l.copy(), qp.u.copy()
+        l[:n] = x0
+        u[:n] = x0
+        return qp._replace(l=l, u=u)
+    return qp._replace(l=qp.l.at[:n].set(x0), u=qp.u.at[:n].set(x0))
+
+
+def ftocp_value(obj, cost: QuadraticCost, N: int, terminal: Terminal = NoTerminal()):
+    """The FTOCP objective from a QP objective: adds the constants that the canonical form
+    drops (x_ref'Qx_ref + u_ref'Ru_ref per stage, and the terminal cost's)."""
+    const = N * (cost.x_ref @ cost.Q @ cost.x_ref + cost.u_ref @ cost.R @ cost.u_ref)
+    if isinstance(terminal, TerminalSet) and terminal.P is not None:
+        const = const + cost.x_ref @ jnp.asarray(terminal.P) @ cost.x_ref
+    return obj + const
+
+
+def to_numpy(qp: QP) -> QP:
+    """Host copy of a QP (float64), for the CPU backends' fast path."""
+    return QP(*(np.array(jax.device_get(a), dtype=np.float64) for a in qp))

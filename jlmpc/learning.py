@@ -1,0 +1,215 @@
+"""The LMPC learning loop (Section 4.4): run the closed loop until the task is complete,
+store it, rebuild the safe set and Q-function, repeat.
+
+The loop runs on the host with a CPU backend: per iteration the FTOCP is set up once (the
+safe set is fixed within an iteration), per time step only the initial state changes and the
+solver is warm-started. A solver failure stops the loop with a message: the failed closed
+loop is never stored, and everything computed before it is returned.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+from typing import Literal, NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from jlmpc.costs import QuadraticCost
+from jlmpc.memory import Memory, add_iteration, empty_memory
+from jlmpc.policies import ConvexLMPC, MixedIntegerLMPC, terminal_hull
+from jlmpc.sets import Box, Polytope
+from jlmpc.solvers import Status
+from jlmpc.systems import LinearSystem
+
+
+@dataclass(frozen=True)
+class LinearProblem:
+    """The control task (4.5): x+ = A x + B u, x in X, u in U, stage cost h; goal x_F =
+    cost.x_ref (must be an equilibrium: A x_F + B u_ref = x_F)."""
+
+    system: LinearSystem
+    cost: QuadraticCost
+    state_set: Box | Polytope
+    input_set: Box | Polytope
+
+    def __post_init__(self):
+        n, m = self.system.n, self.system.m
+        for name, dim, want in (("state_set", self.state_set.dim, n),
+                                ("input_set", self.input_set.dim, m),
+                                ("cost.Q", self.cost.Q.shape[0], n),
+                                ("cost.R", self.cost.R.shape[0], m)):
+            if dim != want:
+                raise ValueError(f"LinearProblem: argument {name!r} must have dimension {want}, "
+                                 f"got {dim}")
+        xf = np.asarray(self.goal)
+        nxt = np.asarray(self.system.step(self.cost.x_ref, self.cost.u_ref))
+        if not np.allclose(nxt, xf, atol=1e-9):
+            raise ValueError(f"LinearProblem: the goal x_F = cost.x_ref = {xf} is not an "
+                             f"equilibrium with u_ref: A x_F + B u_ref = {nxt}")
+
+    @property
+    def goal(self):
+        return self.cost.x_ref
+
+
+class Trajectory(NamedTuple):
+    """One closed loop (4.3): states x [L, n] (x_0 .. x_{L-1}), inputs u [L-1, m]."""
+
+    x: np.ndarray
+    u: np.ndarray
+
+
+def reached(problem: LinearProblem, x, goal_tol: float) -> bool:
+    """Task completion of Section 4.6.1: |x - x_F|_2^2 <= goal_tol."""
+    d = np.asarray(x) - np.asarray(problem.goal)
+    return float(d @ d) <= goal_tol
+
+
+def check_trajectory(problem: LinearProblem, traj: Trajectory, x_start, goal_tol: float,
+                     name: str = "first_trajectory", tol: float = 1e-7) -> None:
+    """Assumption 1: a stored trajectory must start at x_S, satisfy the dynamics, X and U, and
+    reach the goal. Raises ValueError naming `name` and the first violation."""
+    x, u = np.asarray(traj.x, dtype=float), np.asarray(traj.u, dtype=float)
+    n, m = problem.system.n, problem.system.m
+    if x.ndim != 2 or x.shape[1] != n or x.shape[0] < 1:
+        raise ValueError(f"argument {name!r}: states must have shape (L, {n}), got {x.shape}")
+    if u.shape != (x.shape[0] - 1, m):
+        raise ValueError(f"argument {name!r}: inputs must have shape ({x.shape[0] - 1}, {m}), "
+                         f"got {u.shape}")
+    if not (np.isfinite(x).all() and np.isfinite(u).all()):
+        raise ValueError(f"argument {name!r} contains NaN or inf")
+    if not np.allclose(x[0], x_start, atol=tol):
+        raise ValueError(f"argument {name!r} must start at x_S = {np.asarray(x_start)}, "
+                         f"starts at {x[0]}")
+    A, B = np.asarray(problem.system.A), np.asarray(problem.system.B)
+    err = np.abs(x[1:] - (x[:-1] @ A.T + u @ B.T)).max(axis=-1, initial=0.0)
+    if err.size and err.max() > tol * max(1.0, np.abs(x).max()):
+        t = int(np.argmax(err))
+        raise ValueError(f"argument {name!r} does not satisfy the dynamics at t = {t} "
+                         f"(error {err[t]:.3g})")
+    inx = np.asarray(problem.state_set.contains(x, tol))
+    if not inx.all():
+        t = int(np.argmin(inx))
+        raise ValueError(f"argument {name!r} is infeasible: x_{t} = {x[t]} is outside the "
+                         f"state constraint set")
+    if u.size:
+        inu = np.asarray(problem.input_set.contains(u, tol))
+        if not inu.all():
+            t = int(np.argmin(inu))
+            raise ValueError(f"argument {name!r} is infeasible: u_{t} = {u[t]} is outside the "
+                             f"input constraint set")
+    if not reached(problem, x[-1], goal_tol):
+        raise ValueError(f"argument {name!r} does not reach the goal: |x_L - x_F|^2 = "
+                         f"{float(np.sum((x[-1] - np.asarray(problem.goal)) ** 2)):.3g} > "
+                         f"goal_tol = {goal_tol:.3g}")
+
+
+class ClosedLoopStats(NamedTuple):
+    """Per-step solver statistics of one closed loop."""
+
+    solve_time: np.ndarray     # [L-1] seconds in the QP solver
+    step_time: np.ndarray      # [L-1] seconds for the whole control step
+    iterations: np.ndarray     # [L-1] solver iterations
+    setup_time: float          # seconds to build the QP (once per iteration)
+
+
+@dataclass
+class LearningResult:
+    """What `learn` returns: every stored trajectory (iteration 0 first), their iteration
+    costs J^j_{0->inf}(x_S), the memory, per-iteration statistics, and `failure` (None, or
+    the reason the loop stopped early)."""
+
+    trajectories: list[Trajectory]
+    iteration_cost: np.ndarray
+    memory: Memory
+    stats: list[ClosedLoopStats] = field(default_factory=list)
+    failure: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.failure is None
+
+
+def run_closed_loop(solve, problem: LinearProblem, x_start, goal_tol: float, max_steps: int):
+    """Applies u_t = solve(x_t).u0 (4.18) to x+ = A x + B u until the goal is reached.
+
+    Returns (trajectory, stats, failure) with failure None or a message (a solve that did not
+    reach status SOLVED, or max_steps exceeded).
+    """
+    A, B = np.asarray(problem.system.A), np.asarray(problem.system.B)
+    xs, us, st, tt, it = [np.asarray(x_start, dtype=float)], [], [], [], []
+    while not reached(problem, xs[-1], goal_tol):
+        if len(us) >= max_steps:
+            return Trajectory(np.array(xs), np.array(us)), None, (
+                f"the closed loop did not reach the goal within max_steps = {max_steps}")
+        t0 = time.perf_counter()
+        sol = solve(xs[-1])
+        if not sol.ok:
+            return Trajectory(np.array(xs), np.array(us)), None, (
+                f"the FTOCP at t = {len(us)}, x = {xs[-1]} returned status "
+                f"{Status(sol.status).name}")
+        us.append(np.asarray(sol.u0, dtype=float))
+        xs.append(A @ xs[-1] + B @ us[-1])
+        tt.append(time.perf_counter() - t0)
+        st.append(sol.solve_time)
+        it.append(sol.iterations)
+    traj = Trajectory(np.array(xs), np.array(us).reshape(len(us), problem.system.m))
+    return traj, (np.array(st), np.array(tt), np.array(it)), None
+
+
+def learn(problem: LinearProblem, x_start, first_trajectory: Trajectory, N: int,
+          iterations: int, *, method: Literal["convex", "mixed-integer"] = "convex",
+          backend: str = "osqp", settings=None, goal_tol: float = 1e-8,
+          max_steps: int = 500, prune: bool = True, include_goal: bool = True
+          ) -> LearningResult:
+    """Runs `iterations` LMPC iterations from x_S, starting from a feasible trajectory.
+
+    method: "convex" (4.19) or "mixed-integer" (4.16).
+    prune: (convex only) keep only the lower-hull vertices of the lifted stored points; this
+      leaves CS^j and Q_c^j (hence every solution) unchanged and shrinks the QP.
+    include_goal: add x_F as a safe state of cost 0 (see `terminal_hull`).
+    goal_tol: task complete when |x_t - x_F|_2^2 <= goal_tol (Section 4.6.1: 1e-8).
+    """
+    if not isinstance(iterations, int) or iterations < 0:
+        raise ValueError(f"learn: argument 'iterations' must be a non-negative int, got "
+                         f"{iterations!r}")
+    if method not in ("convex", "mixed-integer"):
+        raise ValueError(f"learn: argument 'method' must be 'convex' or 'mixed-integer', got "
+                         f"{method!r}")
+    x_start = np.asarray(x_start, dtype=float)
+    check_trajectory(problem, first_trajectory, x_start, goal_tol)
+    if not bool(problem.state_set.contains(x_start)):
+        raise ValueError(f"learn: argument 'x_start' = {x_start} is outside the state "
+                         f"constraint set")
+    steps = max(max_steps + 1, first_trajectory.x.shape[0])
+    memory = empty_memory(iterations + 1, steps, problem.system.n, problem.system.m,
+                          dtype=jnp.asarray(first_trajectory.x).dtype)
+    memory = add_iteration(memory, problem.cost, first_trajectory.x, first_trajectory.u,
+                           problem.cost.u_ref)
+    result = LearningResult([Trajectory(*map(np.asarray, first_trajectory))],
+                            np.array([float(memory.cost_to_go[0, 0])]), memory)
+    goal = problem.goal if include_goal else None
+    args = (problem.system, problem.cost, problem.state_set, problem.input_set, N)
+    for j in range(1, iterations + 1):
+        t0 = time.perf_counter()
+        if method == "convex":
+            hull = terminal_hull(memory, goal=goal, prune=prune)
+            controller = ConvexLMPC(*args).host(hull, backend, settings)
+        else:
+            controller = MixedIntegerLMPC(*args).host(memory, goal, backend, settings)
+        setup = time.perf_counter() - t0
+        traj, stats, failure = run_closed_loop(controller.solve, problem, x_start, goal_tol,
+                                               max_steps)
+        if failure is not None:
+            result.failure = f"iteration {j}: {failure}; the iteration was not stored"
+            warnings.warn(f"learn: {result.failure}", RuntimeWarning, stacklevel=2)
+            break
+        memory = add_iteration(memory, problem.cost, traj.x, traj.u, problem.cost.u_ref)
+        result.trajectories.append(traj)
+        result.iteration_cost = np.append(result.iteration_cost, float(memory.cost_to_go[j, 0]))
+        result.stats.append(ClosedLoopStats(*stats, setup_time=setup))
+        result.memory = memory
+    return result

@@ -1,0 +1,1 @@
+"""Environments: the MJX race car and its tracks (needs the `mjx` extra)."""
