@@ -9,6 +9,7 @@ All functions take a `Memory` and evaluate on one point; use `jax.vmap` for batc
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -58,6 +59,12 @@ def local_safe_set(memory: Memory, x, K: int, num_iterations: int, ord: int | fl
     if not isinstance(num_iterations, int) or not 1 <= num_iterations <= J:
         raise ValueError(f"local_safe_set: argument 'num_iterations' must be an int in "
                          f"[1, {J}], got {num_iterations!r}")
+    return _local_safe_set(memory, x, K, num_iterations, ord, weight)
+
+
+@partial(jax.jit, static_argnames=("K", "num_iterations", "ord"))
+def _local_safe_set(memory, x, K, num_iterations, ord, weight) -> LocalSafeSet:
+    J = memory.capacity[0]
     its = memory.count - num_iterations + jnp.arange(num_iterations)  # may be < 0: masked
     valid_it = its >= 0
     its_c = jnp.clip(its, 0, J - 1)
@@ -80,7 +87,9 @@ def lower_hull_indices(points, values, tol: float = 1e-9) -> np.ndarray:
 
     The convex Q-function is the lower convex envelope of the lifted points (x_i, J_i), so
     only vertices of its lower facets matter; dropping the others changes neither CS^j (4.8)
-    nor Q_c^j (4.14). Host-side (qhull through scipy); falls back to all points when the
+    nor Q_c^j (4.14), up to qhull's precision: points whose lifted distance to a facet is
+    below about 1e-12 of the data's extent may be merged away (seen: Q_c changed by 5e-9 on
+    data of extent 800). Host-side (qhull through scipy); falls back to all points when the
     lifted points are degenerate (fewer than n + 2, or flat).
     """
     from scipy.spatial import ConvexHull, QhullError

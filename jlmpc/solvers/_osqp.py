@@ -55,8 +55,13 @@ class OSQPSettings:
         return {**d, "verbose": False}
 
 
+_OSQP_INF = float(osqp.constant("OSQP_INFTY"))
+
+
 def _clip_bounds(v: np.ndarray) -> np.ndarray:
-    return np.clip(np.asarray(v, dtype=np.float64), -INF, INF)
+    """Bounds beyond +-INF become OSQP's own infinity (it treats anything smaller as finite)."""
+    v = np.asarray(v, dtype=np.float64)
+    return np.where(np.abs(v) >= INF, np.sign(v) * _OSQP_INF, v)
 
 
 def _upper_csc(P) -> sp.csc_matrix:
@@ -114,14 +119,14 @@ class OSQPSolver:
             self._P_dense = np.asarray(P, dtype=np.float64)
         if not warm_start:
             self._solver.warm_start(x=np.zeros(q.shape), y=np.zeros(l.shape))
-        res = self._solver.solve()
+        res = self._solver.solve(raise_error=False)
         iters = int(res.info.iter)
         polish_failed = (self.settings.polishing and int(res.info.status_val) == 1
                          and int(res.info.status_polish) != 1)
         if polish_failed and self.settings.refine_eps is not None:
             eps = self.settings.refine_eps
             self._solver.update_settings(eps_abs=eps, eps_rel=eps)
-            res = self._solver.solve()
+            res = self._solver.solve(raise_error=False)
             iters += int(res.info.iter)
             self._solver.update_settings(eps_abs=self.settings.eps_abs,
                                          eps_rel=self.settings.eps_rel)
