@@ -1,1 +1,2 @@
-"""Thesis reproductions and benchmarks. Nothing in `jlmpc/`, `rollouts/` or `tests/` imports this."""
+"""Thesis reproductions and benchmarks; nothing in `jlmpc/`, `rollouts/` or `tests/` imports
+this package."""

@@ -97,8 +97,8 @@ def run(args) -> dict:
         r = by_n[N]
         comparison.append({
             "quantity": f"N={N}: outcome from x0={x0.tolist()}",
-            "ours": ("completed, cost %.3f (%.2f%% above optimum %.3f)" %
-                     (r["cost"], 100 * r["suboptimality"], J_opt)) if r["completed"]
+            "ours": (f"completed, cost {r['cost']:.3f} ({100 * r['suboptimality']:.2f}% above "
+                     f"optimum {J_opt:.3f})") if r["completed"]
                     else f"infeasible at step {r['steps']}, x = "
                          f"[{r['last_state'][0]:.2f}, {r['last_state'][1]:.2f}]",
             "thesis": {3: "infeasible at x = [11.64, 11.64]", 4: "completes, suboptimal"}

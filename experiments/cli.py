@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
         print(__doc__.strip())
         return 0
     if argv[0] == "list":
-        for name, mod in sorted(EXPERIMENTS.items()):
+        for name in sorted(EXPERIMENTS):
             print(f"{name:24s} {_load(name).DESCRIPTION}")
         return 0
     if argv[0] == "run" and len(argv) >= 2:

@@ -1,0 +1,222 @@
+"""Time per QP against batch size for the JAX ADMM backend, beside OSQP and Clarabel solving
+the same QPs one by one on the CPU.
+
+The problem: the double-integrator MPC QP with N = 10 (A = [[1, 1], [0, 1]], B = [0; 1],
+Q = I, R = 1, |x| <= 5, |u| <= 1), one random initial state per problem: P, A shared, only
+l, u (the initial-state rows) differ. The JAX backend runs `jit(vmap(solve_qp))` over the
+batch. Accuracy: max relative objective error against Clarabel (tight) on a subsample.
+
+    python experiments/bench/qp_batch.py                      # full, CPU baselines included
+    python experiments/bench/qp_batch.py --quick
+    python experiments/bench/qp_batch.py --no-cpu-baselines   # GPU machine without osqp
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+jax.config.update("jax_enable_x64", True)  # the script, not the library, chooses float64
+
+from jlmpc.solvers import _jax_backend as jb  # noqa: E402
+from jlmpc.solvers._admm import detect_structure  # noqa: E402
+
+N_HORIZON = 10
+
+
+def mpc_qp():
+    """(P, q, A, l, u) float64 numpy for the double-integrator MPC, via jlmpc.ftocp."""
+    from jlmpc.costs import quadratic_cost
+    from jlmpc.ftocp import build_ftocp, to_numpy
+    from jlmpc.sets import box
+
+    dyn = (np.array([[1.0, 1.0], [0.0, 1.0]]), np.array([[0.0], [1.0]]))
+    qp, _ = build_ftocp(dyn, quadratic_cost(np.eye(2), np.eye(1)), box([-5.0, -5.0], [5.0, 5.0]),
+                        box([-1.0], [1.0]), N_HORIZON, np.zeros(2))
+    return tuple(to_numpy(qp))
+
+
+def initial_states(B, seed=0):
+    return np.random.default_rng(seed).uniform([-4.0, -2.0], [4.0, 2.0], (B, 2))
+
+
+def bounds_for(l, u, X0):
+    L = np.tile(l, (X0.shape[0], 1))
+    U = np.tile(u, (X0.shape[0], 1))
+    L[:, :2] = X0
+    U[:, :2] = X0
+    return L, U
+
+
+def flops_per_iteration(P, A):
+    """Multiply-adds x 2 of one ADMM iteration with the structured factor (matvecs, two
+    triangular solves with W~, one with S1, elementwise work)."""
+    st = detect_structure(P, A)
+    n1, n2, mg, nz, nc = st.n1, st.n2, st.mg, st.nz, st.nc
+    f = 2 * mg * nz * 2          # A x~ and A' (rho z - y)
+    f += 2 * n1 * n1 + 2 * n1 * n1  # P11 in residual-free step? S1 solve (two triangular)
+    if n2:
+        f += 2 * mg * n2 * 2 + 2 * 2 * mg * mg * 2  # B products, two W~ solves
+    f += 2 * mg * n1 * 2
+    f += 12 * (nz + nc)          # projections, relaxation, dual update
+    return f, st
+
+
+def gemm_flops(dtype, n=1024, reps=5):
+    a = jnp.ones((n, n), dtype)
+    f = jax.jit(lambda a: a @ a)
+    f(a).block_until_ready()
+    t = time.perf_counter()
+    for _ in range(reps):
+        f(a).block_until_ready()
+    return 2 * n ** 3 * reps / (time.perf_counter() - t)
+
+
+def time_jax(P, q, A, L, U, dtype, settings, repeats):
+    Pj, qj, Aj = (np.asarray(a, dtype) for a in (P, q, A))
+
+    @jax.jit
+    def batch(L, U):
+        return jax.vmap(lambda l, u: jb.solve_qp(Pj, qj, Aj, l, u, settings, check=False))(L, U)
+
+    Lj, Uj = jnp.asarray(L, dtype), jnp.asarray(U, dtype)
+    t0 = time.perf_counter()
+    res = batch(Lj, Uj)
+    jax.block_until_ready(res)
+    compile_s = time.perf_counter() - t0
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        res = batch(Lj, Uj)
+        jax.block_until_ready(res)
+        best = min(best, time.perf_counter() - t0)
+    return res, best, compile_s
+
+
+def time_cpu_loop(backend, settings, P, q, A, L, U):
+    from jlmpc.solvers import make_solver
+
+    solver = make_solver(backend, settings)
+    out = []
+    t0 = time.perf_counter()
+    for b in range(L.shape[0]):
+        out.append(solver.solve(P, q, A, L[b], U[b]))
+    return out, (time.perf_counter() - t0) / L.shape[0]
+
+
+def status_counts(statuses):
+    vals, cnt = np.unique(np.asarray(statuses), return_counts=True)
+    return {int(v): int(c) for v, c in zip(vals, cnt)}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batch-sizes", default="1,100,1000,10000,100000")
+    ap.add_argument("--dtypes", default="float64,float32")
+    ap.add_argument("--out", default="results/bench/qp_batch.json")
+    ap.add_argument("--quick", action="store_true", help="batch sizes 1,100,1000; small loops")
+    ap.add_argument("--no-cpu-baselines", action="store_true",
+                    help="skip OSQP/Clarabel (absent on the GPU machines)")
+    ap.add_argument("--cpu-loop-max", type=int, default=2000,
+                    help="CPU solvers time at most this many problems per batch size")
+    ap.add_argument("--accuracy-sample", type=int, default=200)
+    ap.add_argument("--rho-rule", default="adaptive", choices=["adaptive", "fixed"])
+    args = ap.parse_args(argv)
+    sizes = [1, 100, 1000] if args.quick else [int(float(s)) for s in args.batch_sizes.split(",")]
+    dtypes = [getattr(np, d) for d in args.dtypes.split(",")]
+    loop_max = 200 if args.quick else args.cpu_loop_max
+    sample = min(args.accuracy_sample, 50 if args.quick else args.accuracy_sample)
+
+    P, q, A, l, u = mpc_qp()
+    f_iter, st = flops_per_iteration(P, A)
+    X0 = initial_states(max(sizes))
+    L_all, U_all = bounds_for(l, u, X0)
+    have_cpu = not args.no_cpu_baselines
+    ref_obj = ref_status = None
+    if have_cpu:
+        try:
+            from jlmpc.solvers import ClarabelSettings, OSQPSettings
+        except ImportError as e:  # pragma: no cover - GPU machine
+            print(f"CPU baselines unavailable ({e}); skipping", file=sys.stderr)
+            have_cpu = False
+    if have_cpu:
+        ref, _ = time_cpu_loop("clarabel", ClarabelSettings(), P, q, A, L_all[:sample],
+                               U_all[:sample])
+        ref_obj = np.array([r.obj for r in ref])
+        ref_status = np.array([r.status for r in ref])
+
+    dev = jax.devices()[0]
+    payload = {
+        "benchmark": "qp_batch",
+        "problem": {"system": "double integrator", "N": N_HORIZON, "nz": int(q.size),
+                    "nc": int(l.size), "structure": {"n_kept": st.n1, "n_eliminated": st.n2,
+                                                     "general_rows": st.mg,
+                                                     "bound_rows": st.mb}},
+        "machine": {"platform": platform.platform(), "python": platform.python_version(),
+                    "processor": platform.processor(), "jax": jax.__version__,
+                    "devices": [str(d) for d in jax.devices()],
+                    "device_kind": dev.device_kind, "backend": jax.default_backend()},
+        "settings": {"rho_rule": args.rho_rule, "quick": args.quick},
+        "flops_per_admm_iteration": f_iter,
+        "jax": [], "cpu": [],
+    }
+    for dtype in dtypes:
+        eps = 1e-6 if dtype == np.float64 else 1e-4
+        settings = jb.JaxQPSettings(eps_abs=eps, eps_rel=eps, rho_rule=args.rho_rule)
+        peak = gemm_flops(dtype)
+        for B in sizes:
+            res, t, comp = time_jax(P, q, A, L_all[:B], U_all[:B], dtype, settings,
+                                    repeats=3 if B <= 10000 else 1)
+            it = np.asarray(res.iterations)
+            row = {"dtype": np.dtype(dtype).name, "batch": B, "eps": eps,
+                   "seconds_per_qp": t / B, "qps_per_second": B / t, "compile_seconds": comp,
+                   "iterations_mean": float(it.mean()), "iterations_max": int(it.max()),
+                   "statuses": status_counts(res.status),
+                   "gemm_flops_per_second": peak,
+                   # the floor: every problem's iterations at the device's GEMM rate; under
+                   # vmap every problem runs max(iterations) of the batch
+                   "floor_qps_per_second_mean_iters": peak / (f_iter * max(it.mean(), 1)),
+                   "floor_qps_per_second_max_iters": peak / (f_iter * max(it.max(), 1))}
+            if ref_obj is not None:
+                k = min(B, sample)
+                obj = np.asarray(res.obj, np.float64)[:k]
+                ok = ref_status[:k] == 0
+                err = np.abs(obj[ok] - ref_obj[:k][ok]) / np.maximum(1.0, np.abs(ref_obj[:k][ok]))
+                row["max_rel_obj_error_vs_clarabel"] = float(err.max()) if err.size else None
+                row["status_agreement"] = float(np.mean(
+                    np.asarray(res.status)[:k] == ref_status[:k]))
+            payload["jax"].append(row)
+            print(f"jax {row['dtype']:8s} B={B:>6d}: {t / B * 1e6:9.2f} us/QP "
+                  f"({B / t:.3g} QP/s), iters mean {it.mean():.0f} max {it.max()}, "
+                  f"err {row.get('max_rel_obj_error_vs_clarabel')}", flush=True)
+    if have_cpu:
+        cpu_sizes = sorted({min(B, loop_max) for B in sizes})
+        for name, sett in (("osqp", OSQPSettings(eps_abs=1e-6, eps_rel=1e-6)),
+                           ("clarabel", ClarabelSettings())):
+            for n in cpu_sizes:
+                out, per = time_cpu_loop(name, sett, P, q, A, L_all[:n], U_all[:n])
+                k = min(n, sample)
+                obj = np.array([r.obj for r in out[:k]])
+                ok = ref_status[:k] == 0
+                err = np.abs(obj[ok] - ref_obj[:k][ok]) / np.maximum(1.0, np.abs(ref_obj[:k][ok]))
+                payload["cpu"].append({"solver": name, "problems_timed": n,
+                                       "seconds_per_qp": per, "qps_per_second": 1 / per,
+                                       "statuses": status_counts([r.status for r in out]),
+                                       "max_rel_obj_error_vs_clarabel": float(err.max())})
+                print(f"{name:8s} loop n={n:>5d}: {per * 1e6:9.2f} us/QP, err {err.max():.2e}",
+                      flush=True)
+    from experiments._output import write_json
+
+    write_json(Path(args.out), payload)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,373 @@
+"""The JAX-native QP backend: an OSQP-style ADMM that jit-compiles, vmaps and
+differentiates (implicit differentiation of the KKT conditions, custom VJP).
+
+Two ways in:
+
+* `solve_qp(P, q, A, l, u, settings)` -- one call, like the CPU backends (also what
+  `jlmpc.solvers.solve_qp(..., backend="jax")` runs). Batched arrays (a leading axis on q and
+  on any of P, A, l, u) are vmapped.
+* `factorize(P, A, l, u, settings) -> Factor` once, then `solve(factor, q, l, u, x0, y0)` many
+  times: scaling and the KKT factor are computed once and shared by every problem of a
+  `vmap` over (q, l, u) -- the MPC case, where only the initial state changes.
+
+Both are pure functions (`Factor` is a pytree; its settings and structure are static) and
+differentiable with respect to P, q, A, l, u for x, y and obj (custom VJP; no forward mode).
+Failures are statuses: x, y, obj are NaN unless the status is SOLVED or SOLVED_INACCURATE.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jlmpc.solvers import _admm
+from jlmpc.solvers._admm import QPStructure, Tolerances, dense_structure, detect_structure
+from jlmpc.solvers._admm_diff import kkt_vjp
+from jlmpc.solvers._qp import INF, QPResult, check_qp_values, validate_qp_shapes
+from jlmpc.solvers._scaling import ruiz
+from jlmpc.solvers._status import Status
+
+__all__ = ["Factor", "JaxQPSettings", "QPStructure", "factorize", "qp_structure", "solve",
+           "solve_qp"]
+
+_RHO_RULES = ("adaptive", "fixed")
+
+
+@dataclass(frozen=True)
+class JaxQPSettings:
+    """Static configuration of the JAX ADMM (hashable: a jit static argument).
+
+    Tolerances left as None resolve by dtype: eps_abs = eps_rel = 1e-6 (float64) / 1e-4
+    (float32); infeasibility tolerances 1e-6 / 1e-4; polish_delta 1e-7 / 1e-4.
+
+    rho_rule: "adaptive" (OSQP's residual-balancing rule, refactorising per problem, which
+    makes a shared factor per-problem under vmap) or "fixed" (the setup rho throughout: the
+    factor stays shared across a batch).
+    check_every: iterations between termination/infeasibility checks (and rho updates).
+    detect_structure: read the sparsity structure from P and A when they are concrete.
+    """
+
+    max_iter: int = 4000
+    eps_abs: float | None = None
+    eps_rel: float | None = None
+    eps_prim_inf: float | None = None
+    eps_dual_inf: float | None = None
+    rho: float = 0.1
+    sigma: float = 1e-6
+    alpha: float = 1.6
+    rho_rule: str = "adaptive"
+    adaptive_rho_tolerance: float = 5.0
+    scaling_iters: int = 10
+    check_every: int = 10
+    polish: bool = True
+    polish_delta: float | None = None
+    polish_refine_iter: int = 10
+    detect_structure: bool = True
+
+    def __post_init__(self):
+        if self.rho_rule not in _RHO_RULES:
+            raise ValueError(f"JaxQPSettings: argument 'rho_rule' must be one of {_RHO_RULES}, "
+                             f"got {self.rho_rule!r}")
+        for name in ("max_iter", "check_every"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"JaxQPSettings: argument {name!r} must be >= 1, "
+                                 f"got {getattr(self, name)!r}")
+        for name in ("rho", "sigma", "adaptive_rho_tolerance"):
+            if not float(getattr(self, name)) > 0:
+                raise ValueError(f"JaxQPSettings: argument {name!r} must be > 0, "
+                                 f"got {getattr(self, name)!r}")
+        if not 0.0 < self.alpha < 2.0:
+            raise ValueError(f"JaxQPSettings: argument 'alpha' must be in (0, 2), "
+                             f"got {self.alpha!r}")
+
+    def tolerances(self, dtype) -> Tolerances:
+        f64 = jnp.dtype(dtype) == jnp.float64
+
+        def pick(v, d64, d32):
+            return float(v) if v is not None else (d64 if f64 else d32)
+
+        return Tolerances(pick(self.eps_abs, 1e-6, 1e-4), pick(self.eps_rel, 1e-6, 1e-4),
+                          pick(self.eps_prim_inf, 1e-6, 1e-4),
+                          pick(self.eps_dual_inf, 1e-6, 1e-4),
+                          pick(self.polish_delta, 1e-7, 1e-4))
+
+
+@functools.partial(jax.tree_util.register_dataclass,
+                   data_fields=["P", "A", "mats", "D", "E", "c", "kind", "fac"],
+                   meta_fields=["settings", "structure", "tol"])
+@dataclass(frozen=True)
+class Factor:
+    """Set-up data shared by every solve with the same P, A (a pytree).
+
+    P [nz, nz], A [nc, nz]: the raw matrices (gradients flow to them); mats: the scaled,
+    permuted structured matrices; D [nz], E [nc], c []: Ruiz scaling (permuted order); kind
+    [nc] row kinds as floats (0 ineq, 1 eq, 2 free; permuted); fac: the KKT factor at the
+    setup rho. Static: settings, structure, resolved tolerances."""
+
+    P: object
+    A: object
+    mats: object
+    D: object
+    E: object
+    c: object
+    kind: object
+    fac: object
+    settings: JaxQPSettings = field(default_factory=JaxQPSettings)
+    structure: QPStructure | None = None
+    tol: Tolerances | None = None
+
+
+def _is_concrete(*arrays) -> bool:
+    return not any(isinstance(a, jax.core.Tracer) for a in arrays)
+
+
+def _float_dtype(*arrays):
+    dt = jnp.result_type(*arrays)
+    return dt if jnp.issubdtype(dt, jnp.floating) else jnp.result_type(float)
+
+
+def qp_structure(P, A, l=None, u=None) -> QPStructure:
+    """The static structure read from concrete P [nz, nz], A [nc, nz] (and l, u [nc] for the
+    row kinds). For a batch whose P, A differ in values, pass the union of their patterns
+    (e.g. `(P != 0).any(0)`). Valid for every problem whose zeros include these zeros."""
+    validate_qp_shapes(P, np.zeros(np.shape(P)[0]), A, np.zeros(np.shape(A)[0]),
+                       np.zeros(np.shape(A)[0]))
+    return detect_structure(P, A, l, u)
+
+
+def _check_settings(settings):
+    if settings is None:
+        return JaxQPSettings()
+    if not isinstance(settings, JaxQPSettings):
+        raise ValueError(f"solve_qp: argument 'settings' must be a JaxQPSettings for backend "
+                         f"'jax', got {type(settings).__name__}")
+    return settings
+
+
+def _check_structure(structure, nz, nc):
+    if structure is not None and (structure.nz, structure.nc) != (nz, nc):
+        raise ValueError(f"solve_qp: argument 'structure' is for (nz, nc) = "
+                         f"{(structure.nz, structure.nc)}, got {(nz, nc)}")
+
+
+def factorize(P, A, l=None, u=None, settings: JaxQPSettings | None = None,
+              structure: QPStructure | None = None) -> Factor:
+    """Scales and factorises once for every solve with these P [nz, nz], A [nc, nz].
+
+    l, u [nc] (optional) classify rows as equality/inequality/free for the rho rule (they
+    are not otherwise used; later solves may pass other bounds). `structure`: as from
+    `qp_structure`; default: read from P and A when concrete, else dense (no structure)."""
+    settings = _check_settings(settings)
+    nz = np.shape(P)[0] if np.ndim(P) == 2 else -1
+    if np.ndim(P) != 2 or np.shape(P) != (nz, nz):
+        raise ValueError(f"factorize: argument 'P' must have shape (nz, nz), got {np.shape(P)}")
+    if np.ndim(A) != 2 or np.shape(A)[1] != nz:
+        raise ValueError(f"factorize: argument 'A' must have shape (nc, {nz}), "
+                         f"got {np.shape(A)}")
+    nc = np.shape(A)[0]
+    for name, v in (("l", l), ("u", u)):
+        if v is not None and np.shape(v) != (nc,):
+            raise ValueError(f"factorize: argument {name!r} must have shape ({nc},), "
+                             f"got {np.shape(v)}")
+    _check_structure(structure, nz, nc)
+    if structure is None:
+        if settings.detect_structure and _is_concrete(P, A):
+            lu_ok = l is not None and u is not None and _is_concrete(l, u)
+            structure = detect_structure(P, A, l if lu_ok else None, u if lu_ok else None)
+        else:
+            structure = dense_structure(nz, nc)
+    return _factorize(P, A, l, u, settings, structure)
+
+
+def _factorize(P, A, l, u, settings, st: QPStructure) -> Factor:
+    dt = _float_dtype(P, A)
+    P = jnp.asarray(P, dt)
+    A = jnp.asarray(A, dt)
+    vp, rp = np.asarray(st.var_perm, np.int64), np.asarray(st.row_perm, np.int64)
+    Ps, As = jax.lax.stop_gradient(P), jax.lax.stop_gradient(A)
+    Pp = Ps[vp][:, vp]
+    Ap = As[rp][:, vp] if st.nc else jnp.zeros((0, st.nz), dt)
+    Pt, At, sc = ruiz(Pp, Ap, settings.scaling_iters)
+    mats = _admm.to_mats(Pt, At, st)
+    if st.row_kind is not None:
+        kind = jnp.asarray(np.asarray(st.row_kind, np.float64)[rp], dt)
+    elif l is not None and u is not None:
+        lj = jax.lax.stop_gradient(jnp.asarray(l, dt))[rp]
+        uj = jax.lax.stop_gradient(jnp.asarray(u, dt))[rp]
+        fl, fu = lj > -INF, uj < INF
+        kind = jnp.where(fl & fu & (lj == uj), float(_admm.ROW_EQ),
+                         jnp.where(~fl & ~fu, float(_admm.ROW_FREE), 0.0)).astype(dt)
+    else:
+        kind = jnp.zeros((st.nc,), dt)
+    rho_v = _admm.rho_vector(jnp.asarray(settings.rho, dt), kind, dt)
+    fac = _admm.kkt_factor(mats, jnp.asarray(settings.sigma, dt), rho_v, st)
+    return Factor(P, A, mats, sc.D, sc.E, sc.c, kind, fac, settings, st,
+                  settings.tolerances(dt))
+
+
+# ----------------------------------------------------------------------------- solve
+
+def _bounds(v, dt):
+    v = jnp.asarray(v, dt)
+    return jnp.clip(jnp.nan_to_num(v, nan=jnp.nan, posinf=INF, neginf=-INF), -INF, INF)
+
+
+def _solve_impl(f: Factor, q, l, u, x0, y0):
+    """Returns (x, y, obj, status, iterations) and the active masks (original row order)."""
+    st, cfg, tol = f.structure, f.settings, f.tol
+    dt = f.D.dtype
+    vp, rp = np.asarray(st.var_perm, np.int64), np.asarray(st.row_perm, np.int64)
+    q = jnp.asarray(q, dt)
+    l, u = _bounds(l, dt), _bounds(u, dt)
+    lp, up_ = l[rp], u[rp]
+    ls = jnp.where(lp <= -INF, -INF, f.E * lp)
+    us = jnp.where(up_ >= INF, INF, f.E * up_)
+    pr = _admm.Problem(f.mats, f.c * f.D * q[vp], ls, us, f.D, f.E, f.c)
+    x0s = jnp.asarray(x0, dt)[vp] / f.D
+    y0s = f.c * jnp.asarray(y0, dt)[rp] / f.E
+    s = _admm.run_admm(pr, f.kind, x0s, y0s, f.fac, jnp.asarray(cfg.rho, dt), cfg, tol, st)
+    x, z, y, status = s.x, s.z, s.y, s.status
+    solved = (status == Status.SOLVED) | (status == Status.SOLVED_INACCURATE)
+    if cfg.polish:
+        xp, zp, yp, _, _ = _admm.polish(pr, x, z, y, f.kind, tol, cfg.polish_refine_iter, st)
+        r0 = _admm.residuals(pr, x, z, y, st)
+        r1 = _admm.residuals(pr, xp, zp, yp, st)
+        ep = tol.eps_abs + tol.eps_rel * r0[2]
+        ed = tol.eps_abs + tol.eps_rel * r0[3]
+        good = (solved & (r1[0] <= jnp.maximum(r0[0], ep)) & (r1[1] <= jnp.maximum(r0[1], ed))
+                & jnp.all(jnp.isfinite(xp)) & jnp.all(jnp.isfinite(yp)))
+        x = jnp.where(good, xp, x)
+        z = jnp.where(good, zp, z)
+        y = jnp.where(good, yp, y)
+        status = jnp.where(good, jnp.int32(Status.SOLVED), status)
+    lo, up = _admm.active_masks(pr, z, y, f.kind)
+    xo = jnp.zeros((st.nz,), dt).at[vp].set(f.D * x)
+    yo = jnp.zeros((st.nc,), dt).at[rp].set(f.E * y / f.c)
+    loo = jnp.zeros((st.nc,), bool).at[rp].set(lo)
+    upo = jnp.zeros((st.nc,), bool).at[rp].set(up)
+    ok = (status == Status.SOLVED) | (status == Status.SOLVED_INACCURATE)
+    obj = 0.5 * xo @ (f.P @ xo) + q @ xo
+    nan = jnp.asarray(jnp.nan, dt)
+    out = (jnp.where(ok, xo, nan), jnp.where(ok, yo, nan), jnp.where(ok, obj, nan),
+           status.astype(jnp.int32), s.k.astype(jnp.int32))
+    return out, (loo, upo)
+
+
+@jax.custom_vjp
+def _solve(f: Factor, q, l, u, x0, y0):
+    return _solve_impl(f, q, l, u, x0, y0)[0]
+
+
+def _solve_fwd(f, q, l, u, x0, y0):
+    out, (lo, up) = _solve_impl(f, q, l, u, x0, y0)
+    return out, (f, q, out[0], out[1], lo, up, l, u, x0, y0)
+
+
+def _solve_bwd(res, g):
+    f, q, x, y, lo, up, l, u, x0, y0 = res
+    gx, gy, gobj = g[0], g[1], g[2]
+    dt = x.dtype
+    gP, gq, gA, gl, gu = kkt_vjp(f.P, f.A, jnp.asarray(q, dt), x, y, lo, up,
+                                 gx.astype(dt), gy.astype(dt), jnp.asarray(gobj, dt))
+    zeros = jax.tree_util.tree_map(jnp.zeros_like, f)
+    gf = Factor(gP.astype(f.P.dtype), gA.astype(f.A.dtype), zeros.mats, zeros.D, zeros.E,
+                zeros.c, zeros.kind, zeros.fac, f.settings, f.structure, f.tol)
+
+    def like(gv, v):
+        return jnp.asarray(gv).astype(jnp.result_type(v)).reshape(jnp.shape(v))
+
+    return (gf, like(gq, q), like(gl, l), like(gu, u), jnp.zeros_like(x0),
+            jnp.zeros_like(y0))
+
+
+_solve.defvjp(_solve_fwd, _solve_bwd)
+
+
+def solve(factor: Factor, q, l, u, x0=None, y0=None) -> QPResult:
+    """Solves one QP with the factor's P, A: q [nz], l, u [nc]; warm start x0 [nz], y0 [nc]
+    (OSQP sign convention), default zeros. vmap over (q, l, u, x0, y0) shares the factor.
+
+    Returns QPResult(x [nz], y [nc], obj [], status [] int32, iterations [] int32)."""
+    st = factor.structure
+    for name, v, n in (("q", q, st.nz), ("l", l, st.nc), ("u", u, st.nc),
+                       ("x0", x0, st.nz), ("y0", y0, st.nc)):
+        if v is not None and np.shape(v) != (n,):
+            raise ValueError(f"solve: argument {name!r} must have shape ({n},), "
+                             f"got {tuple(np.shape(v))}")
+    dt = factor.D.dtype
+    x0 = jnp.zeros((st.nz,), dt) if x0 is None else jnp.asarray(x0, dt)
+    y0 = jnp.zeros((st.nc,), dt) if y0 is None else jnp.asarray(y0, dt)
+    return QPResult(*_solve(factor, jnp.asarray(q, dt), jnp.asarray(l, dt), jnp.asarray(u, dt),
+                            x0, y0))
+
+
+@functools.partial(jax.jit, static_argnames=("settings", "structure"))
+def _solve_qp_jit(P, q, A, l, u, x0, y0, settings, structure):
+    f = _factorize(P, A, l, u, settings, structure)
+    return solve(f, q, l, u, x0, y0)
+
+
+_ARG_NDIM = {"P": 2, "q": 1, "A": 2, "l": 1, "u": 1, "x0": 1, "y0": 1}
+
+
+def solve_qp(P, q, A, l, u, settings: JaxQPSettings | None = None, check: bool = True, *,
+             x0=None, y0=None, structure: QPStructure | None = None) -> QPResult:
+    """Solves `min 1/2 z'Pz + q'z  s.t.  l <= Az <= u` with the JAX ADMM.
+
+    P [nz, nz], q [nz], A [nc, nz], l, u [nc] (bounds at or beyond +-INF, or +-inf, are
+    infinite); any of them may carry one leading batch axis B (then q must, or the others
+    do), which is vmapped. x0, y0: optional warm start. Works under jit, vmap and grad.
+    Returns QPResult with jax arrays (status, iterations int32)."""
+    settings = _check_settings(settings)
+    args = {"P": P, "q": q, "A": A, "l": l, "u": u, "x0": x0, "y0": y0}
+    batch = {}
+    for name, v in args.items():
+        if v is None:
+            continue
+        nd = np.ndim(v)
+        if nd == _ARG_NDIM[name] + 1:
+            batch[name] = np.shape(v)[0]
+        elif nd != _ARG_NDIM[name]:
+            want = "(nz, nz)" if name == "P" else "(nc, nz)" if name == "A" else \
+                "(nz,)" if name in ("q", "x0") else "(nc,)"
+            raise ValueError(f"solve_qp: argument {name!r} must have shape {want} (or with a "
+                             f"leading batch axis), got {tuple(np.shape(v))}")
+    sizes = set(batch.values())
+    if len(sizes) > 1:
+        raise ValueError(f"solve_qp: batch sizes differ between arguments: {batch}")
+    one = {k: (v[0] if k in batch else v) for k, v in args.items() if v is not None}
+    nz, nc = validate_qp_shapes(one["P"], one["q"], one["A"], one["l"], one["u"])
+    for name, n in (("x0", nz), ("y0", nc)):
+        if name in one and np.shape(one[name]) != (n,):
+            raise ValueError(f"solve_qp: argument {name!r} must have shape ({n},), "
+                             f"got {tuple(np.shape(one[name]))}")
+    _check_structure(structure, nz, nc)
+    concrete = _is_concrete(P, q, A, l, u)
+    if check and concrete:
+        Pn, ln, un = np.asarray(P), np.asarray(l), np.asarray(u)
+        B = sizes.pop() if sizes else None
+        for b in range(B or 1):
+            check_qp_values(Pn[b] if "P" in batch else Pn, ln[b] if "l" in batch else ln,
+                            un[b] if "u" in batch else un)
+    if structure is None and settings.detect_structure and _is_concrete(P, A):
+        Pn, An = np.asarray(P), np.asarray(A)
+        Pu = (Pn != 0).any(0) if "P" in batch else Pn
+        Au = (An != 0).any(0) if "A" in batch else An
+        structure = detect_structure(Pu, Au)
+    if structure is None:
+        structure = dense_structure(nz, nc)
+    dt = _float_dtype(P, q, A, l, u)
+    x0 = jnp.zeros((nz,), dt) if x0 is None else x0
+    y0 = jnp.zeros((nc,), dt) if y0 is None else y0
+    vals = [jnp.asarray(a, dt) for a in (P, q, A, l, u, x0, y0)]
+    if not batch:
+        return _solve_qp_jit(*vals, settings=settings, structure=structure)
+    names = ("P", "q", "A", "l", "u", "x0", "y0")
+    axes = tuple(0 if n in batch else None for n in names)
+    fn = jax.vmap(functools.partial(_solve_qp_jit, settings=settings, structure=structure),
+                  in_axes=axes)
+    return fn(*vals)
