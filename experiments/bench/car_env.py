@@ -28,6 +28,12 @@ def _parse_sizes(text: str) -> list[int]:
     return sizes
 
 
+def _write(path: Path, payload: dict) -> None:
+    """Written after every batch size, so a run cut short keeps what it measured."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(payload, indent=2) + "\n")
+
+
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batch-sizes", type=_parse_sizes, default=_parse_sizes("1,10,100,1000,10000"))
@@ -66,6 +72,9 @@ def main(argv: list[str] | None = None) -> dict:
         rows.append({"batch_size": b, "env_steps_per_s": b * args.steps / wall,
                      "physics_steps_per_s": b * args.steps * args.substeps / wall,
                      "step_wall_s": wall / args.steps, "first_call_s": compile_s})
+        print(f"batch {b:>6d}: {rows[-1]['env_steps_per_s']:12.1f} env steps/s "
+              f"(first call {compile_s:.1f} s)", flush=True)
+        _write(args.out, {"benchmark": "car_env", "partial": True, "batched_env": rows})
 
     # single environment: the pure step, and CPU MuJoCo for the same model and sub-steps
     car = carm.load_car(n_substeps=args.substeps)
@@ -105,8 +114,7 @@ def main(argv: list[str] | None = None) -> dict:
                        "cpu_mujoco_mj_step_s": mj_s,
                        "cpu_mujoco_control_step_s": mj_s * args.substeps},
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(payload, indent=2) + "\n")
+    _write(args.out, payload)
     for r in rows:
         print(f"batch {r['batch_size']:>6d}: {r['env_steps_per_s']:12.1f} env steps/s "
               f"({r['step_wall_s'] * 1e3:9.2f} ms per step, first call {r['first_call_s']:.1f} s)")
