@@ -1,0 +1,57 @@
+"""Monte Carlo statistics for batched closed loops."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from scipy import stats
+
+
+class Proportion(NamedTuple):
+    """An estimated probability with its Wilson score confidence interval."""
+
+    estimate: float
+    low: float
+    high: float
+    count: int
+    total: int
+
+
+def proportion(events, confidence: float = 0.95) -> Proportion:
+    """The fraction of True in `events` (e.g. eps: closed loops leaving a set) with a Wilson
+    interval, which stays inside [0, 1] and behaves for counts near 0."""
+    e = np.asarray(events, dtype=bool).ravel()
+    n, k = e.size, int(e.sum())
+    if n == 0:
+        raise ValueError("proportion: argument 'events' is empty")
+    z = stats.norm.ppf(0.5 + confidence / 2)
+    p = k / n
+    denom = 1 + z**2 / n
+    centre = (p + z**2 / (2 * n)) / denom
+    half = z * np.sqrt(p * (1 - p) / n + z**2 / (4 * n**2)) / denom
+    low = 0.0 if k == 0 else max(0.0, centre - half)      # exact ends (no round-off)
+    high = 1.0 if k == n else min(1.0, centre + half)
+    return Proportion(p, float(low), float(high), k, n)
+
+
+class Summary(NamedTuple):
+    mean: float
+    std: float
+    low: float   # confidence interval of the mean (Student t)
+    high: float
+    min: float
+    max: float
+    count: int
+
+
+def summary(values, confidence: float = 0.95) -> Summary:
+    """Mean with a t-interval, std, min and max of finite `values`."""
+    v = np.asarray(values, dtype=float).ravel()
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        raise ValueError("summary: argument 'values' has no finite entry")
+    m = float(v.mean())
+    s = float(v.std(ddof=1)) if v.size > 1 else 0.0
+    half = float(stats.t.ppf(0.5 + confidence / 2, max(1, v.size - 1)) * s / np.sqrt(v.size))
+    return Summary(m, s, m - half, m + half, float(v.min()), float(v.max()), int(v.size))
