@@ -1,0 +1,1 @@
+"""Robust LMPC for uncertain linear systems (Chapters 6-8)."""
