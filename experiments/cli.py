@@ -21,6 +21,8 @@ EXPERIMENTS: dict[str, str] = {
     "ch3-feasibility": "experiments.ch3_feasibility",
     "ch4-clqr": "experiments.ch4_clqr",
     "car-demo": "experiments.car_demo",
+    "ch9-racing-oval": "experiments.ch9_racing_oval",
+    "ch9-racing-lshape": "experiments.ch9_racing_lshape",
 }
 
 

@@ -1,0 +1,137 @@
+"""Benchmark: one control step of the racing LMPC (Chapter 9), split into sys-ID (9.13)-(9.14)
+with the ATV linearisation (9.15)-(9.17), QP build (safe set (9.5)-(9.7) + QP numbers) and QP
+solve, per backend. The steps are those of a real closed loop: a short race on the dynamic
+bicycle plant records every step's inputs, which are then replayed in order (warm starts as
+in the loop). Medians and 95th percentiles in ms.
+
+    python -m experiments.bench.racing_step [--track oval] [--laps 4]
+        [--backends osqp clarabel jax] [--out results/bench/racing_step.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from experiments._output import write_json
+from experiments.bench._machine import machine
+
+REFERENCE = {"thesis_qp_ms": "< 10 (average, Fig. 9.6)",
+             "public_code_ms_per_step": 35.0, "public_code_sysid_share": 0.81,
+             "public_code_qp_ms": 2.8, "target_ms_per_step": 5.0}
+
+
+def _stats(v):
+    v = np.asarray(v) * 1e3
+    return {"median_ms": float(np.median(v)), "p95_ms": float(np.percentile(v, 95)),
+            "mean_ms": float(np.mean(v)), "n": int(v.size)}
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--out", type=Path, default=Path("results/bench/racing_step.json"))
+    p.add_argument("--track", default="oval", choices=("oval", "l_shape"))
+    p.add_argument("--laps", type=int, default=4, help="LMPC laps recorded")
+    p.add_argument("--backends", nargs="+", default=["osqp", "clarabel", "jax"])
+    args = p.parse_args(argv)
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+
+    from jlmpc.racing import LocalLMPC, RacingConfig, race
+    from jlmpc.racing.atv import atv_model
+    from jlmpc.racing.sysid import velocity_models
+    from jlmpc.solvers import Status
+    from rollouts.envs import bicycle as bic
+    from rollouts.envs import track as trk
+
+    track = trk.get_track(args.track)
+    cfg = RacingConfig()
+    bp = bic.BicycleParams()
+    f = jax.jit(lambda x, u: bic.step(bp, track, x, u))
+    rec = []
+    ctrl = LocalLMPC(cfg, track)
+    orig = ctrl.solve
+
+    def recording(d):
+        rec.append(d)
+        return orig(d)
+
+    ctrl.solve = recording
+    res = race(lambda x, u: np.asarray(f(jnp.asarray(x), jnp.asarray(u))), track, cfg,
+               n_lmpc_laps=args.laps, controller=ctrl)
+    out = {"machine": machine(), "reference": REFERENCE, "track": args.track,
+           "steps": len(rec), "lap_times": res.lap_times, "config": vars(cfg), "backends": {}}
+
+    def sysid(d):
+        vm = velocity_models(d.x_lin, d.sid_x, d.sid_u, d.sid_xn, d.sid_mask,
+                             cfg.num_neighbours, cfg.bandwidth, cfg.sysid_weight, cfg.ridge)
+        kappa = trk.curvature(track, d.x_lin[:, 4] + 0.5 * cfg.dt * d.x_lin[:, 0])
+        return atv_model(d.x_lin, kappa, vm, cfg.dt)
+
+    sysid_j = jax.jit(sysid)
+    jax.block_until_ready(sysid_j(rec[0]))
+    t_sysid = []
+    for d in rec:
+        t0 = time.perf_counter()
+        jax.block_until_ready(sysid_j(d))
+        t_sysid.append(time.perf_counter() - t0)
+    out["sysid"] = _stats(t_sysid)
+    for backend in args.backends:
+        t_build, t_solve, status, iters = [], [], [], []
+        if backend == "jax":
+            c = LocalLMPC(cfg, track, backend="jax")
+            t0 = time.perf_counter()
+            c.solve(rec[0])
+            first = time.perf_counter() - t0
+            for d in rec:
+                sol, _ = c.solve(d)
+                t_solve.append(sol.time_solve)
+                status.append(sol.status)
+                iters.append(sol.iterations)
+            entry = {"build_and_solve": _stats(t_solve), "compile_s": first,
+                     "note": "build + ADMM fused in one jit: no split"}
+        else:
+            c = LocalLMPC(cfg, track, backend="osqp", clarabel_fallback=False)
+            c.solve(rec[0])
+            for d in rec:
+                if backend == "osqp":
+                    sol, _ = c.solve(d)
+                    tb, ts = sol.time_build, sol.time_solve
+                    st, it = sol.status, sol.iterations
+                else:
+                    t0 = time.perf_counter()
+                    nums, _ = c._build(track, d)
+                    Ax, q, l, u = (np.asarray(a, dtype=np.float64) for a in nums)
+                    t1 = time.perf_counter()
+                    r = c._clarabel(Ax, q, l, u)
+                    tb, ts = t1 - t0, time.perf_counter() - t1
+                    st, it = int(r.status), int(r.iterations)
+                t_build.append(tb)
+                t_solve.append(ts)
+                status.append(st)
+                iters.append(it)
+            tb_ = np.asarray(t_build)
+            entry = {"sysid_plus_build": _stats(tb_),
+                     "qp_build_only_estimate": _stats(np.maximum(
+                         tb_ - np.median(t_sysid), 0.0)),
+                     "solve": _stats(t_solve),
+                     "total": _stats(tb_ + np.asarray(t_solve))}
+            if backend == "clarabel":
+                entry["note"] = "dense -> CSC conversion included in solve (reference only)"
+        entry["iterations_median"] = float(np.median(iters))
+        entry["iterations_p95"] = float(np.percentile(iters, 95))
+        entry["not_solved"] = int(sum(s not in (Status.SOLVED, Status.SOLVED_INACCURATE)
+                                      for s in status))
+        out["backends"][backend] = entry
+        print(backend, {k: v for k, v in entry.items()}, flush=True)
+    print("sysid", out["sysid"])
+    write_json(args.out, out)
+    return out
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,12 @@
+"""ch9-racing-lshape: the racing LMPC of Chapter 9 on the L-shaped track (see
+experiments/ch9_racing.py)."""
+
+from experiments.ch9_racing import add_arguments, run_track
+
+DESCRIPTION = "Ch. 9 racing LMPC on the L-shaped track: bicycle + MJX car plants (Figs 9.2-9.6)"
+
+__all__ = ["DESCRIPTION", "add_arguments", "run"]
+
+
+def run(args) -> dict:
+    return run_track(args, "lshape")

@@ -1,0 +1,256 @@
+"""The racing loop (Section 9.4): path-following laps first, then LMPC laps, every lap stored.
+
+The plant runs in unwrapped arc length (s grows past L, 2L, ...); lap j starts at the first
+state with s >= j L. Stored iteration i is the closed loop from lap i's start on, in lap i's
+coordinates (s - i L), continued into lap i + 1 as far as it has been driven (Section 9.4:
+"each iteration collects the data of two consecutive laps"), with the signed cost-to-go
+T^i - t (steps to the finish line, negative after it). During lap j the LMPC uses iterations
+j - I .. j - 1 (Table 9.1: l = j - 2, I = 2) for the safe set and Q-function, and all
+transitions from lap j - I's start up to now for the regression (9.13) ("iterations l to j").
+
+Failures are statuses: a QP that is not solved falls back to the previous plan shifted by
+one step (reported); after `max_fallbacks` consecutive fallbacks, or when a lap leaves the
+track, the loop stops, keeps everything computed and says why. A lap that left the track is
+never used by the controller (the loop ends with it).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import NamedTuple
+
+import numpy as np
+
+from jlmpc.racing.config import RacingConfig
+from jlmpc.racing.lmpc import LocalLMPC, StepData
+from jlmpc.solvers import Status
+from rollouts.envs import track as trk
+from rollouts.envs.path_follower import PathFollowerParams
+
+
+class RaceResult(NamedTuple):
+    """states [T, 6] (unwrapped s), inputs [T-1, 2]; lap_starts [laps+1] state indices;
+    lap_times [laps] (interpolated finish-line crossings) [s]; lap_kind [laps] ('path' or
+    'lmpc'); lap_violations [laps] (states with |e_y| > half width); steps: per LMPC step
+    dicts (lap, status, times, slacks, iterations); points_used [laps] stored states in the
+    iterations that defined each LMPC lap's safe set (Figure 9.5); messages; completed."""
+
+    states: np.ndarray
+    inputs: np.ndarray
+    lap_starts: list
+    lap_times: list
+    lap_kind: list
+    lap_violations: list
+    steps: list
+    points_used: list
+    messages: list
+    completed: bool
+
+
+def crossing_times(s, length, n_laps, dt):
+    """Times [s] at which s (T,) first reaches k L, k = 1..n_laps (linear interpolation)."""
+    out = []
+    for k in range(1, n_laps + 1):
+        idx = np.nonzero(s >= k * length)[0]
+        if idx.size == 0 or idx[0] == 0:
+            out.append(np.nan if idx.size == 0 else 0.0)
+            continue
+        j = idx[0]
+        frac = (k * length - s[j - 1]) / max(s[j] - s[j - 1], 1e-12)
+        out.append((j - 1 + frac) * dt)
+    return np.asarray(out)
+
+
+class _History:
+    """Growing closed-loop record (numpy, preallocated)."""
+
+    def __init__(self, x0, capacity):
+        self.x = np.zeros((capacity, 6))
+        self.u = np.zeros((capacity, 2))
+        self.x[0] = x0
+        self.n = 1
+
+    def append(self, u, x_next):
+        if self.n >= self.x.shape[0]:
+            self.x = np.concatenate([self.x, np.zeros_like(self.x)])
+            self.u = np.concatenate([self.u, np.zeros_like(self.u)])
+        self.u[self.n - 1] = u
+        self.x[self.n] = x_next
+        self.n += 1
+
+
+def _iteration(hist, lap_starts, i, length, t_cap):
+    """Stored iteration i in its lap coordinates: (states [t_cap, 6], ctg [t_cap], len)."""
+    a = lap_starts[i]
+    b = min(a + t_cap, hist.n)
+    st = np.zeros((t_cap, 6))
+    st[: b - a] = hist.x[a:b]
+    st[: b - a, 4] -= i * length
+    T_i = lap_starts[i + 1] - a
+    ctg = (T_i - np.arange(t_cap)).astype(float)
+    return st, ctg, b - a
+
+
+def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(), *,
+         n_path_laps: int = 2, n_lmpc_laps: int = 30, x0=None, backend: str = "osqp",
+         path_params: PathFollowerParams = PathFollowerParams(), dither=(0.05, 0.1),
+         seed: int = 0, t_cap: int = 256, w_cap: int = 640, max_fallbacks: int | None = None,
+         max_lap_steps: int = 600, controller: LocalLMPC | None = None,
+         progress: Callable | None = None) -> RaceResult:
+    """Runs `n_path_laps` path-following laps, then `n_lmpc_laps` LMPC laps.
+
+    plant: (x [6], u [2]) -> x_next [6], s unwrapped (e.g. a jitted bicycle or MJX step bound
+    to the track); dither: std of the (delta, a) excitation added to the path follower (the
+    public code's PID adds noise for identification), clipped at 2 std; t_cap: states stored
+    per iteration (lap + continuation); w_cap: transitions in the regression window;
+    controller: an existing LocalLMPC to reuse (its compiled build); progress(lap, time).
+    """
+    if not isinstance(n_path_laps, int) or n_path_laps < config.num_iterations:
+        raise ValueError(f"race: argument 'n_path_laps' must be an int >= num_iterations "
+                         f"({config.num_iterations}), got {n_path_laps!r}")
+    if not isinstance(n_lmpc_laps, int) or n_lmpc_laps < 0:
+        raise ValueError(f"race: argument 'n_lmpc_laps' must be an int >= 0, got {n_lmpc_laps!r}")
+    N = config.horizon
+    max_fallbacks = N - 1 if max_fallbacks is None else max_fallbacks
+    L = float(track.length)
+    hw = float(track.half_width)
+    dt = config.dt
+    x0 = np.zeros(6) if x0 is None else np.asarray(x0, float)
+    hist = _History(x0, 4096)
+    lap_starts = [0]
+    messages, steps, points_used, lap_kind, violations = [], [], [], [], []
+    rng = np.random.default_rng(seed)
+
+    import jax
+
+    from rollouts.envs.path_follower import path_follower
+    pf = jax.jit(path_follower)
+    dstd = np.asarray(dither, float)
+
+    def lap_done(j):
+        return hist.x[hist.n - 1, 4] >= (j + 1) * L
+
+    def close_lap(j, kind):
+        lap_starts.append(hist.n - 1)
+        a, b = lap_starts[j], lap_starts[j + 1]
+        viol = int(np.sum(np.abs(hist.x[a:b + 1, 5]) > hw))
+        violations.append(viol)
+        lap_kind.append(kind)
+        if progress is not None:
+            progress(j, (b - a) * dt, kind, viol)
+        return viol
+
+    completed = True
+    # --- path following laps (iteration 0 .. n_path_laps-1) -------------------------------
+    for j in range(n_path_laps):
+        k = 0
+        while not lap_done(j):
+            x = hist.x[hist.n - 1]
+            u = np.asarray(pf(path_params, track, x))
+            u = u + np.clip(rng.normal(0.0, 1.0, 2), -2, 2) * dstd
+            u = np.clip(u, [-config.steer_max, config.accel_min],
+                        [config.steer_max, config.accel_max])
+            hist.append(u, np.asarray(plant(x, u)))
+            k += 1
+            if k > max_lap_steps:
+                messages.append(f"path-following lap {j} did not finish in {max_lap_steps} steps")
+                return _result(hist, lap_starts, L, dt, lap_kind, violations, steps,
+                               points_used, messages, False)
+        if close_lap(j, "path"):
+            messages.append(f"path-following lap {j} left the track; stopping")
+            return _result(hist, lap_starts, L, dt, lap_kind, violations, steps, points_used,
+                           messages, False)
+        if lap_starts[j + 1] - lap_starts[j] + N + 2 > t_cap:
+            raise ValueError(f"race: argument 't_cap' ({t_cap}) is too small for a "
+                             f"{lap_starts[j + 1] - lap_starts[j]}-step path-following lap")
+
+    # --- LMPC laps --------------------------------------------------------------------------
+    ctrl = controller or LocalLMPC(config, track, backend=backend)
+    I = config.num_iterations
+    j0 = n_path_laps
+    st, _, ln = _iteration(hist, lap_starts, j0 - 1, L, t_cap)
+    plan = st[: N + 1].copy()            # candidate trajectory x_bar_{t..t+N} (9.10): z_0 = x_N
+    plan_u = hist.u[lap_starts[j0 - 1]: lap_starts[j0 - 1] + N].copy()
+    u_prev = hist.u[hist.n - 2].copy()
+    fallbacks = 0
+    for j in range(j0, j0 + n_lmpc_laps):
+        used = [lap_starts[i + 1] - lap_starts[i] for i in range(j - I, j)]
+        points_used.append(int(sum(used)))
+        k = 0
+        while not lap_done(j):
+            t_start = time.perf_counter()
+            x = hist.x[hist.n - 1].copy()
+            x_loc = x.copy()
+            x_loc[4] -= j * L
+            its = [_iteration(hist, lap_starts, i, L, t_cap) for i in range(j - I, j)]
+            a = lap_starts[j - I]
+            b = hist.n - 1                            # transitions a..b-1
+            a = max(a, b - w_cap)
+            W = b - a
+            sx = np.zeros((w_cap, 6))
+            su = np.zeros((w_cap, 2))
+            sxn = np.zeros((w_cap, 6))
+            sx[:W], su[:W], sxn[:W] = hist.x[a:b], hist.u[a:b], hist.x[a + 1:b + 1]
+            mask = np.arange(w_cap) < W
+            x_lin = plan[:N].copy()
+            x_lin[0] = x_loc
+            d = StepData(x=x_loc, x_lin=x_lin, z=plan[N], u_prev=u_prev,
+                         ss_states=np.stack([i[0] for i in its]),
+                         ss_ctg=np.stack([i[1] for i in its]),
+                         ss_len=np.asarray([i[2] for i in its], np.int32),
+                         sid_x=sx, sid_u=su, sid_xn=sxn, sid_mask=mask)
+            t_prep = time.perf_counter() - t_start
+            sol, _ = ctrl.solve(d)
+            ok = sol.status in (Status.SOLVED, Status.SOLVED_INACCURATE)
+            if ok:
+                fallbacks = 0
+                u = np.clip(sol.U[0], [-config.steer_max, config.accel_min],
+                            [config.steer_max, config.accel_max])
+                plan = np.concatenate([sol.X[1:], sol.z_next[None]])
+                plan_u = np.concatenate([sol.U[1:], sol.U[-1:]])
+            else:
+                fallbacks += 1
+                messages.append(f"lap {j}, step {k}: QP status {Status(sol.status).name}; "
+                                f"fell back to the shifted previous plan")
+                u = plan_u[0].copy()
+                plan = np.concatenate([plan[1:], plan[-1:]])
+                plan_u = np.concatenate([plan_u[1:], plan_u[-1:]])
+            steps.append(dict(lap=j, step=k, status=int(sol.status), fallback=not ok,
+                              time_prep=t_prep, time_build=sol.time_build,
+                              time_solve=sol.time_solve, iterations=sol.iterations,
+                              lane_slack=float(np.nanmax(sol.sigma_lane)) if ok else np.nan,
+                              terminal_slack=float(np.nanmax(np.abs(sol.sigma_term)))
+                              if ok else np.nan,
+                              time_total=time.perf_counter() - t_start))
+            if fallbacks > max_fallbacks:
+                messages.append(f"lap {j}, step {k}: {fallbacks} consecutive QP failures at "
+                                f"state {np.round(x, 3).tolist()}; stopping")
+                return _result(hist, lap_starts, L, dt, lap_kind, violations, steps,
+                               points_used, messages, False)
+            u_prev = u
+            hist.append(u, np.asarray(plant(x, u)))
+            k += 1
+            if k > max_lap_steps:
+                messages.append(f"LMPC lap {j} did not finish in {max_lap_steps} steps")
+                return _result(hist, lap_starts, L, dt, lap_kind, violations, steps,
+                               points_used, messages, False)
+        if close_lap(j, "lmpc"):
+            messages.append(f"LMPC lap {j} left the track ({violations[-1]} states with "
+                            f"|e_y| > {hw} m); stopping, the lap is not used")
+            return _result(hist, lap_starts, L, dt, lap_kind, violations, steps, points_used,
+                           messages, False)
+        plan[:, 4] -= L
+        ctrl.reset_warm_start()
+    return _result(hist, lap_starts, L, dt, lap_kind, violations, steps, points_used,
+                   messages, completed)
+
+
+def _result(hist, lap_starts, L, dt, lap_kind, violations, steps, points_used, messages,
+            completed):
+    xs = hist.x[: hist.n].copy()
+    n_laps = len(lap_starts) - 1
+    times = crossing_times(xs[:, 4], L, n_laps, dt)
+    lap_times = np.diff(np.concatenate([[0.0], times])).tolist()
+    return RaceResult(xs, hist.u[: hist.n - 1].copy(), list(lap_starts), lap_times, lap_kind,
+                      violations, steps, points_used, messages, completed)

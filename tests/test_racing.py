@@ -1,0 +1,191 @@
+"""Racing LMPC (Chapter 9): safe set (9.5)-(9.7), sys-ID (9.12)-(9.14), ATV (9.15)-(9.17),
+the local LMPC QP (9.8) and one short LMPC lap on the dynamic bicycle plant."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jlmpc.racing import (
+    LocalLMPC,
+    RacingConfig,
+    atv_model,
+    kinematics,
+    kinematics_jacobian,
+    local_convex_safe_set,
+    race,
+    velocity_models,
+)
+from jlmpc.racing.lmpc import qp_layout
+from jlmpc.racing.sysid import epanechnikov, kth_smallest, local_linear_regression
+from rollouts.envs import bicycle as bic
+from rollouts.envs import track as trk
+
+RNG = np.random.default_rng(0)
+
+
+def test_epanechnikov():
+    u = np.array([-1.5, -1.0, -0.5, 0.0, 0.5, 0.99, 1.0])
+    np.testing.assert_allclose(epanechnikov(u), np.where(np.abs(u) < 1, 0.75 * (1 - u**2), 0))
+
+
+def test_kth_smallest_matches_sort():
+    d = RNG.random((7, 300))
+    d[0, :5] = np.inf
+    d[1, 10:20] = 0.25          # ties
+    for k in (1, 17, 80, 290):
+        np.testing.assert_array_equal(np.asarray(kth_smallest(jnp.asarray(d), k)),
+                                      np.sort(d, axis=-1)[:, k - 1])
+
+
+def test_safe_set_against_brute_force():
+    """(9.5): the K nearest in the D-norm of each iteration (brute force: full sort)."""
+    I, T, n, K = 3, 60, 6, 7
+    states = RNG.normal(size=(I, T, n))
+    states[..., 4] = np.sort(RNG.uniform(0, 20, size=(I, T)), axis=1)
+    ctg = np.tile(50.0 - np.arange(T), (I, 1))
+    length = np.array([60, 45, 30])
+    w = np.array([0, 0, 0, 0, 1.0, 0])
+    x = RNG.normal(size=n)
+    x[4] = 9.0
+    ss = local_convex_safe_set(jnp.asarray(x), jnp.asarray(states), jnp.asarray(ctg),
+                               jnp.asarray(length), K, w)
+    pts = np.asarray(ss.points).reshape(I, K, n)
+    succ = np.asarray(ss.successors).reshape(I, K, n)
+    vals = np.asarray(ss.values).reshape(I, K)
+    for i in range(I):
+        cand = np.arange(length[i] - 1)           # states with a stored successor
+        dist = ((states[i, cand] - x) * w) ** 2
+        best = np.sort(cand[np.argsort(dist.sum(-1), kind="stable")[:K]])
+        np.testing.assert_array_equal(np.asarray(ss.time).reshape(I, K)[i], best)
+        np.testing.assert_allclose(pts[i], states[i, best])
+        np.testing.assert_allclose(succ[i], states[i, best + 1])
+        np.testing.assert_allclose(vals[i], ctg[i, best])
+    assert np.asarray(ss.mask).all()
+
+
+def test_safe_set_masks_short_iterations():
+    states = np.zeros((2, 20, 6))
+    states[..., 4] = np.arange(20) * 0.1
+    ss = local_convex_safe_set(jnp.zeros(6), jnp.asarray(states), jnp.zeros((2, 20)),
+                               jnp.asarray([20, 4]), 5, (0, 0, 0, 0, 1, 0))
+    mask = np.asarray(ss.mask).reshape(2, 5)
+    assert mask[0].all() and mask[1].sum() == 3   # only t = 0, 1, 2 have successors
+    with pytest.raises(ValueError, match="'K'"):
+        local_convex_safe_set(jnp.zeros(6), jnp.asarray(states), jnp.zeros((2, 20)),
+                              jnp.asarray([20, 4]), 21, (0, 0, 0, 0, 1, 0))
+
+
+def test_regression_recovers_linear_system_exactly():
+    """(9.13)-(9.14): data from a known affine velocity model is recovered to round-off."""
+    W = 300
+    xs = RNG.normal(size=(W, 6))
+    us = RNG.normal(size=(W, 2))
+    G_true = RNG.normal(size=(3, 5))
+
+    def nxt(x, u):
+        return np.stack([G_true[0] @ np.r_[x[:3], u[1], 1.0],
+                         G_true[1] @ np.r_[x[:3], u[0], 1.0],
+                         G_true[2] @ np.r_[x[:3], u[0], 1.0]])
+
+    xn = np.zeros((W, 6))
+    xn[:, :3] = np.array([nxt(x, u) for x, u in zip(xs, us)])
+    x_bar = RNG.normal(size=(4, 6)) * 0.3
+    vm = velocity_models(jnp.asarray(x_bar), jnp.asarray(xs), jnp.asarray(us), jnp.asarray(xn),
+                         jnp.ones(W, bool), 80, 10.0, (0.1, 1, 1, 0, 0, 0), ridge=0.0)
+    for b in range(4):
+        np.testing.assert_allclose(np.asarray(vm.gamma[b]), G_true, atol=1e-10)
+    assert (np.asarray(vm.neighbours) == 80).all()
+    # the weights vanish outside the 80 nearest
+    assert (np.count_nonzero(np.asarray(vm.weights), axis=1) <= 80).all()
+
+
+def test_weighted_least_squares_matches_lstsq():
+    phi = RNG.normal(size=(50, 5))
+    y = RNG.normal(size=(50, 2))
+    w = RNG.uniform(0.1, 1, size=50)
+    G = np.asarray(local_linear_regression(jnp.asarray(phi), jnp.asarray(y), jnp.asarray(w)))
+    ref = np.linalg.lstsq(phi * np.sqrt(w)[:, None], y * np.sqrt(w)[:, None], rcond=None)[0].T
+    np.testing.assert_allclose(G, ref, atol=1e-10)
+
+
+def test_kinematics_match_bicycle_rates():
+    """(9.12) is the Euler step of the curvilinear rates used by the bicycle plant."""
+    x = jnp.array([2.0, 0.3, 1.1, 0.2, 3.0, -0.1])
+    k = 0.7
+    rates = bic.curvilinear_rates(k, x)
+    np.testing.assert_allclose(kinematics(x, k, 0.1), x[3:6] + 0.1 * rates, atol=1e-14)
+
+
+def test_atv_first_order_taylor_remainder():
+    """(9.15)-(9.17): the kinematic rows match (9.12) to first order: the Taylor remainder of
+    the affine model shrinks quadratically with the perturbation (ratio 1/4 per halving)."""
+    x_bar = jnp.array([[2.0, 0.3, 1.1, 0.2, 3.0, -0.1], [3.0, -0.5, -0.4, -0.3, 7.0, 0.2]])
+    kappa = jnp.array([0.7, -0.35])
+    g = jnp.asarray(RNG.normal(size=(2, 3, 5)))
+    from jlmpc.racing.sysid import VelocityModels
+    vm = VelocityModels(g, jnp.zeros((2, 1)), jnp.zeros(2))
+    A, B, C = atv_model(x_bar, kappa, vm, 0.1)
+    dx = jnp.asarray(RNG.normal(size=6))
+    du = jnp.asarray(RNG.normal(size=2))
+    for b in range(2):
+        rem = []
+        for eps in (1e-1, 5e-2, 2.5e-2, 1.25e-2):
+            x = x_bar[b] + eps * dx
+            u = eps * du
+            lin = A[b] @ x + B[b] @ u + C[b]
+            rem.append(float(jnp.max(jnp.abs(lin[3:] - kinematics(x, kappa[b], 0.1)))))
+            # velocity rows are (9.14) exactly
+            vel = np.array([g[b, 0] @ np.r_[x[:3], u[1], 1], g[b, 1] @ np.r_[x[:3], u[0], 1],
+                            g[b, 2] @ np.r_[x[:3], u[0], 1]])
+            np.testing.assert_allclose(lin[:3], vel, atol=1e-12)
+        ratios = np.array(rem[1:]) / np.array(rem[:-1])
+        assert np.all(np.abs(ratios - 0.25) < 0.05), ratios
+    # the Jacobian is exact: against central finite differences
+    f, J = kinematics_jacobian(x_bar[0], kappa[0], 0.1)
+    h = 1e-6
+    fd = np.stack([(kinematics(x_bar[0] + h * e, kappa[0], 0.1)
+                    - kinematics(x_bar[0] - h * e, kappa[0], 0.1)) / (2 * h)
+                   for e in np.eye(6)], axis=1)
+    np.testing.assert_allclose(J, fd, atol=1e-8)
+
+
+def test_layout_pattern_is_fixed():
+    cfg = RacingConfig()
+    lay = qp_layout(cfg)
+    assert lay.nz == 13 * 6 + 24 + 40 + 12 + 6
+    assert lay.A_indptr[-1] == lay.A_indices.size == lay.perm.size
+    with pytest.raises(ValueError, match="horizon"):
+        RacingConfig(horizon=0)
+
+
+@functools.cache
+def _bicycle_plant(track_name):
+    track = trk.get_track(track_name)
+    p = bic.BicycleParams()
+    f = jax.jit(lambda x, u: bic.step(p, track, x, u))
+    return track, (lambda x, u: f(jnp.asarray(x), jnp.asarray(u)))
+
+
+def test_one_short_lmpc_lap_on_bicycle_stays_on_track():
+    """Two path-following laps, then one LMPC lap on the dynamic bicycle plant (oval): the
+    LMPC lap completes, stays on the track, and is faster than path following."""
+    track, plant = _bicycle_plant("oval")
+    res = race(plant, track, RacingConfig(), n_path_laps=2, n_lmpc_laps=1)
+    assert res.completed, res.messages
+    assert res.lap_kind == ["path", "path", "lmpc"]
+    assert res.lap_violations == [0, 0, 0]
+    assert np.all(np.abs(res.states[:, 5]) <= float(track.half_width))
+    assert res.lap_times[2] < 0.8 * res.lap_times[1]
+    ok = [s for s in res.steps if not s["fallback"]]
+    assert len(ok) >= 0.95 * len(res.steps)
+
+
+def test_race_validates_arguments():
+    track, plant = _bicycle_plant("oval")
+    with pytest.raises(ValueError, match="n_path_laps"):
+        race(plant, track, RacingConfig(), n_path_laps=1)
+    with pytest.raises(ValueError, match="backend"):
+        LocalLMPC(RacingConfig(), track, backend="cvx")
