@@ -189,3 +189,29 @@ def test_race_validates_arguments():
         race(plant, track, RacingConfig(), n_path_laps=1)
     with pytest.raises(ValueError, match="backend"):
         LocalLMPC(RacingConfig(), track, backend="cvx")
+
+
+def test_substepped_kinematics_across_curvature_jump_match_plant():
+    """(9.12) sub-stepped with kappa(s) per sub-step equals the bicycle plant's curvilinear
+    integration (same Euler sub-steps, velocities held) across a segment joint, where the
+    single 0.1 s Euler step with kappa(s_k) is centimetres off."""
+    from jlmpc.racing.sysid import kinematics_substepped, kinematics_substepped_jacobian
+    track = trk.l_shape()
+    s0 = float(track.seg_s0[2]) - 0.15          # 0.15 m before the left -> right arc joint
+    x = jnp.asarray([3.5, -0.3, 2.0, 0.1, s0, 0.2])
+    h = 0.1 / 100
+    ref = x
+    for _ in range(100):                         # the plant's kinematic update, velocities held
+        ref = ref.at[3:6].add(h * bic.curvilinear_rates(trk.curvature(track, ref[4]), ref))
+    sub = kinematics_substepped(x, track, 0.1, 100)
+    np.testing.assert_allclose(sub, ref[3:6], atol=1e-12)
+    err10 = float(jnp.max(jnp.abs(kinematics_substepped(x, track, 0.1, 10) - ref[3:6])))
+    err1 = float(jnp.max(jnp.abs(kinematics(x, trk.curvature(track, x[4]), 0.1) - ref[3:6])))
+    assert err1 > 0.05 and err10 < 0.1 * err1
+    # the Jacobian is exact (kappa piecewise constant): central differences away from a joint
+    f, J = kinematics_substepped_jacobian(x, track, 0.1, 10)
+    e = 1e-6
+    fd = np.stack([(kinematics_substepped(x + e * v, track, 0.1, 10)
+                    - kinematics_substepped(x - e * v, track, 0.1, 10)) / (2 * e)
+                   for v in np.eye(6)], axis=1)
+    np.testing.assert_allclose(J, fd, atol=1e-6)

@@ -24,14 +24,19 @@ class ATVModel(NamedTuple):
     C: jax.Array
 
 
-def atv_model(x_bar, curvature_bar, models: VelocityModels, dt) -> ATVModel:
+def atv_model(x_bar, curvature_bar, models: VelocityModels, dt, kin=None) -> ATVModel:
     """(9.16)-(9.17) from linearisation points x_bar [N, n], their curvatures kappa(s_bar)
     [N] and the velocity regressions `models` (gamma [N, 3, 5]) at the same points.
 
     Velocity rows: A = Gamma_{1:3}, B = Gamma_4 (a -> v_x; delta -> v_y, w_z), C = Gamma_5.
-    Kinematic rows (e_psi, s, e_y): the exact Jacobian of (9.12) and C = f(x_bar) - J x_bar.
+    Kinematic rows (e_psi, s, e_y): the exact Jacobian of (9.12) and C = f(x_bar) - J x_bar;
+    `kin` = (f [N, 3], J [N, 3, 6]) replaces them (e.g. the sub-stepped kinematics; then
+    curvature_bar is unused).
     """
-    f, jac = jax.vmap(kinematics_jacobian, in_axes=(0, 0, None))(x_bar, curvature_bar, dt)
+    if kin is None:
+        f, jac = jax.vmap(kinematics_jacobian, in_axes=(0, 0, None))(x_bar, curvature_bar, dt)
+    else:
+        f, jac = kin
     g = models.gamma
     N, n = x_bar.shape
     A = jnp.zeros((N, n, n), x_bar.dtype)

@@ -18,7 +18,12 @@ class RacingConfig:
     x_N = D lambda + sigma with quadratic weight `terminal_slack_weight` (per state), soft lane
     constraints |e_y| <= half_width - `lane_margin` + sigma_k with quadratic/linear weights
     `lane_slack_quadratic` / `lane_slack_linear`, and `ridge` regularising the regression;
-    `midpoint_curvature` evaluates kappa in (9.12) at s + v_x dt / 2 (the thesis: at s).
+    `midpoint_curvature` evaluates kappa in (9.12) at s + v_x dt / 2 (the thesis: at s) when
+    `kinematic_substeps` = 1; with `kinematic_substeps` > 1 (default 10) (9.12) is integrated
+    with that many Euler sub-steps, kappa(s) looked up at each (as the plants do).
+    `trust_region_weight` W on (v_x, v_y, w_z): the cost sum_{k=1}^{N-1} ||x_k - x_bar_k||^2_W
+    keeps the plan near the linearisation trajectory, where the ATV model was identified.
+    The terminal-slack weights are large (an almost hard (9.8c)).
     """
 
     horizon: int = 12
@@ -34,20 +39,24 @@ class RacingConfig:
     accel_min: float = -0.7
     accel_max: float = 2.0
     input_rate_weight: tuple = (1.0, 0.1)
-    terminal_slack_weight: tuple = (50.0, 5.0, 5.0, 5.0, 50.0, 5.0)
-    lane_margin: float = 0.05
+    terminal_slack_weight: tuple = (5e5, 5e4, 5e4, 5e4, 5e5, 5e4)
+    lane_margin: float = 0.08
     lane_slack_quadratic: float = 1000.0
     lane_slack_linear: float = 100.0
     midpoint_curvature: bool = True
+    kinematic_substeps: int = 10
+    trust_region_weight: tuple = (10.0, 10.0, 1.0)
 
     def __post_init__(self):
-        for name in ("horizon", "num_safe_points", "num_iterations", "num_neighbours"):
+        for name in ("horizon", "num_safe_points", "num_iterations", "num_neighbours",
+                     "kinematic_substeps"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"RacingConfig: argument {name!r} must be a positive int, "
                                  f"got {v!r}")
         for name, size in (("safe_set_weight", 6), ("sysid_weight", 6),
-                           ("input_rate_weight", 2), ("terminal_slack_weight", 6)):
+                           ("input_rate_weight", 2), ("terminal_slack_weight", 6),
+                           ("trust_region_weight", 3)):
             v = getattr(self, name)
             if len(v) != size or any(float(w) < 0 for w in v):
                 raise ValueError(f"RacingConfig: argument {name!r} must be {size} non-negative "

@@ -36,7 +36,7 @@ import scipy.sparse as sp
 from jlmpc.racing.atv import A_PATTERN, B_PATTERN, ATVModel, atv_model
 from jlmpc.racing.config import RacingConfig
 from jlmpc.racing.safe_set import LocalConvexSafeSet, local_convex_safe_set
-from jlmpc.racing.sysid import VelocityModels, velocity_models
+from jlmpc.racing.sysid import VelocityModels, kinematics_substepped_jacobian, velocity_models
 from jlmpc.solvers import Status
 from rollouts.envs import track as trk
 
@@ -187,6 +187,10 @@ def qp_layout(config: RacingConfig, num_iterations: int | None = None) -> QPLayo
                 Pd[b, b] += 2 * dR[j]
                 Pd[a, b] -= 2 * dR[j]
                 Pd[b, a] -= 2 * dR[j]
+    tr = np.asarray(config.trust_region_weight, float)
+    for k in range(1, N):      # trust region: ||x_k - x_bar_k||^2_W on (v_x, v_y, w_z)
+        for i in range(3):
+            Pd[xi(k, i), xi(k, i)] += 2 * tr[i]
     for k in range(1, N + 1):
         Pd[si(k), si(k)] = 2 * config.lane_slack_quadratic
     for i in range(n):
@@ -211,7 +215,11 @@ def step_model(config: RacingConfig, track: trk.Track, d: StepData) -> StepModel
     # these tracks kappa jumps at segment joints, and at 3-4 m/s a step covers 0.3-0.4 m
     ahead = 0.5 * config.dt * d.x_lin[:, 0] if config.midpoint_curvature else 0.0
     kappa = trk.curvature(track, d.x_lin[:, 4] + ahead)
-    atv = atv_model(d.x_lin, kappa, models, config.dt)
+    kin = None
+    if config.kinematic_substeps > 1:   # (9.12) sub-stepped with kappa(s) per sub-step
+        kin = jax.vmap(kinematics_substepped_jacobian, in_axes=(0, None, None, None))(
+            d.x_lin, track, config.dt, config.kinematic_substeps)
+    atv = atv_model(d.x_lin, kappa, models, config.dt, kin)
     ss = local_convex_safe_set(d.z, d.ss_states, d.ss_ctg, d.ss_len, config.num_safe_points,
                                config.safe_set_weight)
     return StepModel(ss, models, atv)
@@ -248,6 +256,11 @@ def qp_numbers(config: RacingConfig, layout: QPLayout, track: trk.Track, d: Step
     q = q.at[layout.u_slice.start:layout.u_slice.start + N_INPUT].set(-2.0 * dR * d.u_prev)
     q = q.at[layout.lam_slice].set(ss.values)
     q = q.at[layout.lane_slice].set(config.lane_slack_linear)
+    tr = np.asarray(config.trust_region_weight, float)
+    if np.any(tr > 0):          # -2 W x_bar_k for k = 1..N-1 (the linearisation points)
+        qx = (-2.0 * jnp.asarray(tr, dtype) * d.x_lin[1:, :3])
+        qx = jnp.concatenate([qx, jnp.zeros((N - 1, N_STATE - 3), dtype)], axis=1)
+        q = q.at[N_STATE:N_STATE * N].add(qx.reshape(-1))
     return QPNumbers(Ax, q, l, u)
 
 

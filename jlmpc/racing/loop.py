@@ -222,6 +222,7 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
                               lane_slack=float(np.nanmax(sol.sigma_lane)) if ok else np.nan,
                               terminal_slack=float(np.nanmax(np.abs(sol.sigma_term)))
                               if ok else np.nan,
+                              pred_next=sol.X[1].copy() if ok else np.full(6, np.nan),
                               time_total=time.perf_counter() - t_start))
             if fallbacks > max_fallbacks:
                 messages.append(f"lap {j}, step {k}: {fallbacks} consecutive QP failures at "

@@ -32,6 +32,33 @@ def kinematics(x, kappa, dt):
                       ey + dt * (vx * jnp.sin(epsi) + vy * jnp.cos(epsi))])
 
 
+def kinematics_substepped(x, track, dt, n_sub: int):
+    """(9.12) integrated with `n_sub` Euler sub-steps of dt / n_sub, the curvature looked up
+    at each sub-step's s (as the plants integrate the curvilinear equations), the velocities
+    held at x[0:3] over the step: [e_psi, s, e_y] at k+1 -> [3]. n_sub = 1 with kappa(s_k) is
+    `kinematics`. Across a curvature jump between track segments this is exact up to the
+    sub-step; the single Euler step is not (at 3-4 m/s one 0.1 s step covers 0.3-0.4 m)."""
+    from rollouts.envs import track as trk
+
+    h = dt / n_sub
+    vx, vy, wz = x[0], x[1], x[2]
+
+    def body(_, p):
+        epsi, s, ey = p[0], p[1], p[2]
+        kappa = trk.curvature(track, s)
+        sdot = (vx * jnp.cos(epsi) - vy * jnp.sin(epsi)) / (1.0 - kappa * ey)
+        return p + h * jnp.stack([wz - sdot * kappa, sdot,
+                                  vx * jnp.sin(epsi) + vy * jnp.cos(epsi)])
+
+    return jax.lax.fori_loop(0, n_sub, body, x[3:6])
+
+
+def kinematics_substepped_jacobian(x, track, dt, n_sub: int):
+    """(f [3], df/dx [3, 6]) of `kinematics_substepped` (forward-mode; d kappa / ds = 0)."""
+    fn = lambda y: kinematics_substepped(y, track, dt, n_sub)  # noqa: E731
+    return fn(x), jax.jacfwd(fn)(x)
+
+
 def kinematics_jacobian(x, kappa, dt):
     """(f [3], df/dx [3, 6]) of (9.12) at x (exact, by forward-mode autodiff)."""
     f = kinematics(x, kappa, dt)
