@@ -162,12 +162,14 @@ def run_closed_loop(solve, problem: LinearProblem, x_start, goal_tol: float, max
 
 def learn(problem: LinearProblem, x_start, first_trajectory: Trajectory, N: int,
           iterations: int, *, method: Literal["convex", "mixed-integer"] = "convex",
-          backend: str = "osqp", settings=None, goal_tol: float = 1e-8,
+          backend: str = "clarabel", settings=None, goal_tol: float = 1e-8,
           max_steps: int = 500, prune: bool = True, include_goal: bool = True
           ) -> LearningResult:
     """Runs `iterations` LMPC iterations from x_S, starting from a feasible trajectory.
 
     method: "convex" (4.19) or "mixed-integer" (4.16).
+    backend: "clarabel" (default: these QPs are LP-like, and OSQP needs ~1e4 iterations or
+      stops at MAX_ITER on many of them, see docs/ARCHITECTURE.md) or "osqp".
     prune: (convex only) keep only the lower-hull vertices of the lifted stored points; this
       leaves CS^j and Q_c^j (hence every solution) unchanged and shrinks the QP.
     include_goal: add x_F as a safe state of cost 0 (see `terminal_hull`).

@@ -142,7 +142,7 @@ def test_mixed_integer_lmpc_is_exact_and_improves():
     # at one state: the MI value is the least, over stored states s_i, of the FTOCP with
     # x_N = s_i plus J_i (brute force with Clarabel); and at least the convex LMPC value
     mi = MixedIntegerLMPC(problem.system, problem.cost, problem.state_set, problem.input_set, 2)
-    host = mi.host(res.memory, goal=np.zeros(2), backend="osqp")
+    host = mi.host(res.memory, goal=np.zeros(2), backend="clarabel")
     x = np.array([-4.0, 2.0])
     sol = host.solve(x)
     best = np.inf
@@ -166,3 +166,17 @@ def test_terminal_hull_masks_padding():
     assert isinstance(h, TerminalHull)
     K = h.points.shape[0]
     assert K & (K - 1) == 0 and int(np.asarray(h.mask).sum()) <= traj.x.shape[0] + 1
+
+
+def test_mixed_integer_reports_an_uncertified_minimum():
+    """A candidate that fails (not infeasible) must not be silently skipped."""
+    from jlmpc.solvers import ClarabelSettings
+
+    x0 = np.array([-6.0, 1.0])
+    traj, _, _ = first_feasible(CLQR, x0, N=6)
+    res = learn(CLQR, x0, traj, 2, 0, goal_tol=1e-6)
+    mi = MixedIntegerLMPC(CLQR.system, CLQR.cost, CLQR.state_set, CLQR.input_set, 2)
+    host = mi.host(res.memory, goal=np.zeros(2), backend="clarabel",
+                   settings=ClarabelSettings(max_iter=2))
+    sol = host.solve(np.array([-4.0, 2.0]))
+    assert sol.status in (Status.MAX_ITER, Status.SOLVED_INACCURATE) and not sol.ok

@@ -72,7 +72,9 @@ class ConvexLMPC:
         return build_ftocp(self.system, self.cost, self.state_set, self.input_set, self.N, x,
                            terminal)
 
-    def host(self, terminal: TerminalHull, backend: str = "osqp", settings=None) -> HostFTOCP:
+    def host(self, terminal: TerminalHull, backend: str = "clarabel",
+             settings=None) -> HostFTOCP:
+        """A CPU solver for (4.19) with this hull (default Clarabel: the QP is LP-like)."""
         qp, lay = self.qp(jnp.zeros(self.system.n), terminal)
         return HostFTOCP(qp, lay, backend, settings)
 
@@ -89,7 +91,7 @@ class HostMixedInteger:
     """(4.16) on a CPU backend: one FTOCP structure, the terminal equality rows' bounds set to
     each candidate stored state in turn (one persistent, warm-started solver)."""
 
-    def __init__(self, lmpc: MixedIntegerLMPC, points, values, backend: str = "osqp",
+    def __init__(self, lmpc: MixedIntegerLMPC, points, values, backend: str = "clarabel",
                  settings=None):
         qp, lay = build_ftocp(lmpc.system, lmpc.cost, lmpc.state_set, lmpc.input_set, lmpc.N,
                               jnp.zeros(lmpc.system.n), TerminalPoint(jnp.zeros(lmpc.system.n)))
@@ -98,10 +100,15 @@ class HostMixedInteger:
         self.values = np.asarray(values, dtype=np.float64)
 
     def solve(self, x0) -> FTOCPSolution:
-        """The best of the candidate problems: min over i of V_i(x0) + J_i."""
+        """The best of the candidate problems: min over i of V_i(x0) + J_i.
+
+        The minimum is certified only if every candidate was solved or proved infeasible;
+        a candidate that failed otherwise (e.g. MAX_ITER) makes the result SOLVED_INACCURATE
+        (or that failure's status when no candidate was solved)."""
         lay = self.host.layout
         n = lay.n
         best, best_val, total_time, iters = None, np.inf, 0.0, 0
+        failure = None
         l, u = self.host.qp.l.copy(), self.host.qp.u.copy()
         for p, v in zip(self.points, self.values):
             l[-n:] = u[-n:] = p
@@ -110,11 +117,16 @@ class HostMixedInteger:
             iters += sol.iterations
             if sol.ok and sol.obj + v < best_val:
                 best, best_val = sol, sol.obj + v
+            elif not sol.ok and sol.status != int(Status.PRIMAL_INFEASIBLE):
+                failure = failure if failure is not None else sol.status
         if best is None:
+            status = int(Status.PRIMAL_INFEASIBLE) if failure is None else failure
             return FTOCPSolution(np.full(lay.m, np.nan), np.full((lay.N + 1, n), np.nan),
                                  np.full((lay.N, lay.m), np.nan), np.zeros(0), np.inf,
-                                 int(Status.PRIMAL_INFEASIBLE), iters, total_time)
-        return best._replace(obj=best_val, iterations=iters, solve_time=total_time)
+                                 status, iters, total_time)
+        status = int(Status.SOLVED) if failure is None else int(Status.SOLVED_INACCURATE)
+        return best._replace(obj=best_val, iterations=iters, solve_time=total_time,
+                             status=status)
 
 
 @dataclass(frozen=True)
@@ -127,7 +139,7 @@ class MixedIntegerLMPC:
     input_set: Box | Polytope
     N: int
 
-    def host(self, memory: Memory, goal=None, backend: str = "osqp",
+    def host(self, memory: Memory, goal=None, backend: str = "clarabel",
              settings=None) -> HostMixedInteger:
         """Candidates: every stored state (and x_F if `goal` is given), cost-to-go (4.10)."""
         _require_nonempty(memory, "MixedIntegerLMPC.host")
