@@ -3,8 +3,12 @@ the same QPs one by one on the CPU.
 
 The problem: the double-integrator MPC QP with N = 10 (A = [[1, 1], [0, 1]], B = [0; 1],
 Q = I, R = 1, |x| <= 5, |u| <= 1), one random initial state per problem: P, A shared, only
-l, u (the initial-state rows) differ. The JAX backend runs `jit(vmap(solve_qp))` over the
-batch. Accuracy: max relative objective error against Clarabel (tight) on a subsample.
+l, u (the initial-state rows) differ. The JAX backend runs, inside one timed `jit`,
+`factorize(P, A, L[:8], U[:8])` (scaling, rho calibration on the first 8 problems, explicit
+shared x-update) and `vmap(solve)` over the batch. Default accuracy mode: ADMM to 1e-7
+(float64) / 1e-4 (float32) without polishing (polishing under vmap is per-problem linear
+algebra; `--polish` turns it on). Accuracy: max relative objective error against Clarabel
+(tight) on a subsample.
 
     python experiments/bench/qp_batch.py                      # full, CPU baselines included
     python experiments/bench/qp_batch.py --quick
@@ -14,7 +18,6 @@ batch. Accuracy: max relative objective error against Clarabel (tight) on a subs
 from __future__ import annotations
 
 import argparse
-import platform
 import sys
 import time
 from pathlib import Path
@@ -25,6 +28,7 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)  # the script, not the library, chooses float64
 
+from experiments.bench._machine import machine  # noqa: E402
 from jlmpc.solvers import _jax_backend as jb  # noqa: E402
 from jlmpc.solvers._admm import detect_structure  # noqa: E402
 
@@ -81,10 +85,13 @@ def gemm_flops(dtype, n=1024, reps=5):
 
 def time_jax(P, q, A, L, U, dtype, settings, repeats):
     Pj, qj, Aj = (np.asarray(a, dtype) for a in (P, q, A))
+    structure = jb.qp_structure(P, A, L[0], U[0])
+    k = min(8, L.shape[0])
 
     @jax.jit
     def batch(L, U):
-        return jax.vmap(lambda l, u: jb.solve_qp(Pj, qj, Aj, l, u, settings, check=False))(L, U)
+        f = jb.factorize(Pj, Aj, L[:k], U[:k], settings, structure, q=qj)
+        return jax.vmap(jb.solve, in_axes=(None, None, 0, 0))(f, qj, L, U)
 
     Lj, Uj = jnp.asarray(L, dtype), jnp.asarray(U, dtype)
     t0 = time.perf_counter()
@@ -127,7 +134,14 @@ def main(argv=None):
     ap.add_argument("--cpu-loop-max", type=int, default=2000,
                     help="CPU solvers time at most this many problems per batch size")
     ap.add_argument("--accuracy-sample", type=int, default=200)
-    ap.add_argument("--rho-rule", default="adaptive", choices=["adaptive", "fixed"])
+    ap.add_argument("--rho-rule", default="calibrated",
+                    choices=["calibrated", "adaptive", "fixed"])
+    ap.add_argument("--eps64", type=float, default=1e-7, help="ADMM eps_abs = eps_rel, f64")
+    ap.add_argument("--eps32", type=float, default=1e-4, help="ADMM eps_abs = eps_rel, f32")
+    ap.add_argument("--polish", action="store_true", help="polish (slower under vmap)")
+    ap.add_argument("--max-iter", type=int, default=4000)
+    ap.add_argument("--fixed-iter", action="store_true",
+                    help="run exactly --max-iter iterations, no early exit (GPU mode)")
     args = ap.parse_args(argv)
     sizes = [1, 100, 1000] if args.quick else [int(float(s)) for s in args.batch_sizes.split(",")]
     dtypes = [getattr(np, d) for d in args.dtypes.split(",")]
@@ -159,17 +173,19 @@ def main(argv=None):
                     "nc": int(l.size), "structure": {"n_kept": st.n1, "n_eliminated": st.n2,
                                                      "general_rows": st.mg,
                                                      "bound_rows": st.mb}},
-        "machine": {"platform": platform.platform(), "python": platform.python_version(),
-                    "processor": platform.processor(), "jax": jax.__version__,
-                    "devices": [str(d) for d in jax.devices()],
-                    "device_kind": dev.device_kind, "backend": jax.default_backend()},
-        "settings": {"rho_rule": args.rho_rule, "quick": args.quick},
+        "machine": {**machine(), "device_kind": dev.device_kind,
+                    "backend": jax.default_backend()},
+        "settings": {"rho_rule": args.rho_rule, "quick": args.quick, "polish": args.polish,
+                     "eps64": args.eps64, "eps32": args.eps32, "max_iter": args.max_iter,
+                     "fixed_iter": args.fixed_iter},
         "flops_per_admm_iteration": f_iter,
         "jax": [], "cpu": [],
     }
     for dtype in dtypes:
-        eps = 1e-6 if dtype == np.float64 else 1e-4
-        settings = jb.JaxQPSettings(eps_abs=eps, eps_rel=eps, rho_rule=args.rho_rule)
+        eps = args.eps64 if dtype == np.float64 else args.eps32
+        settings = jb.JaxQPSettings(eps_abs=eps, eps_rel=eps, rho_rule=args.rho_rule,
+                                    polish=args.polish, max_iter=args.max_iter,
+                                    fixed_iter=args.fixed_iter)
         peak = gemm_flops(dtype)
         for B in sizes:
             res, t, comp = time_jax(P, q, A, L_all[:B], U_all[:B], dtype, settings,

@@ -82,26 +82,47 @@ def row_kinds(l, u) -> np.ndarray:
 def detect_structure(P, A, l=None, u=None) -> QPStructure:
     """Reads the structure from concrete P [nz, nz], A [nc, nz] (and optionally l, u [nc],
     which fix the row kinds used by the rho rule). The result holds only for problems with the
-    same sparsity pattern (values may differ)."""
+    same sparsity pattern (values may differ).
+
+    Layout (gather/scatter-free under vmap): variables are ordered [kept without a bound row
+    | kept with one | eliminated], and the bound rows (one per bounded variable; a second
+    bound row on the same variable is treated as a general row) follow the bounded variables
+    in order, so bound row i acts on variable nz - mb + i: products with the bound block are
+    elementwise on a slice."""
     P, A = np.asarray(P), np.asarray(A)
     nz, nc = P.shape[0], A.shape[0]
     nnz_row = (A != 0).sum(axis=1)
-    bound = np.nonzero(nnz_row == 1)[0]
-    general = np.nonzero(nnz_row != 1)[0]
-    bcol = np.array([int(np.nonzero(A[i])[0][0]) for i in bound], dtype=np.int64)
+    row_col = {}
+    general = []
+    for i in range(nc):
+        if nnz_row[i] == 1:
+            c = int(np.nonzero(A[i])[0][0])
+            if c not in row_col:
+                row_col[c] = i
+                continue
+        general.append(i)
     offdiag = (P != 0) & ~np.eye(nz, dtype=bool)
     diag_col = ~offdiag.any(axis=0)
     has_bound = np.zeros(nz, bool)
-    has_bound[bcol] = True
-    elim = np.nonzero(diag_col & has_bound)[0]
-    keep = np.nonzero(~(diag_col & has_bound))[0]
-    var_perm = np.concatenate([keep, elim]).astype(np.int64)
-    inv = np.empty(nz, np.int64)
-    inv[var_perm] = np.arange(nz)
+    has_bound[list(row_col)] = True
+    elim = diag_col & has_bound
+    keep_nb = np.nonzero(~elim & ~has_bound)[0]
+    keep_b = np.nonzero(~elim & has_bound)[0]
+    elim_i = np.nonzero(elim)[0]
+    var_perm = np.concatenate([keep_nb, keep_b, elim_i]).astype(np.int64)
+    bound_vars = np.concatenate([keep_b, elim_i]).astype(np.int64)
+    bound = [row_col[int(j)] for j in bound_vars]
+    mb = len(bound)
     kinds = None if l is None or u is None else tuple(int(k) for k in row_kinds(l, u))
     return QPStructure(nz, nc, tuple(int(i) for i in var_perm),
-                       tuple(int(i) for i in np.concatenate([general, bound])),
-                       tuple(int(inv[j]) for j in bcol), len(keep), len(general), kinds)
+                       tuple(int(i) for i in np.concatenate([general, bound]).astype(np.int64)),
+                       tuple(range(nz - mb, nz)), len(keep_nb) + len(keep_b), len(general),
+                       kinds)
+
+
+def _bound_slice(st: QPStructure):
+    """The bound rows act on the last mb variables in order (detect_structure's layout)."""
+    return st.bound_cols == tuple(range(st.nz - st.mb, st.nz))
 
 
 # ----------------------------------------------------------------------------- matrices
@@ -141,7 +162,8 @@ def a_mul(m: Mats, x, st: QPStructure):
     if st.mg:
         parts.append(m.Ag @ x)
     if st.mb:
-        parts.append(m.ab * x[np.asarray(st.bound_cols, np.int64)])
+        xb = x[st.nz - st.mb:] if _bound_slice(st) else x[np.asarray(st.bound_cols, np.int64)]
+        parts.append(m.ab * xb)
     return jnp.concatenate(parts) if parts else jnp.zeros((0,), x.dtype)
 
 
@@ -150,16 +172,23 @@ def at_mul(m: Mats, y, st: QPStructure):
     if st.mg:
         out = out + m.Ag.T @ y[:st.mg]
     if st.mb:
-        out = out.at[np.asarray(st.bound_cols, np.int64)].add(m.ab * y[st.mg:])
+        out = out + _bound_scatter(m.ab * y[st.mg:], st)
     return out
+
+
+def _bound_scatter(v, st: QPStructure):
+    """v [mb] (per bound row) -> [nz] on the rows' variables (a pad, not a scatter, in the
+    detect_structure layout)."""
+    if _bound_slice(st):
+        return jnp.concatenate([jnp.zeros((st.nz - st.mb,), v.dtype), v])
+    return jnp.zeros((st.nz,), v.dtype).at[np.asarray(st.bound_cols, np.int64)].add(v)
 
 
 def bound_diag(m: Mats, w, st: QPStructure):
     """diag(Ab' diag(w_b) Ab) [nz] for row weights w [nc]."""
-    out = jnp.zeros((st.nz,), m.ab.dtype)
     if st.mb:
-        out = out.at[np.asarray(st.bound_cols, np.int64)].add(w[st.mg:] * m.ab ** 2)
-    return out
+        return _bound_scatter(w[st.mg:] * m.ab ** 2, st)
+    return jnp.zeros((st.nz,), m.ab.dtype)
 
 
 # ----------------------------------------------------------------------------- KKT factor
@@ -330,18 +359,46 @@ def admm_step(pr: Problem, fac: KKTFactor, rho_v, sigma, alpha, x, z, y, st):
     return xn, zn, yn
 
 
-def run_admm(pr: Problem, kind, x0, y0, fac0: KKTFactor, rho0, cfg, tol: Tolerances, st):
+def check_status(pr: Problem, x_prev, y_prev, x, z, y, last, tol: Tolerances, st):
+    """The status after a check interval (from x_prev, y_prev to x, z, y): SOLVED,
+    PRIMAL_INFEASIBLE, DUAL_INFEASIBLE, NUMERICAL_ERROR, or (last) SOLVED_INACCURATE /
+    MAX_ITER, else NOT_RUN. Infeasibility certificates use the change over the whole
+    interval: a sum of consecutive steps, less affected by rounding than one step (float32)."""
+    rp, rd, nprim, ndual, _ = residuals(pr, x, z, y, st)
+    ep = tol.eps_abs + tol.eps_rel * nprim
+    ed = tol.eps_abs + tol.eps_rel * ndual
+    solved = (rp <= ep) & (rd <= ed)
+    pinf = primal_infeasible(pr, y - y_prev, tol.eps_pinf, st)
+    dinf = dual_infeasible(pr, x - x_prev, tol.eps_dinf, st)
+    bad = ~(jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(y)))
+    inacc = (rp <= 10 * ep) & (rd <= 10 * ed)
+    status = jnp.where(solved, Status.SOLVED,
+             jnp.where(pinf, Status.PRIMAL_INFEASIBLE,
+             jnp.where(dinf, Status.DUAL_INFEASIBLE,
+             jnp.where(bad, Status.NUMERICAL_ERROR,
+             jnp.where(last & inacc, Status.SOLVED_INACCURATE,
+             jnp.where(last, Status.MAX_ITER, Status.NOT_RUN))))))
+    return status.astype(jnp.int32)
+
+
+def run_admm(pr: Problem, kind, x0, y0, fac0: KKTFactor, rho0, cfg, tol: Tolerances, st,
+             start: State | None = None):
     """The ADMM loop: `check_every` iterations between termination checks, at most
     `max_iter` in total. Returns the final State (status SOLVED, SOLVED_INACCURATE,
-    PRIMAL_INFEASIBLE, DUAL_INFEASIBLE, MAX_ITER or NUMERICAL_ERROR)."""
+    PRIMAL_INFEASIBLE, DUAL_INFEASIBLE, MAX_ITER or NUMERICAL_ERROR).
+
+    start: continue from this state (its x, z, y, k, status; e.g. after the shared phase);
+    problems already decided there do not iterate."""
     dt = pr.q.dtype
     sigma = jnp.asarray(cfg.sigma, dt)
     alpha = jnp.asarray(cfg.alpha, dt)
-    adaptive = cfg.rho_rule == "adaptive"
-    z0 = jnp.clip(a_mul(pr.m, x0, st), pr.l, pr.u)
-    running = jnp.int32(Status.NOT_RUN)
-    s0 = State(x0, z0, y0, jnp.zeros_like(x0), jnp.zeros_like(y0), jnp.int32(0), running,
-               jnp.asarray(rho0, dt), fac0)
+    adaptive = cfg.rho_rule != "fixed"
+    if start is None:
+        z0 = jnp.clip(a_mul(pr.m, x0, st), pr.l, pr.u)
+        s0 = State(x0, z0, y0, jnp.zeros_like(x0), jnp.zeros_like(y0), jnp.int32(0),
+                   jnp.int32(Status.NOT_RUN), jnp.asarray(rho0, dt), fac0)
+    else:
+        s0 = start._replace(rho=jnp.asarray(rho0, dt), fac=fac0)
 
     def inner(_, c):
         x, z, y, fac, rho = c
@@ -352,29 +409,12 @@ def run_admm(pr: Problem, kind, x0, y0, fac0: KKTFactor, rho0, cfg, tol: Toleran
     def body(s: State):
         fac = s.fac if adaptive else fac0
         x, z, y, _, _ = lax.fori_loop(0, cfg.check_every, inner, (s.x, s.z, s.y, fac, s.rho))
-        # infeasibility certificates from the change over the whole check interval: a sum
-        # of consecutive steps, less affected by rounding than one step (float32)
-        dx, dy = x - s.x, y - s.y
         k = s.k + cfg.check_every
-        rp, rd, nprim, ndual, (Ax, Px, ATy) = residuals(pr, x, z, y, st)
-        ep = tol.eps_abs + tol.eps_rel * nprim
-        ed = tol.eps_abs + tol.eps_rel * ndual
-        solved = (rp <= ep) & (rd <= ed)
-        pinf = primal_infeasible(pr, dy, tol.eps_pinf, st)
-        dinf = dual_infeasible(pr, dx, tol.eps_dinf, st)
-        bad = ~(jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(y)))
-        last = k >= cfg.max_iter
-        inacc = (rp <= 10 * ep) & (rd <= 10 * ed)
-        status = jnp.where(solved, Status.SOLVED,
-                 jnp.where(pinf, Status.PRIMAL_INFEASIBLE,
-                 jnp.where(dinf, Status.DUAL_INFEASIBLE,
-                 jnp.where(bad, Status.NUMERICAL_ERROR,
-                 jnp.where(last & inacc, Status.SOLVED_INACCURATE,
-                 jnp.where(last, Status.MAX_ITER, Status.NOT_RUN))))))
-        status = status.astype(jnp.int32)
+        status = check_status(pr, s.x, s.y, x, z, y, k >= cfg.max_iter, tol, st)
         rho = s.rho
         if adaptive:
             # OSQP's estimate, on scaled residuals
+            Ax, Px, ATy = a_mul(pr.m, x, st), p_mul(pr.m, x, st), at_mul(pr.m, y, st)
             rps = _inf_norm(Ax - z) / (jnp.maximum(_inf_norm(Ax), _inf_norm(z)) + 1e-30)
             rds = _inf_norm(Px + pr.q + ATy) / (
                 jnp.maximum(jnp.maximum(_inf_norm(Px), _inf_norm(ATy)), _inf_norm(pr.q))
@@ -387,7 +427,7 @@ def run_admm(pr: Problem, kind, x0, y0, fac0: KKTFactor, rho0, cfg, tol: Toleran
             fac = lax.cond(change,
                            lambda: kkt_factor(pr.m, sigma, rho_vector(rho, kind, dt), st),
                            lambda: fac)
-        return State(x, z, y, dx, dy, k, status, rho, fac)
+        return State(x, z, y, x - s.x, y - s.y, k, status, rho, fac)
 
     return lax.while_loop(lambda s: s.status == Status.NOT_RUN, body, s0)
 

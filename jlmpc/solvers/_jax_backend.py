@@ -17,6 +17,7 @@ Failures are statuses: x, y, obj are NaN unless the status is SOLVED or SOLVED_I
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass, field
 
@@ -24,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jlmpc.solvers import _admm
+from jlmpc.solvers import _admm, _admm_shared
 from jlmpc.solvers._admm import QPStructure, Tolerances, dense_structure, detect_structure
 from jlmpc.solvers._admm_diff import kkt_vjp
 from jlmpc.solvers._qp import INF, QPResult, check_qp_values, validate_qp_shapes
@@ -34,7 +35,8 @@ from jlmpc.solvers._status import Status
 __all__ = ["Factor", "JaxQPSettings", "QPStructure", "factorize", "qp_structure", "solve",
            "solve_qp"]
 
-_RHO_RULES = ("adaptive", "fixed")
+_RHO_RULES = ("calibrated", "adaptive", "fixed")
+_OP_FORMS = ("auto", "dense", "structured")
 
 
 @dataclass(frozen=True)
@@ -44,10 +46,21 @@ class JaxQPSettings:
     Tolerances left as None resolve by dtype: eps_abs = eps_rel = 1e-6 (float64) / 1e-4
     (float32); infeasibility tolerances 1e-6 / 1e-4; polish_delta 1e-7 / 1e-4.
 
-    rho_rule: "adaptive" (OSQP's residual-balancing rule, refactorising per problem, which
-    makes a shared factor per-problem under vmap) or "fixed" (the setup rho throughout: the
-    factor stays shared across a batch).
+    rho_rule:
+      "calibrated" (default): `factorize` picks one rho for every problem that shares P, A
+        from trial solves of its calibration problems on the ladder `calibrate_rhos` x rho
+        (each capped at `calibrate_iter` iterations); the x-update is an explicit shared
+        matrix (fast under vmap). Problems not decided after `shared_iter` iterations
+        continue with the adaptive rule (per problem). A single unbatched `solve_qp` call
+        (nothing to amortise the calibration over) uses "adaptive".
+      "adaptive": OSQP's residual-balancing rule from the start, refactorising per problem
+        (under vmap the factor is carried per problem: slow for batches).
+      "fixed": `rho` throughout, shared explicit x-update.
     check_every: iterations between termination/infeasibility checks (and rho updates).
+    fixed_iter: run exactly max_iter iterations of the shared phase with no early exit and
+      no adaptive fallback; the status is that of the final check (GPU throughput mode).
+    op_form: explicit x-update "dense" (M^-1, M^-1 A'), "structured" (reduced form, for
+      large terminal hulls) or "auto" (fewer multiply-adds).
     detect_structure: read the sparsity structure from P and A when they are concrete.
     """
 
@@ -59,8 +72,14 @@ class JaxQPSettings:
     rho: float = 0.1
     sigma: float = 1e-6
     alpha: float = 1.6
-    rho_rule: str = "adaptive"
+    rho_rule: str = "calibrated"
     adaptive_rho_tolerance: float = 5.0
+    calibrate_rhos: tuple = (1e-2, 10 ** -1.5, 0.1, 10 ** -0.5, 1.0, 10 ** 0.5, 10.0,
+                             10 ** 1.5, 100.0)
+    calibrate_iter: int = 400
+    shared_iter: int = 1000
+    fixed_iter: bool = False
+    op_form: str = "auto"
     scaling_iters: int = 10
     check_every: int = 10
     polish: bool = True
@@ -72,7 +91,13 @@ class JaxQPSettings:
         if self.rho_rule not in _RHO_RULES:
             raise ValueError(f"JaxQPSettings: argument 'rho_rule' must be one of {_RHO_RULES}, "
                              f"got {self.rho_rule!r}")
-        for name in ("max_iter", "check_every"):
+        if self.op_form not in _OP_FORMS:
+            raise ValueError(f"JaxQPSettings: argument 'op_form' must be one of {_OP_FORMS}, "
+                             f"got {self.op_form!r}")
+        if len(self.calibrate_rhos) < 1 or not all(float(r) > 0 for r in self.calibrate_rhos):
+            raise ValueError(f"JaxQPSettings: argument 'calibrate_rhos' must be a non-empty "
+                             f"tuple of positive numbers, got {self.calibrate_rhos!r}")
+        for name in ("max_iter", "check_every", "calibrate_iter", "shared_iter"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"JaxQPSettings: argument {name!r} must be >= 1, "
                                  f"got {getattr(self, name)!r}")
@@ -97,7 +122,7 @@ class JaxQPSettings:
 
 
 @functools.partial(jax.tree_util.register_dataclass,
-                   data_fields=["P", "A", "mats", "D", "E", "c", "kind", "fac"],
+                   data_fields=["P", "A", "mats", "D", "E", "c", "kind", "fac", "op"],
                    meta_fields=["settings", "structure", "tol"])
 @dataclass(frozen=True)
 class Factor:
@@ -106,7 +131,9 @@ class Factor:
     P [nz, nz], A [nc, nz]: the raw matrices (gradients flow to them); mats: the scaled,
     permuted structured matrices; D [nz], E [nc], c []: Ruiz scaling (permuted order); kind
     [nc] row kinds as floats (0 ineq, 1 eq, 2 free; permuted); fac: the KKT factor at the
-    setup rho. Static: settings, structure, resolved tolerances."""
+    setup rho; op: the explicit shared x-update (`_admm_shared.SharedOp`, its `rho` the
+    calibrated/fixed rho), None for the "adaptive" rule. Static: settings, structure,
+    resolved tolerances."""
 
     P: object
     A: object
@@ -116,6 +143,7 @@ class Factor:
     c: object
     kind: object
     fac: object
+    op: object
     settings: JaxQPSettings = field(default_factory=JaxQPSettings)
     structure: QPStructure | None = None
     tol: Tolerances | None = None
@@ -155,12 +183,15 @@ def _check_structure(structure, nz, nc):
 
 
 def factorize(P, A, l=None, u=None, settings: JaxQPSettings | None = None,
-              structure: QPStructure | None = None) -> Factor:
+              structure: QPStructure | None = None, q=None) -> Factor:
     """Scales and factorises once for every solve with these P [nz, nz], A [nc, nz].
 
-    l, u [nc] (optional) classify rows as equality/inequality/free for the rho rule (they
-    are not otherwise used; later solves may pass other bounds). `structure`: as from
-    `qp_structure`; default: read from P and A when concrete, else dense (no structure)."""
+    l, u [nc] or [k, nc] (optional), q [nz] or [k, nz] (optional, default zeros): one or k
+    representative problems. They classify rows as equality/inequality/free for the rho rule
+    (from the first problem), and with rho_rule "calibrated" they are the calibration
+    problems the shared rho is chosen on (without l, u: rho = settings.rho). Later solves
+    may pass other q, l, u. `structure`: as from `qp_structure`; default: read from P and A
+    when concrete, else dense (no structure)."""
     settings = _check_settings(settings)
     nz = np.shape(P)[0] if np.ndim(P) == 2 else -1
     if np.ndim(P) != 2 or np.shape(P) != (nz, nz):
@@ -169,21 +200,51 @@ def factorize(P, A, l=None, u=None, settings: JaxQPSettings | None = None,
         raise ValueError(f"factorize: argument 'A' must have shape (nc, {nz}), "
                          f"got {np.shape(A)}")
     nc = np.shape(A)[0]
-    for name, v in (("l", l), ("u", u)):
-        if v is not None and np.shape(v) != (nc,):
-            raise ValueError(f"factorize: argument {name!r} must have shape ({nc},), "
-                             f"got {np.shape(v)}")
+    if (l is None) != (u is None):
+        raise ValueError("factorize: arguments 'l' and 'u' must be given together")
+    k = None
+    for name, v, n in (("l", l, nc), ("u", u, nc), ("q", q, nz)):
+        if v is None:
+            continue
+        if np.ndim(v) == 2 and np.shape(v)[1] == n:
+            if k is not None and np.shape(v)[0] != k:
+                raise ValueError(f"factorize: argument {name!r} has {np.shape(v)[0]} "
+                                 f"calibration problems, expected {k}")
+            k = np.shape(v)[0]
+        elif np.shape(v) != (n,):
+            raise ValueError(f"factorize: argument {name!r} must have shape ({n},) or "
+                             f"(k, {n}), got {np.shape(v)}")
     _check_structure(structure, nz, nc)
     if structure is None:
         if settings.detect_structure and _is_concrete(P, A):
-            lu_ok = l is not None and u is not None and _is_concrete(l, u)
-            structure = detect_structure(P, A, l if lu_ok else None, u if lu_ok else None)
+            lu_ok = l is not None and _is_concrete(l, u)
+            l0 = None if not lu_ok else (np.asarray(l)[0] if np.ndim(l) == 2 else l)
+            u0 = None if not lu_ok else (np.asarray(u)[0] if np.ndim(u) == 2 else u)
+            structure = detect_structure(P, A, l0, u0)
         else:
             structure = dense_structure(nz, nc)
-    return _factorize(P, A, l, u, settings, structure)
+    if l is not None:
+        k = k or 1
+        dt = _float_dtype(P, A)
+        L = jnp.broadcast_to(jnp.asarray(l, dt), (k, nc))
+        U = jnp.broadcast_to(jnp.asarray(u, dt), (k, nc))
+        Q = jnp.broadcast_to(jnp.zeros((nz,), dt) if q is None else jnp.asarray(q, dt), (k, nz))
+        return _factorize(P, A, L, U, Q, settings, structure)
+    return _factorize(P, A, None, None, None, settings, structure)
 
 
-def _factorize(P, A, l, u, settings, st: QPStructure) -> Factor:
+def _scaled_problem(mats, D, E, c, st: QPStructure, q, l, u, dt):
+    """Problem data for one solve in the scaled, permuted space (q [nz], l, u [nc])."""
+    vp, rp = np.asarray(st.var_perm, np.int64), np.asarray(st.row_perm, np.int64)
+    l, u = _bounds(l, dt), _bounds(u, dt)
+    lp, up_ = l[rp], u[rp]
+    ls = jnp.where(lp <= -INF, -INF, E * lp)
+    us = jnp.where(up_ >= INF, INF, E * up_)
+    return _admm.Problem(mats, c * D * jnp.asarray(q, dt)[vp], ls, us, D, E, c)
+
+
+def _factorize(P, A, L, U, Q, settings, st: QPStructure) -> Factor:
+    """L, U [k, nc], Q [k, nz]: calibration problems (or None)."""
     dt = _float_dtype(P, A)
     P = jnp.asarray(P, dt)
     A = jnp.asarray(A, dt)
@@ -195,18 +256,31 @@ def _factorize(P, A, l, u, settings, st: QPStructure) -> Factor:
     mats = _admm.to_mats(Pt, At, st)
     if st.row_kind is not None:
         kind = jnp.asarray(np.asarray(st.row_kind, np.float64)[rp], dt)
-    elif l is not None and u is not None:
-        lj = jax.lax.stop_gradient(jnp.asarray(l, dt))[rp]
-        uj = jax.lax.stop_gradient(jnp.asarray(u, dt))[rp]
+    elif L is not None:
+        lj = jax.lax.stop_gradient(_bounds(L[0], dt))[rp]
+        uj = jax.lax.stop_gradient(_bounds(U[0], dt))[rp]
         fl, fu = lj > -INF, uj < INF
         kind = jnp.where(fl & fu & (lj == uj), float(_admm.ROW_EQ),
                          jnp.where(~fl & ~fu, float(_admm.ROW_FREE), 0.0)).astype(dt)
     else:
         kind = jnp.zeros((st.nc,), dt)
-    rho_v = _admm.rho_vector(jnp.asarray(settings.rho, dt), kind, dt)
-    fac = _admm.kkt_factor(mats, jnp.asarray(settings.sigma, dt), rho_v, st)
-    return Factor(P, A, mats, sc.D, sc.E, sc.c, kind, fac, settings, st,
-                  settings.tolerances(dt))
+    tol = settings.tolerances(dt)
+    sigma = jnp.asarray(settings.sigma, dt)
+    rho = jnp.asarray(settings.rho, dt)
+    op = None
+    if settings.rho_rule != "adaptive":
+        form = _admm_shared.op_form(st, settings.op_form)
+        if settings.rho_rule == "calibrated" and L is not None:
+            def pr_fn(q, l, u):
+                return _scaled_problem(mats, sc.D, sc.E, sc.c, st, q, l, u, dt)
+
+            Lc, Uc, Qc = (jax.lax.stop_gradient(a) for a in (L, U, Q))
+            rho, _ = _admm_shared.calibrate_rho(pr_fn, kind, mats, Qc, Lc, Uc, settings, tol,
+                                                st, form, st.nz, st.nc)
+            rho = jax.lax.stop_gradient(rho)
+        op = _admm_shared.make_op(mats, sigma, rho, kind, st, form)
+    fac = _admm.kkt_factor(mats, sigma, _admm.rho_vector(rho, kind, dt), st)
+    return Factor(P, A, mats, sc.D, sc.E, sc.c, kind, fac, op, settings, st, tol)
 
 
 # ----------------------------------------------------------------------------- solve
@@ -222,14 +296,20 @@ def _solve_impl(f: Factor, q, l, u, x0, y0):
     dt = f.D.dtype
     vp, rp = np.asarray(st.var_perm, np.int64), np.asarray(st.row_perm, np.int64)
     q = jnp.asarray(q, dt)
-    l, u = _bounds(l, dt), _bounds(u, dt)
-    lp, up_ = l[rp], u[rp]
-    ls = jnp.where(lp <= -INF, -INF, f.E * lp)
-    us = jnp.where(up_ >= INF, INF, f.E * up_)
-    pr = _admm.Problem(f.mats, f.c * f.D * q[vp], ls, us, f.D, f.E, f.c)
+    pr = _scaled_problem(f.mats, f.D, f.E, f.c, st, q, l, u, dt)
     x0s = jnp.asarray(x0, dt)[vp] / f.D
     y0s = f.c * jnp.asarray(y0, dt)[rp] / f.E
-    s = _admm.run_admm(pr, f.kind, x0s, y0s, f.fac, jnp.asarray(cfg.rho, dt), cfg, tol, st)
+    if f.op is None:  # adaptive rule from the start
+        s = _admm.run_admm(pr, f.kind, x0s, y0s, f.fac, jnp.asarray(cfg.rho, dt), cfg, tol, st)
+    else:
+        form = _admm_shared.op_form(st, cfg.op_form)
+        phase2 = cfg.rho_rule == "calibrated" and not cfg.fixed_iter \
+            and cfg.shared_iter < cfg.max_iter
+        cap = cfg.shared_iter if phase2 else cfg.max_iter
+        s = _admm_shared.run_shared(pr, f.kind, x0s, y0s, f.op, cfg, tol, st, form, cap,
+                                    fixed=cfg.fixed_iter, final=not phase2)
+        if phase2:  # stragglers only: under vmap the loop runs while any problem is undecided
+            s = _admm.run_admm(pr, f.kind, x0s, y0s, f.fac, f.op.rho, cfg, tol, st, start=s)
     x, z, y, status = s.x, s.z, s.y, s.status
     solved = (status == Status.SOLVED) | (status == Status.SOLVED_INACCURATE)
     if cfg.polish:
@@ -245,10 +325,10 @@ def _solve_impl(f: Factor, q, l, u, x0, y0):
         y = jnp.where(good, yp, y)
         status = jnp.where(good, jnp.int32(Status.SOLVED), status)
     lo, up = _admm.active_masks(pr, z, y, f.kind)
-    xo = jnp.zeros((st.nz,), dt).at[vp].set(f.D * x)
-    yo = jnp.zeros((st.nc,), dt).at[rp].set(f.E * y / f.c)
-    loo = jnp.zeros((st.nc,), bool).at[rp].set(lo)
-    upo = jnp.zeros((st.nc,), bool).at[rp].set(up)
+    ivp, irp = np.argsort(vp), np.argsort(rp)  # static inverse permutations (gathers)
+    xo = (f.D * x)[ivp]
+    yo = (f.E * y / f.c)[irp]
+    loo, upo = lo[irp], up[irp]
     ok = (status == Status.SOLVED) | (status == Status.SOLVED_INACCURATE)
     obj = 0.5 * xo @ (f.P @ xo) + q @ xo
     nan = jnp.asarray(jnp.nan, dt)
@@ -275,7 +355,7 @@ def _solve_bwd(res, g):
                                  gx.astype(dt), gy.astype(dt), jnp.asarray(gobj, dt))
     zeros = jax.tree_util.tree_map(jnp.zeros_like, f)
     gf = Factor(gP.astype(f.P.dtype), gA.astype(f.A.dtype), zeros.mats, zeros.D, zeros.E,
-                zeros.c, zeros.kind, zeros.fac, f.settings, f.structure, f.tol)
+                zeros.c, zeros.kind, zeros.fac, zeros.op, f.settings, f.structure, f.tol)
 
     def like(gv, v):
         return jnp.asarray(gv).astype(jnp.result_type(v)).reshape(jnp.shape(v))
@@ -307,8 +387,22 @@ def solve(factor: Factor, q, l, u, x0=None, y0=None) -> QPResult:
 
 @functools.partial(jax.jit, static_argnames=("settings", "structure"))
 def _solve_qp_jit(P, q, A, l, u, x0, y0, settings, structure):
-    f = _factorize(P, A, l, u, settings, structure)
+    """One problem (or a vmap of single problems whose P, A differ)."""
+    if settings.rho_rule == "calibrated":  # nothing to amortise a calibration over
+        settings = dataclasses.replace(settings, rho_rule="adaptive")
+    f = _factorize(P, A, l[None], u[None], q[None], settings, structure)
     return solve(f, q, l, u, x0, y0)
+
+
+CALIBRATION_PROBLEMS = 8
+
+
+@functools.partial(jax.jit, static_argnames=("settings", "structure"))
+def _solve_batch_shared_jit(P, Q, A, L, U, X0, Y0, settings, structure):
+    """A batch sharing P, A: one factor (calibrated on the first few problems), vmap solve."""
+    k = min(CALIBRATION_PROBLEMS, Q.shape[0])
+    f = _factorize(P, A, L[:k], U[:k], Q[:k], settings, structure)
+    return jax.vmap(solve, in_axes=(None, 0, 0, 0, 0, 0))(f, Q, L, U, X0, Y0)
 
 
 _ARG_NDIM = {"P": 2, "q": 1, "A": 2, "l": 1, "u": 1, "x0": 1, "y0": 1}
@@ -367,6 +461,11 @@ def solve_qp(P, q, A, l, u, settings: JaxQPSettings | None = None, check: bool =
     if not batch:
         return _solve_qp_jit(*vals, settings=settings, structure=structure)
     names = ("P", "q", "A", "l", "u", "x0", "y0")
+    if "P" not in batch and "A" not in batch:  # shared P, A: one factor for the batch
+        B = next(iter(batch.values()))
+        bv = [v if n in batch or n in ("P", "A") else jnp.broadcast_to(v, (B, *v.shape))
+              for n, v in zip(names, vals)]
+        return _solve_batch_shared_jit(*bv, settings=settings, structure=structure)
     axes = tuple(0 if n in batch else None for n in names)
     fn = jax.vmap(functools.partial(_solve_qp_jit, settings=settings, structure=structure),
                   in_axes=axes)
