@@ -48,13 +48,19 @@ def terminal_hull(memory: Memory, goal=None, prune: bool = False) -> TerminalHul
     P, V, M = (np.asarray(a) for a in (pts, vals, mask))
     P, V = P[M], V[M]
     keep = lower_hull_indices(P, V)
-    # Pad to a power of two (masked entries) so that jitted builders compile a few times only.
-    K = max(16, 1 << int(np.ceil(np.log2(keep.size))))
-    pts_k = np.zeros((K, P.shape[1]), P.dtype)
-    vals_k = np.zeros((K,), V.dtype)
-    pts_k[: keep.size], vals_k[: keep.size] = P[keep], V[keep]
-    return TerminalHull(jnp.asarray(pts_k), jnp.asarray(vals_k),
-                        jnp.asarray(np.arange(K) < keep.size))
+    return padded_hull(P[keep], V[keep])
+
+
+def padded_hull(points, values, minimum: int = 16) -> TerminalHull:
+    """A TerminalHull of points [k, n] and values [k], padded with masked entries to a power
+    of two (at least `minimum`) so that jitted builders compile a few times only."""
+    P, V = np.asarray(points), np.asarray(values)
+    k = P.shape[0]
+    K = max(minimum, 1 << int(np.ceil(np.log2(max(1, k)))))
+    pts = np.zeros((K, P.shape[1]), P.dtype)
+    vals = np.zeros((K,), V.dtype)
+    pts[:k], vals[:k] = P, V
+    return TerminalHull(jnp.asarray(pts), jnp.asarray(vals), jnp.asarray(np.arange(K) < k))
 
 
 @dataclass(frozen=True)

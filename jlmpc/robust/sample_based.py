@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jlmpc.ftocp import TerminalHull
+from jlmpc.policies.lmpc import padded_hull
 from jlmpc.safe_sets import lower_hull_indices
 from jlmpc.solvers import INF, Status, solve_qp
 
@@ -123,8 +124,4 @@ def convex_safe_set_q(points_values: list[tuple[np.ndarray, np.ndarray]],
     P = np.vstack([p for p, _ in points_values])
     V = np.concatenate([v for _, v in points_values])
     keep = lower_hull_indices(P, V) if prune else np.arange(len(P))
-    K = max(16, 1 << int(np.ceil(np.log2(max(1, keep.size)))))
-    pts = np.zeros((K, P.shape[1]))
-    vals = np.zeros(K)
-    pts[: keep.size], vals[: keep.size] = P[keep], V[keep]
-    return TerminalHull(jnp.asarray(pts), jnp.asarray(vals), jnp.asarray(np.arange(K) < keep.size))
+    return padded_hull(P[keep], V[keep])
