@@ -29,6 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mu", type=float, default=0.8, help="friction (both plants)")
     parser.add_argument("--backend", default="osqp", choices=("osqp", "jax"))
     parser.add_argument("--seed", type=int, default=0, help="path-following dither seed")
+    parser.add_argument("--ay-margin", type=float, default=0.9,
+                        help="soft limit |v_x w_z| <= margin mu g on the predicted states "
+                             "(0: off, the thesis' QP)")
 
 
 def _plant(kind, track, mu):
@@ -185,7 +188,7 @@ def run_track(args, name: str) -> dict:
     from rollouts.envs import track as trk
 
     track = trk.get_track(TRACK_NAMES[name])
-    cfg = RacingConfig()
+    cfg = RacingConfig(lateral_accel_max=args.ay_margin * args.mu * G)
     laps = 5 if args.quick else args.laps
     plants = [p.strip() for p in args.plants.split(",") if p.strip()]
     runs, summaries, comparison = {}, {}, []

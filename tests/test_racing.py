@@ -215,3 +215,46 @@ def test_substepped_kinematics_across_curvature_jump_match_plant():
                     - kinematics_substepped(x - e * v, track, 0.1, 10)) / (2 * e)
                    for v in np.eye(6)], axis=1)
     np.testing.assert_allclose(J, fd, atol=1e-6)
+
+
+def test_lateral_accel_rows_are_first_order_in_vx_wz():
+    """The soft limit |v_x w_z| <= a_max + sigma (off by default: then the layout is the
+    thesis' QP): its rows are the first-order Taylor expansion of v_x w_z around the
+    linearisation points (x_bar_1..x_bar_{N-1}, z_t), the remainder is dv_x dw_z exactly."""
+    import scipy.sparse as sp
+
+    from jlmpc.racing.lmpc import StepData, build_step
+    track = trk.oval()
+    cfg = RacingConfig(lateral_accel_max=5.0, kinematic_substeps=1)
+    lay = qp_layout(cfg)
+    off = qp_layout(RacingConfig(kinematic_substeps=1))
+    N, W = cfg.horizon, 200
+    assert lay.nz == off.nz + N and lay.nc == off.nc + 3 * N and lay.n_eq == off.n_eq
+    x_lin = np.c_[RNG.uniform(1, 3, (N, 1)), RNG.normal(0, .1, (N, 1)),
+                  RNG.uniform(-2, 2, (N, 1)), RNG.normal(0, .1, (N, 1)),
+                  np.linspace(1, 4, N)[:, None], RNG.normal(0, .1, (N, 1))]
+    z = x_lin[-1] + 0.1
+    sx = np.c_[RNG.uniform(1, 3, (W, 3)), np.zeros((W, 1)), RNG.uniform(0, 13, (W, 1)),
+               np.zeros((W, 1))]
+    ss = np.zeros((2, 64, 6))
+    ss[:, :, 4] = np.linspace(0, 8, 64)
+    d = StepData(x=jnp.asarray(x_lin[0]), x_lin=jnp.asarray(x_lin), z=jnp.asarray(z),
+                 u_prev=jnp.zeros(2), ss_states=jnp.asarray(ss), ss_ctg=jnp.ones((2, 64)),
+                 ss_len=jnp.asarray([64, 64], jnp.int32), sid_x=jnp.asarray(sx),
+                 sid_u=jnp.asarray(RNG.normal(size=(W, 2))), sid_xn=jnp.asarray(sx),
+                 sid_mask=jnp.ones(W, bool))
+    nums, _ = jax.jit(functools.partial(build_step, cfg, lay))(track, d)
+    A = sp.csc_matrix((np.asarray(nums.Ax), lay.A_indices, lay.A_indptr),
+                      shape=(lay.nc, lay.nz))
+    xb = np.r_[x_lin[1:], z[None]]
+    dx = RNG.normal(size=(N, 6))
+    zz = np.zeros(lay.nz)
+    X = np.r_[x_lin[:1], xb + dx]
+    zz[lay.x_slice] = X.ravel()
+    r = A @ zz
+    hi = r[lay.ay_rows:lay.ay_rows + N] - np.asarray(nums.u)[lay.ay_rows:lay.ay_rows + N]
+    lo = r[lay.ay_rows + N:lay.ay_rows + 2 * N] - np.asarray(nums.l)[lay.ay_rows + N:
+                                                                     lay.ay_rows + 2 * N]
+    lin = X[1:, 0] * X[1:, 2] - dx[:, 0] * dx[:, 2]      # first-order part of v_x w_z
+    np.testing.assert_allclose(hi, lin - 5.0, atol=1e-12)
+    np.testing.assert_allclose(lo, lin + 5.0, atol=1e-12)

@@ -24,6 +24,10 @@ class RacingConfig:
     `trust_region_weight` W on (v_x, v_y, w_z): the cost sum_{k=1}^{N-1} ||x_k - x_bar_k||^2_W
     keeps the plan near the linearisation trajectory, where the ATV model was identified.
     The terminal-slack weights are large (an almost hard (9.8c)).
+    `lateral_accel_max` > 0 [m/s^2] adds the soft constraint |v_x w_z| <= a_max + sigma_k on
+    the predicted states k = 1..N, linearised around the linearisation trajectory (x_bar_k,
+    z_t for k = N), slack weights `lateral_accel_slack_quadratic` / `_linear` (not in the
+    thesis; 0 = off, the QP is then exactly the one without it).
     """
 
     horizon: int = 12
@@ -40,12 +44,15 @@ class RacingConfig:
     accel_max: float = 2.0
     input_rate_weight: tuple = (1.0, 0.1)
     terminal_slack_weight: tuple = (5e5, 5e4, 5e4, 5e4, 5e5, 5e4)
-    lane_margin: float = 0.08
+    lane_margin: float = 0.10
     lane_slack_quadratic: float = 1000.0
     lane_slack_linear: float = 100.0
     midpoint_curvature: bool = True
     kinematic_substeps: int = 10
     trust_region_weight: tuple = (10.0, 10.0, 1.0)
+    lateral_accel_max: float = 0.0
+    lateral_accel_slack_quadratic: float = 100.0
+    lateral_accel_slack_linear: float = 10.0
 
     def __post_init__(self):
         for name in ("horizon", "num_safe_points", "num_iterations", "num_neighbours",
@@ -68,5 +75,7 @@ class RacingConfig:
         if not self.accel_min < self.accel_max or not self.steer_max > 0:
             raise ValueError("RacingConfig: arguments 'accel_min' < 'accel_max' and "
                              "'steer_max' > 0 required")
+        if self.lateral_accel_max < 0:
+            raise ValueError("RacingConfig: argument 'lateral_accel_max' must be >= 0")
         if self.ridge < 0 or self.lane_margin < 0:
             raise ValueError("RacingConfig: arguments 'ridge' and 'lane_margin' must be >= 0")

@@ -9,6 +9,9 @@ sigma_lane_1..N (N), sigma_term (n)]. Rows:
   1' lambda = 1, lambda >= 0                                  (9.8c)
   u_k in U (box)                                              (9.8e)
   -w - sigma_k <= e_y,k <= w + sigma_k, sigma_k >= 0, k=1..N  (9.8e), softened lanes
+  |w_bar_k v_x,k + v_bar_k w_z,k - v_bar_k w_bar_k| <= a_max + sigma_ay,k, sigma_ay >= 0,
+    k=1..N (only when config.lateral_accel_max > 0; not in the thesis: v_x w_z linearised
+    around x_bar_k, z_t for k = N; then z ends with sigma_ay_1..N)
 Cost: J(z_t)' lambda (9.7) [the constant sum of h over the horizon is dropped] +
 sum_k ||u_k - u_{k-1}||^2_dR (Section 9.4's input-rate cost; u_{-1} = last applied input) +
 ||sigma_term||^2_Qs + sum_k (q_l sigma_k^2 + c_l sigma_k).
@@ -103,6 +106,9 @@ class QPLayout:
     lam_slice: slice
     lane_slice: slice
     term_slice: slice
+    n_eq: int                 # the first n_eq rows are equalities
+    ay_slice: slice           # lateral-acceleration slacks (empty when off)
+    ay_rows: int              # first row of the lateral-acceleration rows (N hi, N lo, N >= 0)
 
     def split(self, z):
         """z [nz] -> (X [N+1, n], U [N, 2], lambda [M], sigma_lane [N], sigma_term [n])."""
@@ -122,7 +128,10 @@ def qp_layout(config: RacingConfig, num_iterations: int | None = None) -> QPLayo
     li = lambda p: nx + nu + p  # noqa: E731
     si = lambda k: nx + nu + M + (k - 1)  # noqa: E731  (k = 1..N)
     ti = lambda i: nx + nu + M + N + i  # noqa: E731
-    nz = nx + nu + M + N + n
+    use_ay = config.lateral_accel_max > 0
+    nay = N if use_ay else 0
+    ai_ = lambda k: nx + nu + M + N + n + (k - 1)  # noqa: E731  (k = 1..N)
+    nz = nx + nu + M + N + n + nay
     r_dyn = n
     r_term = r_dyn + N * n
     r_sum = r_term + n
@@ -131,7 +140,8 @@ def qp_layout(config: RacingConfig, num_iterations: int | None = None) -> QPLayo
     r_lu = r_u + N * m
     r_ll = r_lu + N
     r_sig = r_ll + N
-    nc = r_sig + N
+    r_ay = r_sig + N
+    nc = r_ay + 3 * nay
     rows, cols, vals, var = [], [], [], []
 
     def add(r, c, v):
@@ -172,6 +182,16 @@ def qp_layout(config: RacingConfig, num_iterations: int | None = None) -> QPLayo
         add(r_lu + k - 1, xi(k, 5), 1.0), add(r_lu + k - 1, si(k), -1.0)
         add(r_ll + k - 1, xi(k, 5), 1.0), add(r_ll + k - 1, si(k), 1.0)
         add(r_sig + k - 1, si(k), 1.0)
+    if use_ay:     # |v_x w_z| linearised: w_bar v_x + v_bar w_z -/+ sigma_ay
+        start = len(vals)
+        for k in range(1, N + 1):
+            for r in (r_ay + k - 1, r_ay + N + k - 1):
+                add(r, xi(k, 0), 0.0), add(r, xi(k, 2), 0.0)
+        var.append((start, len(vals)))
+        for k in range(1, N + 1):
+            add(r_ay + k - 1, ai_(k), -1.0)
+            add(r_ay + N + k - 1, ai_(k), 1.0)
+            add(r_ay + 2 * N + k - 1, ai_(k), 1.0)
     rows, cols = np.asarray(rows), np.asarray(cols)
     perm = np.lexsort((rows, cols))
     indptr = np.concatenate([[0], np.cumsum(np.bincount(cols, minlength=nz))])
@@ -195,6 +215,8 @@ def qp_layout(config: RacingConfig, num_iterations: int | None = None) -> QPLayo
         Pd[si(k), si(k)] = 2 * config.lane_slack_quadratic
     for i in range(n):
         Pd[ti(i), ti(i)] = 2 * config.terminal_slack_weight[i]
+    for k in range(1, nay + 1):
+        Pd[ai_(k), ai_(k)] = 2 * config.lateral_accel_slack_quadratic
     P = sp.triu(sp.csc_matrix(Pd), format="csc")
     return QPLayout(N=N, M=M, nz=nz, nc=nc, P=P, A_indices=rows[perm].astype(np.int64),
                     A_indptr=indptr.astype(np.int64), A_cols=cols[perm].astype(np.int64),
@@ -202,7 +224,8 @@ def qp_layout(config: RacingConfig, num_iterations: int | None = None) -> QPLayo
                     x_slice=slice(0, nx), u_slice=slice(nx, nx + nu),
                     lam_slice=slice(nx + nu, nx + nu + M),
                     lane_slice=slice(nx + nu + M, nx + nu + M + N),
-                    term_slice=slice(nx + nu + M + N, nz))
+                    term_slice=slice(nx + nu + M + N, nx + nu + M + N + n), n_eq=r_lam,
+                    ay_slice=slice(nx + nu + M + N + n, nz), ay_rows=r_ay)
 
 
 def step_model(config: RacingConfig, track: trk.Track, d: StepData) -> StepModel:
@@ -235,10 +258,19 @@ def qp_numbers(config: RacingConfig, layout: QPLayout, track: trk.Track, d: Step
     ai, ac = np.asarray(A_PATTERN).T
     bi, bc = np.asarray(B_PATTERN).T
     vals = jnp.asarray(layout.const_vals, dtype)
-    (a0, a1), (b0, b1), (d0, d1) = layout.var_slices
+    (a0, a1), (b0, b1), (d0, d1) = layout.var_slices[:3]
     vals = vals.at[a0:a1].set(-A[:, ai, ac].reshape(-1))
     vals = vals.at[b0:b1].set(-B[:, bi, bc].reshape(-1))
     vals = vals.at[d0:d1].set(-ss.points.T.reshape(-1))
+    use_ay = config.lateral_accel_max > 0
+    if use_ay:   # linearisation points of x_1..x_N: x_bar_1..x_bar_{N-1}, then z_t
+        xb = jnp.concatenate([d.x_lin[1:], d.z[None]], axis=0)
+        vb, wb = xb[:, 0], xb[:, 2]
+        e0, e1 = layout.var_slices[3]
+        coef = jnp.stack([wb, vb, wb, vb], axis=1).reshape(-1)
+        vals = vals.at[e0:e1].set(coef)
+        amax = jnp.asarray(config.lateral_accel_max, dtype)
+        vw = vb * wb
     Ax = vals[layout.perm]
     inf = jnp.asarray(np.inf, dtype)
     w = track.half_width - config.lane_margin
@@ -251,11 +283,16 @@ def qp_numbers(config: RacingConfig, layout: QPLayout, track: trk.Track, d: Step
     u = jnp.concatenate([d.x, C.reshape(-1), jnp.zeros(N_STATE, dtype), jnp.ones(1, dtype),
                          jnp.where(ss.mask, inf, 0.0), hi_u, jnp.full(N, w), jnp.full(N, inf),
                          jnp.full(N, inf)])
+    if use_ay:   # w_bar v + v_bar w - sigma <= a_max + v_bar w_bar; ... + sigma >= -a_max + ...
+        l = jnp.concatenate([l, jnp.full(N, -inf), -amax + vw, jnp.zeros(N, dtype)])
+        u = jnp.concatenate([u, amax + vw, jnp.full(N, inf), jnp.full(N, inf)])
     q = jnp.zeros(layout.nz, dtype)
     dR = jnp.asarray(config.input_rate_weight, dtype)
     q = q.at[layout.u_slice.start:layout.u_slice.start + N_INPUT].set(-2.0 * dR * d.u_prev)
     q = q.at[layout.lam_slice].set(ss.values)
     q = q.at[layout.lane_slice].set(config.lane_slack_linear)
+    if use_ay:
+        q = q.at[layout.ay_slice].set(config.lateral_accel_slack_linear)
     tr = np.asarray(config.trust_region_weight, float)
     if np.any(tr > 0):          # -2 W x_bar_k for k = 1..N-1 (the linearisation points)
         qx = (-2.0 * jnp.asarray(tr, dtype) * d.x_lin[1:, :3])
@@ -286,6 +323,7 @@ class Solution(NamedTuple):
     objective: float
     time_build: float
     time_solve: float
+    sigma_ay: np.ndarray | None = None
 
 
 _OSQP_STATUS = {1: Status.SOLVED, 2: Status.SOLVED_INACCURATE, 3: Status.PRIMAL_INFEASIBLE,
@@ -346,8 +384,7 @@ class LocalLMPC:
         A[lay.A_indices, lay.A_cols] = 1.0
         Pu = lay.P.toarray()
         P = (Pu + np.triu(Pu, 1).T != 0).astype(float)
-        N, M = lay.N, lay.M
-        eq = lay.nc - (M + 3 * N + N * N_INPUT)  # the first rows are equalities
+        eq = lay.n_eq  # the first rows are equalities
         lo = np.full(lay.nc, -1.0)
         hi = np.full(lay.nc, 1.0)
         lo[:eq] = hi[:eq] = 0.0
@@ -363,7 +400,9 @@ class LocalLMPC:
         X = np.concatenate([X[1:], X[-1:]])
         U = np.concatenate([U[1:], U[-1:]])
         sl = np.concatenate([sl[1:], sl[-1:]])
-        return np.concatenate([X.ravel(), U.ravel(), lam, sl, st])
+        sa = z[lay.ay_slice]
+        sa = np.concatenate([sa[1:], sa[-1:]]) if sa.size else sa
+        return np.concatenate([X.ravel(), U.ravel(), lam, sl, st, sa])
 
     def _clarabel(self, Ax, q, l, u):
         """The same QP on Clarabel (dense conversion; only used when OSQP fails)."""
@@ -434,4 +473,5 @@ class LocalLMPC:
         succ = np.asarray(model.safe_set.successors)
         lam_c = np.clip(lam, 0.0, None) * np.asarray(model.safe_set.mask)
         z_next = succ.T @ (lam_c / max(lam_c.sum(), 1e-12))
-        return Solution(status, X, U, lam, sl, st, z_next, iters, obj, t_build, t_solve), model
+        return Solution(status, X, U, lam, sl, st, z_next, iters, obj, t_build, t_solve,
+                        z[lay.ay_slice].copy()), model

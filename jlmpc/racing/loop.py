@@ -223,6 +223,8 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
                               terminal_slack=float(np.nanmax(np.abs(sol.sigma_term)))
                               if ok else np.nan,
                               pred_next=sol.X[1].copy() if ok else np.full(6, np.nan),
+                              ay_slack=float(np.max(sol.sigma_ay)) if ok and sol.sigma_ay
+                              is not None and sol.sigma_ay.size else 0.0,
                               time_total=time.perf_counter() - t_start))
             if fallbacks > max_fallbacks:
                 messages.append(f"lap {j}, step {k}: {fallbacks} consecutive QP failures at "
