@@ -37,6 +37,10 @@ def main(argv=None) -> dict:
     p.add_argument("--track", default="oval", choices=("oval", "l_shape"))
     p.add_argument("--laps", type=int, default=4, help="LMPC laps recorded")
     p.add_argument("--backends", nargs="+", default=["osqp", "clarabel", "jax"])
+    p.add_argument("--ay-margin", type=float, default=0.9,
+                   help="soft lateral-acceleration limit as a fraction of mu g (as the "
+                        "ch9-racing experiments; 0 turns it off)")
+    p.add_argument("--mu", type=float, default=0.8)
     args = p.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
@@ -49,7 +53,7 @@ def main(argv=None) -> dict:
     from rollouts.envs import track as trk
 
     track = trk.get_track(args.track)
-    cfg = RacingConfig()
+    cfg = RacingConfig(lateral_accel_max=args.ay_margin * args.mu * 9.81)
     bp = bic.BicycleParams()
     f = jax.jit(lambda x, u: bic.step(bp, track, x, u))
     rec = []
