@@ -131,6 +131,11 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
     def lap_done(j):
         return hist.x[hist.n - 1, 4] >= (j + 1) * L
 
+    def stop():
+        """Ends the race early (the reason is the last message); returns what was stored."""
+        return _result(hist, lap_starts, L, dt, lap_kind, violations, steps, points_used,
+                       messages, False)
+
     def close_lap(j, kind):
         lap_starts.append(hist.n - 1)
         a, b = lap_starts[j], lap_starts[j + 1]
@@ -155,12 +160,10 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
             k += 1
             if k > max_lap_steps:
                 messages.append(f"path-following lap {j} did not finish in {max_lap_steps} steps")
-                return _result(hist, lap_starts, L, dt, lap_kind, violations, steps,
-                               points_used, messages, False)
+                return stop()
         if close_lap(j, "path"):
             messages.append(f"path-following lap {j} left the track; stopping")
-            return _result(hist, lap_starts, L, dt, lap_kind, violations, steps, points_used,
-                           messages, False)
+            return stop()
         if lap_starts[j + 1] - lap_starts[j] + N + 2 > t_cap:
             raise ValueError(f"race: argument 't_cap' ({t_cap}) is too small for a "
                              f"{lap_starts[j + 1] - lap_starts[j]}-step path-following lap")
@@ -229,20 +232,17 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
             if fallbacks > max_fallbacks:
                 messages.append(f"lap {j}, step {k}: {fallbacks} consecutive QP failures at "
                                 f"state {np.round(x, 3).tolist()}; stopping")
-                return _result(hist, lap_starts, L, dt, lap_kind, violations, steps,
-                               points_used, messages, False)
+                return stop()
             u_prev = u
             hist.append(u, np.asarray(plant(x, u)))
             k += 1
             if k > max_lap_steps:
                 messages.append(f"LMPC lap {j} did not finish in {max_lap_steps} steps")
-                return _result(hist, lap_starts, L, dt, lap_kind, violations, steps,
-                               points_used, messages, False)
+                return stop()
         if close_lap(j, "lmpc"):
             messages.append(f"LMPC lap {j} left the track ({violations[-1]} states with "
                             f"|e_y| > {hw} m); stopping, the lap is not used")
-            return _result(hist, lap_starts, L, dt, lap_kind, violations, steps, points_used,
-                           messages, False)
+            return stop()
         plan[:, 4] -= L
         ctrl.reset_warm_start()
     return _result(hist, lap_starts, L, dt, lap_kind, violations, steps, points_used,
