@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 from pathlib import Path
 
@@ -51,6 +50,7 @@ def main(argv: list[str] | None = None) -> dict:
     import mujoco
     from brax.envs.wrappers.training import VmapWrapper
 
+    from experiments.bench._machine import machine
     from rollouts.envs import car as carm
     from rollouts.envs import track as trk
     from rollouts.envs.racing_env import RacingEnv
@@ -102,9 +102,7 @@ def main(argv: list[str] | None = None) -> dict:
     single = next((r for r in rows if r["batch_size"] == 1), None)
     payload = {
         "benchmark": "car_env",
-        "machine": {"processor": platform.processor(), "platform": platform.platform(),
-                    "python": platform.python_version(), "devices": [str(d) for d in jax.devices()],
-                    "jax": jax.__version__, "mujoco": mujoco.__version__},
+        "machine": {**machine(), "mujoco": mujoco.__version__},
         "config": {"substeps": args.substeps, "physics_timestep_s": 0.1 / args.substeps,
                    "control_period_s": 0.1, "track": args.track, "timed_steps": args.steps,
                    "x64": bool(args.x64)},
