@@ -26,6 +26,7 @@ import numpy as np
 from jax import lax
 from jax.scipy.linalg import cho_solve
 
+from jlmpc.solvers._eq_elim import full_row_rank
 from jlmpc.solvers._qp import INF
 from jlmpc.solvers._status import Status
 
@@ -54,6 +55,7 @@ class QPStructure:
     n1: int
     mg: int
     row_kind: tuple | None = None
+    eq_full_rank: bool = False
 
     @property
     def n2(self) -> int:
@@ -70,12 +72,13 @@ def dense_structure(nz: int, nc: int) -> QPStructure:
 
 
 def row_kinds(l, u) -> np.ndarray:
-    """0 inequality, 1 equality (l = u finite), 2 free (both sides infinite); numpy."""
-    l, u = np.asarray(l, float), np.asarray(u, float)
+    """0 inequality, 1 equality (l = u finite), 2 free (both sides infinite); numpy. l, u
+    [nc] or [k, nc] (k problems: a row is an equality / free only if it is in all of them)."""
+    l, u = np.atleast_2d(np.asarray(l, float)), np.atleast_2d(np.asarray(u, float))
     fl, fu = l > -INF, u < INF
-    kind = np.zeros(l.shape, np.int64)
-    kind[fl & fu & (l == u)] = ROW_EQ
-    kind[~fl & ~fu] = ROW_FREE
+    kind = np.zeros(l.shape[1], np.int64)
+    kind[(fl & fu & (l == u)).all(0)] = ROW_EQ
+    kind[(~fl & ~fu).all(0)] = ROW_FREE
     return kind
 
 
@@ -114,10 +117,11 @@ def detect_structure(P, A, l=None, u=None) -> QPStructure:
     bound = [row_col[int(j)] for j in bound_vars]
     mb = len(bound)
     kinds = None if l is None or u is None else tuple(int(k) for k in row_kinds(l, u))
+    eq = [] if kinds is None else [i for i, k in enumerate(kinds) if k == ROW_EQ]
     return QPStructure(nz, nc, tuple(int(i) for i in var_perm),
                        tuple(int(i) for i in np.concatenate([general, bound]).astype(np.int64)),
                        tuple(range(nz - mb, nz)), len(keep_nb) + len(keep_b), len(general),
-                       kinds)
+                       kinds, bool(eq) and full_row_rank(A[eq]))
 
 
 def _bound_slice(st: QPStructure):
@@ -147,13 +151,20 @@ def to_mats(Pp, Ap, st: QPStructure) -> Mats:
     return Mats(Pp[:n1, :n1], jnp.diagonal(Pp)[n1:], Ap[:mg], ab)
 
 
+def col(v, like):
+    """v [n] shaped to broadcast against like [n, ...] (problems along trailing axes: the
+    batch-last layout of `_admm_batched`; a no-op for single problems)."""
+    return jnp.reshape(v, jnp.shape(v) + (1,) * (jnp.ndim(like) - 1))
+
+
 def p_mul(m: Mats, x, st: QPStructure):
+    """P x for x [nz] or [nz, B] (every matvec here also takes a trailing batch axis)."""
     n1 = st.n1
     parts = []
     if n1:
         parts.append(m.P11 @ x[:n1])
     if st.n2:
-        parts.append(m.p2 * x[n1:])
+        parts.append(col(m.p2, x) * x[n1:])
     return jnp.concatenate(parts)
 
 
@@ -163,25 +174,26 @@ def a_mul(m: Mats, x, st: QPStructure):
         parts.append(m.Ag @ x)
     if st.mb:
         xb = x[st.nz - st.mb:] if _bound_slice(st) else x[np.asarray(st.bound_cols, np.int64)]
-        parts.append(m.ab * xb)
-    return jnp.concatenate(parts) if parts else jnp.zeros((0,), x.dtype)
+        parts.append(col(m.ab, x) * xb)
+    return jnp.concatenate(parts) if parts else jnp.zeros((0,) + x.shape[1:], x.dtype)
 
 
 def at_mul(m: Mats, y, st: QPStructure):
-    out = jnp.zeros((st.nz,), y.dtype)
+    out = jnp.zeros((st.nz,) + y.shape[1:], y.dtype)
     if st.mg:
         out = out + m.Ag.T @ y[:st.mg]
     if st.mb:
-        out = out + _bound_scatter(m.ab * y[st.mg:], st)
+        out = out + _bound_scatter(col(m.ab, y) * y[st.mg:], st)
     return out
 
 
 def _bound_scatter(v, st: QPStructure):
     """v [mb] (per bound row) -> [nz] on the rows' variables (a pad, not a scatter, in the
     detect_structure layout)."""
+    rest = v.shape[1:]
     if _bound_slice(st):
-        return jnp.concatenate([jnp.zeros((st.nz - st.mb,), v.dtype), v])
-    return jnp.zeros((st.nz,), v.dtype).at[np.asarray(st.bound_cols, np.int64)].add(v)
+        return jnp.concatenate([jnp.zeros((st.nz - st.mb,) + rest, v.dtype), v])
+    return jnp.zeros((st.nz,) + rest, v.dtype).at[np.asarray(st.bound_cols, np.int64)].add(v)
 
 
 def bound_diag(m: Mats, w, st: QPStructure):
@@ -303,18 +315,21 @@ def rho_vector(rho, kind, dtype):
 
 
 def _inf_norm(v):
-    return jnp.max(jnp.abs(v), initial=0.0)
+    """Max-abs over the leading (feature) axis: [] for [n], [B] for [n, B]."""
+    return jnp.max(jnp.abs(v), axis=0, initial=0.0)
 
 
 def residuals(pr: Problem, x, z, y, st):
-    """Unscaled primal/dual residuals and the norms their tolerances are relative to."""
+    """Unscaled primal/dual residuals and the norms their tolerances are relative to
+    (x [nz], z, y [nc], or with a trailing batch axis; D, E, c shared)."""
     Ax = a_mul(pr.m, x, st)
     Px = p_mul(pr.m, x, st)
     ATy = at_mul(pr.m, y, st)
-    cD = pr.c * pr.D
-    rp = _inf_norm((Ax - z) / pr.E)
+    cD = pr.c * col(pr.D, x)
+    E = col(pr.E, y)
+    rp = _inf_norm((Ax - z) / E)
     rd = _inf_norm((Px + pr.q + ATy) / cD)
-    np_ = jnp.maximum(_inf_norm(Ax / pr.E), _inf_norm(z / pr.E))
+    np_ = jnp.maximum(_inf_norm(Ax / E), _inf_norm(z / E))
     nd = jnp.maximum(jnp.maximum(_inf_norm(Px / cD), _inf_norm(ATy / cD)),
                      _inf_norm(pr.q / cD))
     return rp, rd, np_, nd, (Ax, Px, ATy)
@@ -325,27 +340,29 @@ def primal_infeasible(pr: Problem, dy, eps, st):
     lfin, ufin = pr.l > -INF * 0.5, pr.u < INF * 0.5
     dy = jnp.where(ufin, dy, jnp.minimum(dy, 0.0))
     dy = jnp.where(lfin, dy, jnp.maximum(dy, 0.0))
-    ndy = _inf_norm(pr.E * dy)
-    supp = (jnp.sum(jnp.where(ufin, pr.u, 0.0) * jnp.maximum(dy, 0.0))
-            + jnp.sum(jnp.where(lfin, pr.l, 0.0) * jnp.minimum(dy, 0.0)))
-    aty = _inf_norm(at_mul(pr.m, dy, st) / pr.D)
+    ndy = _inf_norm(col(pr.E, dy) * dy)
+    supp = (jnp.sum(jnp.where(ufin, pr.u, 0.0) * jnp.maximum(dy, 0.0), axis=0)
+            + jnp.sum(jnp.where(lfin, pr.l, 0.0) * jnp.minimum(dy, 0.0), axis=0))
+    D = col(pr.D, pr.q)
+    aty = _inf_norm(at_mul(pr.m, dy, st) / D)
     tiny = jnp.finfo(dy.dtype).tiny ** 0.5
     return (ndy > tiny) & (supp < -eps * ndy) & (aty < eps * ndy)
 
 
 def dual_infeasible(pr: Problem, dx, eps, st):
     """OSQP's certificate test on dx = x_k - x_{k-1} (scaled)."""
-    ndx = _inf_norm(pr.D * dx)
+    D = col(pr.D, dx)
+    ndx = _inf_norm(D * dx)
     lfin, ufin = pr.l > -INF * 0.5, pr.u < INF * 0.5
-    qdx = jnp.dot(pr.q, dx)
-    pdx = _inf_norm(p_mul(pr.m, dx, st) / pr.D)
-    adx = a_mul(pr.m, dx, st) / pr.E
+    qdx = jnp.sum(pr.q * dx, axis=0)
+    pdx = _inf_norm(p_mul(pr.m, dx, st) / D)
+    adx = a_mul(pr.m, dx, st) / col(pr.E, pr.l)
     tol = eps * ndx
     ok_u = jnp.where(ufin, adx <= tol, True)
     ok_l = jnp.where(lfin, adx >= -tol, True)
     tiny = jnp.finfo(dx.dtype).tiny ** 0.5
     return ((ndx > tiny) & (qdx < -pr.c * tol) & (pdx < pr.c * tol)
-            & jnp.all(ok_u & ok_l))
+            & jnp.all(ok_u & ok_l, axis=0))
 
 
 def admm_step(pr: Problem, fac: KKTFactor, rho_v, sigma, alpha, x, z, y, st):
@@ -370,7 +387,7 @@ def check_status(pr: Problem, x_prev, y_prev, x, z, y, last, tol: Tolerances, st
     solved = (rp <= ep) & (rd <= ed)
     pinf = primal_infeasible(pr, y - y_prev, tol.eps_pinf, st)
     dinf = dual_infeasible(pr, x - x_prev, tol.eps_dinf, st)
-    bad = ~(jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(y)))
+    bad = ~(jnp.all(jnp.isfinite(x), axis=0) & jnp.all(jnp.isfinite(y), axis=0))
     inacc = (rp <= 10 * ep) & (rd <= 10 * ed)
     status = jnp.where(solved, Status.SOLVED,
              jnp.where(pinf, Status.PRIMAL_INFEASIBLE,

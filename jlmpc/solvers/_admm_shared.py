@@ -57,6 +57,13 @@ def op_form(st: QPStructure, form: str = "auto") -> str:
     return "dense" if dense <= 1.5 * structured else "structured"
 
 
+def iteration_cost(st: QPStructure, form: str) -> int:
+    """Multiply-adds of one shared-phase iteration: the x-update plus A x and A' y."""
+    nz, n1, mg = st.nz, st.n1, st.mg
+    xup = nz * nz if form == "dense" else 2 * mg * nz + n1 * n1 + mg * mg + 2 * nz
+    return xup + 2 * (mg * nz + st.mb)
+
+
 def make_op(m: _admm.Mats, sigma, rho, kind, st: QPStructure, form: str) -> SharedOp:
     """The explicit x-update at scalar rho [] (per-row rho from the row kinds [nc])."""
     dt = m.Ag.dtype
@@ -82,27 +89,45 @@ def make_op(m: _admm.Mats, sigma, rho, kind, st: QPStructure, form: str) -> Shar
 
 
 def op_apply(op: SharedOp, m: _admm.Mats, x, w, q, sigma, st: QPStructure, form: str):
-    """x~ = M^-1 (sigma x - q + A' w)."""
+    """x~ = M^-1 (sigma x - q + A' w); x [nz] or [nz, B] (batch-last), w [nc(, B)]."""
     r = sigma * x - q + _admm.at_mul(m, w, st)
     if form == "dense":
         return op.Minv @ r
     n1, n2, mg = st.n1, st.n2, st.mg
     r1, r2 = r[:n1], r[n1:]
     C = m.Ag[:, :n1]
-    t = op.F @ r2 if (n2 and mg) else jnp.zeros((mg,), r.dtype)
+    t = op.F @ r2 if (n2 and mg) else jnp.zeros((mg,) + r.shape[1:], r.dtype)
     parts = []
     if n1:
         x1 = op.S1inv @ r1 - (op.K1 @ t if mg else 0.0)
         parts.append(x1)
         cx1 = C @ x1 if mg else t
     else:
-        cx1 = jnp.zeros((mg,), r.dtype)
+        cx1 = jnp.zeros((mg,) + r.shape[1:], r.dtype)
     if n2:
-        x2 = r2 * op.d2inv
+        x2 = r2 * _admm.col(op.d2inv, r2)
         if mg:
             x2 = x2 - op.F.T @ (op.Winv @ (cx1 + t))
         parts.append(x2)
     return jnp.concatenate(parts)
+
+
+def admm_step(pr: _admm.Problem, op: SharedOp, rho_v, sigma, alpha, st: QPStructure,
+              form: str):
+    """One ADMM iteration (i, (x, z, y)) -> (x, z, y) at the op's rho (rho_v [nc]); works on
+    single problems and on batch-last arrays (x [nz, B], z, y [nc, B])."""
+    def step(_, c):
+        x, z, y = c
+        rv = _admm.col(rho_v, z)
+        xt = op_apply(op, pr.m, x, rv * z - y, pr.q, sigma, st, form)
+        zt = _admm.a_mul(pr.m, xt, st)
+        xn = alpha * xt + (1.0 - alpha) * x
+        zr = alpha * zt + (1.0 - alpha) * z
+        zn = jnp.clip(zr + y / rv, pr.l, pr.u)
+        yn = y + rv * (zr - zn)
+        return xn, zn, yn
+
+    return step
 
 
 def run_shared(pr: _admm.Problem, kind, x0, y0, op: SharedOp, cfg, tol, st: QPStructure,
@@ -120,16 +145,7 @@ def run_shared(pr: _admm.Problem, kind, x0, y0, op: SharedOp, cfg, tol, st: QPSt
     alpha = jnp.asarray(cfg.alpha, dt)
     rho_v = _admm.rho_vector(op.rho, kind, dt)
     z0 = jnp.clip(_admm.a_mul(pr.m, x0, st), pr.l, pr.u)
-
-    def step(_, c):
-        x, z, y = c
-        xt = op_apply(op, pr.m, x, rho_v * z - y, pr.q, sigma, st, form)
-        zt = _admm.a_mul(pr.m, xt, st)
-        xn = alpha * xt + (1.0 - alpha) * x
-        zr = alpha * zt + (1.0 - alpha) * z
-        zn = jnp.clip(zr + y / rho_v, pr.l, pr.u)
-        yn = y + rho_v * (zr - zn)
-        return xn, zn, yn
+    step = admm_step(pr, op, rho_v, sigma, alpha, st, form)
 
     every = cfg.check_every
     n_checks = max(1, -(-max_iter // every))

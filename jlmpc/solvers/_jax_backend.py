@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jlmpc.solvers import _admm, _admm_shared
+from jlmpc.solvers import _admm, _admm_batched, _admm_shared, _eq_elim
 from jlmpc.solvers._admm import QPStructure, Tolerances, dense_structure, detect_structure
 from jlmpc.solvers._admm_diff import kkt_vjp
 from jlmpc.solvers._qp import INF, QPResult, check_qp_values, validate_qp_shapes
@@ -33,10 +33,11 @@ from jlmpc.solvers._scaling import ruiz
 from jlmpc.solvers._status import Status
 
 __all__ = ["Factor", "JaxQPSettings", "QPStructure", "factorize", "qp_structure", "solve",
-           "solve_qp"]
+           "solve_batch", "solve_qp"]
 
 _RHO_RULES = ("calibrated", "adaptive", "fixed")
 _OP_FORMS = ("auto", "dense", "structured")
+_ELIMINATE = ("auto", "always", "never")
 
 
 @dataclass(frozen=True)
@@ -62,6 +63,11 @@ class JaxQPSettings:
     op_form: explicit x-update "dense" (M^-1, M^-1 A'), "structured" (reduced form, for
       large terminal hulls) or "auto" (fewer multiply-adds).
     detect_structure: read the sparsity structure from P and A when they are concrete.
+    eliminate_equalities: iterate on the null space of the equality rows (`_eq_elim`):
+      "auto" (when the structure knows the row kinds, the equality rows have full row rank
+      and the reduced iteration costs fewer multiply-adds), "always" (whenever possible),
+      "never". The row kinds are fixed at `factorize`: a later solve whose l, u differ on an
+      eliminated equality row gets status NUMERICAL_ERROR.
     """
 
     max_iter: int = 4000
@@ -74,8 +80,7 @@ class JaxQPSettings:
     alpha: float = 1.6
     rho_rule: str = "calibrated"
     adaptive_rho_tolerance: float = 5.0
-    calibrate_rhos: tuple = (1e-2, 10 ** -1.5, 0.1, 10 ** -0.5, 1.0, 10 ** 0.5, 10.0,
-                             10 ** 1.5, 100.0)
+    calibrate_rhos: tuple = tuple(float(10 ** (e / 4)) for e in range(-8, 9))
     calibrate_iter: int = 400
     shared_iter: int = 1000
     fixed_iter: bool = False
@@ -86,6 +91,7 @@ class JaxQPSettings:
     polish_delta: float | None = None
     polish_refine_iter: int = 10
     detect_structure: bool = True
+    eliminate_equalities: str = "auto"
 
     def __post_init__(self):
         if self.rho_rule not in _RHO_RULES:
@@ -94,6 +100,9 @@ class JaxQPSettings:
         if self.op_form not in _OP_FORMS:
             raise ValueError(f"JaxQPSettings: argument 'op_form' must be one of {_OP_FORMS}, "
                              f"got {self.op_form!r}")
+        if self.eliminate_equalities not in _ELIMINATE:
+            raise ValueError(f"JaxQPSettings: argument 'eliminate_equalities' must be one of "
+                             f"{_ELIMINATE}, got {self.eliminate_equalities!r}")
         if len(self.calibrate_rhos) < 1 or not all(float(r) > 0 for r in self.calibrate_rhos):
             raise ValueError(f"JaxQPSettings: argument 'calibrate_rhos' must be a non-empty "
                              f"tuple of positive numbers, got {self.calibrate_rhos!r}")
@@ -122,8 +131,9 @@ class JaxQPSettings:
 
 
 @functools.partial(jax.tree_util.register_dataclass,
-                   data_fields=["P", "A", "mats", "D", "E", "c", "kind", "fac", "op"],
-                   meta_fields=["settings", "structure", "tol"])
+                   data_fields=["P", "A", "mats", "D", "E", "c", "kind", "fac", "op", "red",
+                                "inner"],
+                   meta_fields=["settings", "structure", "tol", "eq_rows", "in_rows"])
 @dataclass(frozen=True)
 class Factor:
     """Set-up data shared by every solve with the same P, A (a pytree).
@@ -132,8 +142,10 @@ class Factor:
     permuted structured matrices; D [nz], E [nc], c []: Ruiz scaling (permuted order); kind
     [nc] row kinds as floats (0 ineq, 1 eq, 2 free; permuted); fac: the KKT factor at the
     setup rho; op: the explicit shared x-update (`_admm_shared.SharedOp`, its `rho` the
-    calibrated/fixed rho), None for the "adaptive" rule. Static: settings, structure,
-    resolved tolerances."""
+    calibrated/fixed rho), None for the "adaptive" rule. With the equality rows eliminated
+    (`JaxQPSettings.eliminate_equalities`): red is the `_eq_elim.Reduction`, inner the Factor
+    of the reduced QP (which holds all the ADMM data; mats ... op are then None) and eq_rows,
+    in_rows the static row split. Static: settings, structure, resolved tolerances."""
 
     P: object
     A: object
@@ -144,9 +156,13 @@ class Factor:
     kind: object
     fac: object
     op: object
+    red: object = None
+    inner: object = None
     settings: JaxQPSettings = field(default_factory=JaxQPSettings)
     structure: QPStructure | None = None
     tol: Tolerances | None = None
+    eq_rows: tuple = ()
+    in_rows: tuple = ()
 
 
 def _is_concrete(*arrays) -> bool:
@@ -243,11 +259,45 @@ def _scaled_problem(mats, D, E, c, st: QPStructure, q, l, u, dt):
     return _admm.Problem(mats, c * D * jnp.asarray(q, dt)[vp], ls, us, D, E, c)
 
 
+def _eliminates(settings: JaxQPSettings, st: QPStructure) -> bool:
+    """Static decision: run the ADMM on the null space of the equality rows?"""
+    if settings.eliminate_equalities == "never" or st.row_kind is None or not st.eq_full_rank:
+        return False
+    if settings.eliminate_equalities == "always":
+        return True
+    me = sum(1 for k in st.row_kind if k == _admm.ROW_EQ)
+    reduced = _eq_elim.iteration_cost(st.nz - me, st.nc - me)
+    return reduced < _admm_shared.iteration_cost(st, _admm_shared.op_form(st, settings.op_form))
+
+
+def _factorize_reduced(P, A, L, U, Q, settings, st: QPStructure) -> Factor:
+    """The Factor of the null-space reduced QP (`_eq_elim`), wrapped with the raw P, A."""
+    dt = P.dtype
+    eq = tuple(i for i, k in enumerate(st.row_kind) if k == _admm.ROW_EQ)
+    ineq = tuple(i for i, k in enumerate(st.row_kind) if k != _admm.ROW_EQ)
+    red = _eq_elim.reduce(jax.lax.stop_gradient(P), jax.lax.stop_gradient(A), eq, ineq)
+    Lr = Ur = Qr = None
+    if L is not None:
+        def one(q, l, u):
+            return _eq_elim.reduced_data(red, eq, ineq, q, _bounds(l, dt), _bounds(u, dt))[1:]
+
+        Qr, Lr, Ur = jax.vmap(one)(*(jax.lax.stop_gradient(a) for a in (Q, L, U)))
+    nw, mI = st.nz - len(eq), len(ineq)
+    st_r = dataclasses.replace(dense_structure(nw, mI),
+                               row_kind=tuple(st.row_kind[i] for i in ineq))
+    inner = _factorize(red.Pr, red.Ar, Lr, Ur, Qr,
+                       dataclasses.replace(settings, eliminate_equalities="never"), st_r)
+    return Factor(P, A, None, None, None, None, None, None, None, red, inner,
+                  settings=settings, structure=st, tol=inner.tol, eq_rows=eq, in_rows=ineq)
+
+
 def _factorize(P, A, L, U, Q, settings, st: QPStructure) -> Factor:
     """L, U [k, nc], Q [k, nz]: calibration problems (or None)."""
     dt = _float_dtype(P, A)
     P = jnp.asarray(P, dt)
     A = jnp.asarray(A, dt)
+    if _eliminates(settings, st):
+        return _factorize_reduced(P, A, L, U, Q, settings, st)
     vp, rp = np.asarray(st.var_perm, np.int64), np.asarray(st.row_perm, np.int64)
     Ps, As = jax.lax.stop_gradient(P), jax.lax.stop_gradient(A)
     Pp = Ps[vp][:, vp]
@@ -280,7 +330,8 @@ def _factorize(P, A, L, U, Q, settings, st: QPStructure) -> Factor:
             rho = jax.lax.stop_gradient(rho)
         op = _admm_shared.make_op(mats, sigma, rho, kind, st, form)
     fac = _admm.kkt_factor(mats, sigma, _admm.rho_vector(rho, kind, dt), st)
-    return Factor(P, A, mats, sc.D, sc.E, sc.c, kind, fac, op, settings, st, tol)
+    return Factor(P, A, mats, sc.D, sc.E, sc.c, kind, fac, op, settings=settings, structure=st,
+                  tol=tol)
 
 
 # ----------------------------------------------------------------------------- solve
@@ -290,26 +341,80 @@ def _bounds(v, dt):
     return jnp.clip(jnp.nan_to_num(v, nan=jnp.nan, posinf=INF, neginf=-INF), -INF, INF)
 
 
-def _solve_impl(f: Factor, q, l, u, x0, y0):
-    """Returns (x, y, obj, status, iterations) and the active masks (original row order)."""
+def _reduced_pre(f: Factor, q, l, u, x0, y0):
+    """One problem's reduced data (`_eq_elim`): (b, q_r, l_r, u_r, w0, y0_I)."""
+    dt = f.P.dtype
+    ineq = np.asarray(f.in_rows, np.int64)
+    q = jnp.asarray(q, dt)
+    l, u = _bounds(l, dt), _bounds(u, dt)
+    b, qr, lr, ur = _eq_elim.reduced_data(f.red, f.eq_rows, f.in_rows, q, l, u)
+    w0 = f.red.Z.T @ (jnp.asarray(x0, dt) - f.red.G @ b)
+    return b, qr, lr, ur, w0, jnp.asarray(y0, dt)[ineq]
+
+
+def _reduced_post(f: Factor, q, l, u, b, inner_out, inner_masks):
+    """The full problem's (out, masks) from the reduced solution of one problem."""
+    dt = f.P.dtype
+    eq, ineq = np.asarray(f.eq_rows, np.int64), np.asarray(f.in_rows, np.int64)
+    q = jnp.asarray(q, dt)
+    l, u = _bounds(l, dt), _bounds(u, dt)
+    (w, yI, _, status, k), (lo_r, up_r) = inner_out, inner_masks
+    x, y = _eq_elim.recover(f.red, f.P, f.A, f.eq_rows, f.in_rows, q, b, w, yI)
+    not_eq = jnp.any(l[eq] != u[eq])  # the factor was built for equalities on these rows
+    status = jnp.where(not_eq, jnp.int32(Status.NUMERICAL_ERROR), status)
+    ok = (status == Status.SOLVED) | (status == Status.SOLVED_INACCURATE)
+    yE = y[eq]
+    lo = jnp.zeros(l.shape, bool).at[ineq].set(lo_r).at[eq].set(yE < 0)
+    up = jnp.zeros(l.shape, bool).at[ineq].set(up_r).at[eq].set(yE >= 0)
+    obj = 0.5 * x @ (f.P @ x) + q @ x
+    nan = jnp.asarray(jnp.nan, dt)
+    out = (jnp.where(ok, x, nan), jnp.where(ok, y, nan), jnp.where(ok, obj, nan),
+           status.astype(jnp.int32), k)
+    return out, (lo, up)
+
+
+def _prepare(f: Factor, q, l, u, x0, y0):
+    """Scaled, permuted problem and warm start of one solve."""
+    st = f.structure
+    dt = f.D.dtype
+    vp, rp = np.asarray(st.var_perm, np.int64), np.asarray(st.row_perm, np.int64)
+    pr = _scaled_problem(f.mats, f.D, f.E, f.c, st, jnp.asarray(q, dt), l, u, dt)
+    x0s = jnp.asarray(x0, dt)[vp] / f.D
+    y0s = f.c * jnp.asarray(y0, dt)[rp] / f.E
+    return pr, x0s, y0s
+
+
+def _phases(cfg: JaxQPSettings):
+    """(phase2, cap): whether an adaptive phase follows the shared one, and its cap."""
+    phase2 = cfg.rho_rule == "calibrated" and not cfg.fixed_iter \
+        and cfg.shared_iter < cfg.max_iter
+    return phase2, (cfg.shared_iter if phase2 else cfg.max_iter)
+
+
+def _iterate(f: Factor, pr, x0s, y0s, start=None) -> _admm.State:
+    """The ADMM phases of one solve (start: the state after a batched shared phase)."""
+    st, cfg, tol = f.structure, f.settings, f.tol
+    dt = f.D.dtype
+    if f.op is None:  # adaptive rule from the start
+        return _admm.run_admm(pr, f.kind, x0s, y0s, f.fac, jnp.asarray(cfg.rho, dt), cfg, tol,
+                              st)
+    phase2, cap = _phases(cfg)
+    s = start
+    if s is None:
+        form = _admm_shared.op_form(st, cfg.op_form)
+        s = _admm_shared.run_shared(pr, f.kind, x0s, y0s, f.op, cfg, tol, st, form, cap,
+                                    fixed=cfg.fixed_iter, final=not phase2)
+    if phase2:  # stragglers only: under vmap the loop runs while any problem is undecided
+        s = _admm.run_admm(pr, f.kind, x0s, y0s, f.fac, f.op.rho, cfg, tol, st, start=s)
+    return s
+
+
+def _finish(f: Factor, pr, q, s: _admm.State):
+    """Polishing, unscaling, NaN for failures: (x, y, obj, status, iterations), masks."""
     st, cfg, tol = f.structure, f.settings, f.tol
     dt = f.D.dtype
     vp, rp = np.asarray(st.var_perm, np.int64), np.asarray(st.row_perm, np.int64)
     q = jnp.asarray(q, dt)
-    pr = _scaled_problem(f.mats, f.D, f.E, f.c, st, q, l, u, dt)
-    x0s = jnp.asarray(x0, dt)[vp] / f.D
-    y0s = f.c * jnp.asarray(y0, dt)[rp] / f.E
-    if f.op is None:  # adaptive rule from the start
-        s = _admm.run_admm(pr, f.kind, x0s, y0s, f.fac, jnp.asarray(cfg.rho, dt), cfg, tol, st)
-    else:
-        form = _admm_shared.op_form(st, cfg.op_form)
-        phase2 = cfg.rho_rule == "calibrated" and not cfg.fixed_iter \
-            and cfg.shared_iter < cfg.max_iter
-        cap = cfg.shared_iter if phase2 else cfg.max_iter
-        s = _admm_shared.run_shared(pr, f.kind, x0s, y0s, f.op, cfg, tol, st, form, cap,
-                                    fixed=cfg.fixed_iter, final=not phase2)
-        if phase2:  # stragglers only: under vmap the loop runs while any problem is undecided
-            s = _admm.run_admm(pr, f.kind, x0s, y0s, f.fac, f.op.rho, cfg, tol, st, start=s)
     x, z, y, status = s.x, s.z, s.y, s.status
     solved = (status == Status.SOLVED) | (status == Status.SOLVED_INACCURATE)
     if cfg.polish:
@@ -337,6 +442,57 @@ def _solve_impl(f: Factor, q, l, u, x0, y0):
     return out, (loo, upo)
 
 
+def _solve_impl(f: Factor, q, l, u, x0, y0):
+    """Returns (x, y, obj, status, iterations) and the active masks (original row order)."""
+    if f.red is not None:
+        b, qr, lr, ur, w0, y0r = _reduced_pre(f, q, l, u, x0, y0)
+        return _reduced_post(f, q, l, u, b, *_solve_impl(f.inner, qr, lr, ur, w0, y0r))
+    pr, x0s, y0s = _prepare(f, q, l, u, x0, y0)
+    return _finish(f, pr, q, _iterate(f, pr, x0s, y0s))
+
+
+def _solve_batch_impl(f: Factor, Q, L, U, X0, Y0):
+    """`_solve_impl` for a batch [B, ...] sharing the factor: the shared phase runs batch-last
+    with compaction (`_admm_batched`); set-up, adaptive fallback and polishing are vmapped."""
+    if f.red is not None:
+        b, qr, lr, ur, w0, y0r = jax.vmap(_reduced_pre, in_axes=(None, 0, 0, 0, 0, 0))(
+            f, Q, L, U, X0, Y0)
+        inner = _solve_batch_impl(f.inner, qr, lr, ur, w0, y0r)
+        return jax.vmap(_reduced_post, in_axes=(None, 0, 0, 0, 0, 0, 0))(f, Q, L, U, b, *inner)
+    each = (None, 0, 0, 0, 0, 0)
+    if f.op is None:
+        return jax.vmap(_solve_impl, in_axes=each)(f, Q, L, U, X0, Y0)
+    st, cfg = f.structure, f.settings
+
+    def prep(q, l, u, x0, y0):
+        pr, x0s, y0s = _prepare(f, q, l, u, x0, y0)
+        return pr.q, pr.l, pr.u, x0s, y0s
+
+    qs, ls, us, x0s, y0s = jax.vmap(prep)(Q, L, U, X0, Y0)
+    phase2, cap = _phases(cfg)
+    shared = _admm.Problem(f.mats, None, None, None, f.D, f.E, f.c)
+    x, z, y, k, status = _admm_batched.run_shared_batched(
+        shared._replace(q=qs.T, l=ls.T, u=us.T), f.kind, x0s.T, y0s.T, f.op, cfg, f.tol, st,
+        _admm_shared.op_form(st, cfg.op_form), cap, final=not phase2)
+    start = _admm.State(x.T, z.T, y.T, jnp.zeros_like(x.T), jnp.zeros_like(y.T), k, status,
+                        jnp.broadcast_to(f.op.rho, k.shape), None)
+
+    def fallback(start):  # the adaptive phase, vmapped: only when some problem needs it
+        def one(qs, ls, us, x0s, y0s, s0):
+            return _iterate(f, shared._replace(q=qs, l=ls, u=us), x0s, y0s, start=s0)
+
+        s = jax.vmap(one)(qs, ls, us, x0s, y0s, start)
+        return s._replace(fac=None, rho=start.rho)
+
+    if phase2:
+        start = jax.lax.cond(jnp.any(status == Status.NOT_RUN), fallback, lambda s: s, start)
+
+    def finish(q, qs, ls, us, s):
+        return _finish(f, shared._replace(q=qs, l=ls, u=us), q, s)
+
+    return jax.vmap(finish)(Q, qs, ls, us, start)
+
+
 @jax.custom_vjp
 def _solve(f: Factor, q, l, u, x0, y0):
     return _solve_impl(f, q, l, u, x0, y0)[0]
@@ -354,8 +510,7 @@ def _solve_bwd(res, g):
     gP, gq, gA, gl, gu = kkt_vjp(f.P, f.A, jnp.asarray(q, dt), x, y, lo, up,
                                  gx.astype(dt), gy.astype(dt), jnp.asarray(gobj, dt))
     zeros = jax.tree_util.tree_map(jnp.zeros_like, f)
-    gf = Factor(gP.astype(f.P.dtype), gA.astype(f.A.dtype), zeros.mats, zeros.D, zeros.E,
-                zeros.c, zeros.kind, zeros.fac, zeros.op, f.settings, f.structure, f.tol)
+    gf = dataclasses.replace(zeros, P=gP.astype(f.P.dtype), A=gA.astype(f.A.dtype))
 
     def like(gv, v):
         return jnp.asarray(gv).astype(jnp.result_type(v)).reshape(jnp.shape(v))
@@ -365,6 +520,76 @@ def _solve_bwd(res, g):
 
 
 _solve.defvjp(_solve_fwd, _solve_bwd)
+
+
+@jax.custom_vjp
+def _solve_batch(f: Factor, Q, L, U, X0, Y0):
+    return _solve_batch_impl(f, Q, L, U, X0, Y0)[0]
+
+
+def _solve_batch_fwd(f, Q, L, U, X0, Y0):
+    out, (lo, up) = _solve_batch_impl(f, Q, L, U, X0, Y0)
+    return out, (f, Q, out[0], out[1], lo, up, L, U, X0, Y0)
+
+
+def _solve_batch_bwd(res, g):
+    """Per-problem KKT VJPs (vmapped); the shared P, A get the sum over the batch."""
+    f, Q, X, Y, LO, UP, L, U, X0, Y0 = res
+    dt = X.dtype
+
+    def one(q, x, y, lo, up, gx, gy, gobj):
+        return kkt_vjp(f.P, f.A, q, x, y, lo, up, gx, gy, gobj)
+
+    gP, gQ, gA, gL, gU = jax.vmap(one)(jnp.asarray(Q, dt), X, Y, LO, UP, g[0].astype(dt),
+                                       g[1].astype(dt), jnp.asarray(g[2], dt))
+    zeros = jax.tree_util.tree_map(jnp.zeros_like, f)
+    gf = dataclasses.replace(zeros, P=gP.sum(0).astype(f.P.dtype),
+                             A=gA.sum(0).astype(f.A.dtype))
+
+    def like(gv, v):
+        return jnp.asarray(gv).astype(jnp.result_type(v)).reshape(jnp.shape(v))
+
+    return (gf, like(gQ, Q), like(gL, L), like(gU, U), jnp.zeros_like(X0), jnp.zeros_like(Y0))
+
+
+_solve_batch.defvjp(_solve_batch_fwd, _solve_batch_bwd)
+
+
+def solve_batch(factor: Factor, Q, L, U, X0=None, Y0=None) -> QPResult:
+    """Solves a batch of QPs with the factor's P, A: Q [B, nz], L, U [B, nc] (a single
+    [nz] / [nc] row is broadcast); warm starts X0 [B, nz], Y0 [B, nc]. Results equal
+    `vmap(solve, in_axes=(None, 0, 0, 0))` problem by problem (same iterations and statuses),
+    but the shared phase runs batch-last with compaction of the slow problems
+    (`_admm_batched`), so the batch does not cost B x its slowest problem. Differentiable
+    (custom VJP, per-problem KKT). Not for use under an outer `vmap` over problems (use
+    `solve` there). Returns QPResult with a leading axis B."""
+    st = factor.structure
+    shapes = {"Q": (Q, st.nz), "L": (L, st.nc), "U": (U, st.nc), "X0": (X0, st.nz),
+              "Y0": (Y0, st.nc)}
+    B = None
+    for name, (v, n) in shapes.items():
+        if v is None:
+            continue
+        sh = tuple(np.shape(v))
+        if len(sh) == 2 and sh[1] == n:
+            if B is not None and sh[0] != B:
+                raise ValueError(f"solve_batch: argument {name!r} has batch size {sh[0]}, "
+                                 f"expected {B}")
+            B = sh[0]
+        elif sh != (n,):
+            raise ValueError(f"solve_batch: argument {name!r} must have shape (B, {n}) or "
+                             f"({n},), got {sh}")
+    if B is None:
+        raise ValueError("solve_batch: at least one of 'Q', 'L', 'U', 'X0', 'Y0' must have a "
+                         "leading batch axis")
+    dt = factor.P.dtype
+
+    def full(v, n):
+        v = jnp.zeros((n,), dt) if v is None else jnp.asarray(v, dt)
+        return jnp.broadcast_to(v, (B, n))
+
+    return QPResult(*_solve_batch(factor, full(Q, st.nz), full(L, st.nc), full(U, st.nc),
+                                  full(X0, st.nz), full(Y0, st.nc)))
 
 
 def solve(factor: Factor, q, l, u, x0=None, y0=None) -> QPResult:
@@ -378,7 +603,7 @@ def solve(factor: Factor, q, l, u, x0=None, y0=None) -> QPResult:
         if v is not None and np.shape(v) != (n,):
             raise ValueError(f"solve: argument {name!r} must have shape ({n},), "
                              f"got {tuple(np.shape(v))}")
-    dt = factor.D.dtype
+    dt = factor.P.dtype
     x0 = jnp.zeros((st.nz,), dt) if x0 is None else jnp.asarray(x0, dt)
     y0 = jnp.zeros((st.nc,), dt) if y0 is None else jnp.asarray(y0, dt)
     return QPResult(*_solve(factor, jnp.asarray(q, dt), jnp.asarray(l, dt), jnp.asarray(u, dt),
@@ -402,7 +627,7 @@ def _solve_batch_shared_jit(P, Q, A, L, U, X0, Y0, settings, structure):
     """A batch sharing P, A: one factor (calibrated on the first few problems), vmap solve."""
     k = min(CALIBRATION_PROBLEMS, Q.shape[0])
     f = _factorize(P, A, L[:k], U[:k], Q[:k], settings, structure)
-    return jax.vmap(solve, in_axes=(None, 0, 0, 0, 0, 0))(f, Q, L, U, X0, Y0)
+    return solve_batch(f, Q, L, U, X0, Y0)
 
 
 _ARG_NDIM = {"P": 2, "q": 1, "A": 2, "l": 1, "u": 1, "x0": 1, "y0": 1}
@@ -451,7 +676,10 @@ def solve_qp(P, q, A, l, u, settings: JaxQPSettings | None = None, check: bool =
         Pn, An = np.asarray(P), np.asarray(A)
         Pu = (Pn != 0).any(0) if "P" in batch else Pn
         Au = (An != 0).any(0) if "A" in batch else An
-        structure = detect_structure(Pu, Au)
+        lu = (np.asarray(l), np.asarray(u)) if _is_concrete(l, u) else (None, None)
+        structure = detect_structure(Pu, An if "A" not in batch else Au, *lu)
+        if "A" in batch:  # the rank test above saw the pattern, not every problem's values
+            structure = dataclasses.replace(structure, eq_full_rank=False)
     if structure is None:
         structure = dense_structure(nz, nc)
     dt = _float_dtype(P, q, A, l, u)
