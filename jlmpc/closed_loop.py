@@ -10,6 +10,12 @@ not import `jlmpc`, the policy closure is built here.
     policy, factor = lmpc_policy(ConvexLMPC(...), hull, calibration_states=X0[:8])
     run = batched_closed_loop(system, policy, steps=50, goal=goal_test(x_F, 1e-8))
     rollouts = run(X0)        # X0 [B, n]: Rollout with leading axis B, one jitted call
+
+The policies built here also have a batched form, `policy.batch(X [B, n])`, which solves the
+B FTOCPs of a time step with `solve_batch` (batch-last, slow problems compacted); by default
+`batched_closed_loop` then runs ONE `lax.scan` over time whose body is that batched solve
+(`rollouts.rollout_batch`) instead of a `vmap` of per-loop scans, so a step costs the sum of
+its problems' iterations, not B x the slowest. The two give the same closed loops.
 """
 
 from __future__ import annotations
@@ -22,10 +28,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from jlmpc.ftocp import Layout, TerminalHull
+from jlmpc.solvers import _ipm_reduced
 from jlmpc.solvers import _jax_backend as jb
-from rollouts.deterministic import Rollout, rollout, trajectory_cost
+from rollouts.deterministic import Rollout, rollout, rollout_batch, trajectory_cost
 
-__all__ = ["PolicyInfo", "batched_closed_loop", "goal_test", "iteration_costs",
+__all__ = ["PolicyInfo", "QPPolicy", "batched_closed_loop", "goal_test", "iteration_costs",
            "lmpc_policy", "mpc_policy"]
 
 
@@ -37,48 +44,83 @@ class PolicyInfo(NamedTuple):
     obj: jax.Array
 
 
-def _policy_from_qp(qp, lay: Layout, settings, calibration_states):
+class QPPolicy:
+    """x [n] -> (u [m], PolicyInfo): the FTOCP solved from the shared `factor` (pure; runs
+    under jit/vmap/scan); `batch(X [B, n])` -> (U [B, m], PolicyInfo [B]) solves B of them
+    (ADMM: `solve_batch`; interior point: vmap). u is NaN where the QP was not solved."""
+
+    def __init__(self, factor, q, l, u, lay: Layout):
+        self.factor, self.q, self.l, self.u, self.lay = factor, q, l, u, lay
+        self.ipm = isinstance(factor, _ipm_reduced.IPMFactor)
+
+    def _one(self, q, l, u):
+        if self.ipm:
+            return _ipm_reduced.solve(self.factor, q, l, u)
+        return jb.solve(self.factor, q, l, u)
+
+    def __call__(self, x):
+        n = self.lay.n
+        r = self._one(self.q, self.l.at[:n].set(x), self.u.at[:n].set(x))
+        return self.lay.inputs(r.x)[0], PolicyInfo(r.status, r.iterations, r.obj)
+
+    def batch(self, X):
+        n = self.lay.n
+        B = X.shape[0]
+        L = jnp.broadcast_to(self.l, (B, self.l.shape[0])).at[:, :n].set(X)
+        U = jnp.broadcast_to(self.u, (B, self.u.shape[0])).at[:, :n].set(X)
+        if self.ipm:
+            r = jax.vmap(self._one, in_axes=(None, 0, 0))(self.q, L, U)
+        else:
+            r = jb.solve_batch(self.factor, self.q, L, U)
+        return self.lay.inputs(r.x)[:, 0], PolicyInfo(r.status, r.iterations, r.obj)
+
+
+_BACKENDS = ("jax", "jax-ipm")
+
+
+def _policy_from_qp(qp, lay: Layout, settings, calibration_states, backend="jax"):
     n = lay.n
     P, q, A, l, u = qp
-    settings = settings or jb.JaxQPSettings()
+    if backend not in _BACKENDS:
+        raise ValueError(f"argument 'backend' must be one of {_BACKENDS}, got {backend!r}")
     Pn, An, ln, un = (np.asarray(jax.device_get(a)) for a in (P, A, l, u))
-    structure = jb.qp_structure(Pn, An, ln, un)
     if calibration_states is None:
         calibration_states = np.zeros((1, n))
     Xc = jnp.asarray(calibration_states, jnp.result_type(P))
     if Xc.ndim != 2 or Xc.shape[1] != n:
         raise ValueError(f"argument 'calibration_states' must have shape (k, {n}), "
                          f"got {tuple(Xc.shape)}")
+    if backend == "jax-ipm":
+        Ln, Un = np.tile(ln, (2, 1)), np.tile(un, (2, 1))  # the x0 rows are equalities
+        factor = _ipm_reduced.factorize(P, A, Ln, Un, settings)
+        return QPPolicy(factor, q, l, u, lay), factor
+    settings = settings or jb.JaxQPSettings()
+    structure = jb.qp_structure(Pn, An, ln, un)
     Lc = jnp.broadcast_to(l, (Xc.shape[0], l.shape[0])).at[:, :n].set(Xc)
     Uc = jnp.broadcast_to(u, (Xc.shape[0], u.shape[0])).at[:, :n].set(Xc)
     factor = jb.factorize(P, A, Lc, Uc, settings, structure, q=q)
-
-    def policy(x):
-        lx = l.at[:n].set(x)
-        ux = u.at[:n].set(x)
-        r = jb.solve(factor, q, lx, ux)
-        return lay.inputs(r.x)[0], PolicyInfo(r.status, r.iterations, r.obj)
-
-    return policy, factor
+    return QPPolicy(factor, q, l, u, lay), factor
 
 
-def lmpc_policy(lmpc, terminal: TerminalHull, settings: jb.JaxQPSettings | None = None,
-                calibration_states=None):
+def lmpc_policy(lmpc, terminal: TerminalHull, settings=None, calibration_states=None,
+                backend: str = "jax"):
     """The convex LMPC (4.19) policy on the JAX backend, for a fixed terminal hull.
 
     lmpc: `jlmpc.policies.ConvexLMPC`; terminal: `TerminalHull` (fixed padded shape, e.g.
-    `terminal_hull(memory, goal, prune=False)`); calibration_states [k, n]: states whose
-    FTOCPs choose the shared rho (default: the origin). Returns (policy, factor) with
-    policy(x [n]) -> (u [m], PolicyInfo): pure, runs under jit/vmap/scan; u is NaN where
-    the QP was not solved."""
+    `terminal_hull(memory, goal, prune=False)`) or its facet form `TerminalEpigraph`
+    (`terminal_epigraph(hull)`: the same policy, a much smaller QP); calibration_states
+    [k, n]: states whose FTOCPs choose the shared rho (default: the origin); backend "jax"
+    (the ADMM, settings a `JaxQPSettings`) or "jax-ipm" (the interior point on the null
+    space of the equality rows, `_ipm_reduced`, settings an `IPMSettings`: accurate on the
+    LP-like hull QPs where the ADMM is not). Returns (policy, factor), policy a `QPPolicy`."""
     qp, lay = lmpc.qp(jnp.zeros(lmpc.system.n), terminal)
-    return _policy_from_qp(qp, lay, settings, calibration_states)
+    return _policy_from_qp(qp, lay, settings, calibration_states, backend)
 
 
-def mpc_policy(mpc, settings: jb.JaxQPSettings | None = None, calibration_states=None):
-    """The MPC (3.2)-(3.3) policy on the JAX backend (see `lmpc_policy`)."""
+def mpc_policy(mpc, settings=None, calibration_states=None, backend: str = "jax"):
+    """The MPC (3.2)-(3.3) policy on a JAX backend (see `lmpc_policy`)."""
     qp, lay = mpc.qp(jnp.zeros(mpc.system.n))
-    return _policy_from_qp(qp, lay, settings, calibration_states)
+    return _policy_from_qp(qp, lay, settings, calibration_states, backend)
 
 
 def goal_test(goal, tol: float) -> Callable:
@@ -93,12 +135,25 @@ def goal_test(goal, tol: float) -> Callable:
 
 
 def batched_closed_loop(system, policy: Callable, steps: int,
-                        goal: Callable | None = None) -> Callable:
+                        goal: Callable | None = None, engine: str = "auto") -> Callable:
     """A jitted function X0 [B, n] -> Rollout (leading axis B): `steps` steps of
-    x+ = system.step(x, u) under `policy`, one `lax.scan` per closed loop, vmapped."""
+    x+ = system.step(x, u) under `policy`.
+
+    engine: "batch" (one `lax.scan` over time around `policy.batch`, see the module
+    docstring), "vmap" (`vmap` of one `lax.scan` per closed loop; any pure policy), or "auto"
+    ("batch" when the policy has a batched form)."""
     if not isinstance(steps, int) or steps < 1:
         raise ValueError(f"batched_closed_loop: argument 'steps' must be a positive int, "
                          f"got {steps!r}")
+    if engine not in ("auto", "batch", "vmap"):
+        raise ValueError(f"batched_closed_loop: argument 'engine' must be 'auto', 'batch' or "
+                         f"'vmap', got {engine!r}")
+    has_batch = callable(getattr(policy, "batch", None))
+    if engine == "batch" and not has_batch:
+        raise ValueError("batched_closed_loop: engine 'batch' needs a policy with a batched "
+                         f"form (policy.batch), got {type(policy).__name__}")
+    if engine == "batch" or (engine == "auto" and has_batch):
+        return jax.jit(lambda X0: rollout_batch(system.step, policy.batch, X0, steps, goal))
 
     def one(x0):
         return rollout(system.step, policy, x0, steps, goal)

@@ -61,7 +61,20 @@ class TerminalPoint(NamedTuple):
     point: object
 
 
-Terminal = NoTerminal | TerminalSet | TerminalHull | TerminalPoint
+class TerminalEpigraph(NamedTuple):
+    """The terminal block of (4.19) in facet form: x_N in {x : H x <= h} and terminal cost
+    max_j (G_j x_N - g_j), carried by one epigraph variable t (G x_N - t <= g). With
+    (H, h) the facets of conv{x_k} and (G, g) the lower envelope of the lifted points
+    (x_k, J_k) (`jlmpc.robust.pwa`), this is exactly (4.19e) with the cost (4.14): the same
+    optimal value and (x, u), without the K multipliers. H [F, n], h [F], G [p, n], g [p]."""
+
+    H: object
+    h: object
+    G: object
+    g: object
+
+
+Terminal = NoTerminal | TerminalSet | TerminalHull | TerminalPoint | TerminalEpigraph
 
 
 class Layout(NamedTuple):
@@ -70,7 +83,7 @@ class Layout(NamedTuple):
     n: int
     m: int
     N: int
-    K: int
+    K: int  # trailing variables: hull multipliers lam [K], or the epigraph variable t [1]
 
     @property
     def num_variables(self) -> int:
@@ -101,7 +114,8 @@ def _clip(v):
 
 
 def layout_of(n: int, m: int, N: int, terminal: Terminal) -> Layout:
-    K = int(np.shape(terminal.points)[0]) if isinstance(terminal, TerminalHull) else 0
+    K = int(np.shape(terminal.points)[0]) if isinstance(terminal, TerminalHull) else \
+        1 if isinstance(terminal, TerminalEpigraph) else 0
     return Layout(n, m, N, K)
 
 
@@ -117,7 +131,7 @@ def build_ftocp(dynamics, cost: QuadraticCost, state_set: Box | Polytope,
       state_set, input_set: X and U.
       N: horizon (static int).
       x0 [n]: the measured state.
-      terminal: NoTerminal(), TerminalSet, TerminalHull or TerminalPoint.
+      terminal: NoTerminal(), TerminalSet, TerminalHull, TerminalPoint or TerminalEpigraph.
       offset: c_k [n] or [N, n], affine term of the dynamics (default 0).
 
     Returns:
@@ -144,9 +158,22 @@ def build_ftocp(dynamics, cost: QuadraticCost, state_set: Box | Polytope,
                                                or np.shape(terminal.points)[1] != n):
         raise ValueError(f"build_ftocp: terminal hull 'points' must have shape (K, {n}), "
                          f"got {np.shape(terminal.points)}")
-    if not isinstance(terminal, (NoTerminal, TerminalSet, TerminalHull, TerminalPoint)):
+    if not isinstance(terminal, (NoTerminal, TerminalSet, TerminalHull, TerminalPoint,
+                                 TerminalEpigraph)):
         raise ValueError(f"build_ftocp: argument 'terminal' must be NoTerminal, TerminalSet, "
-                         f"TerminalHull or TerminalPoint, got {type(terminal).__name__}")
+                         f"TerminalHull, TerminalPoint or TerminalEpigraph, got "
+                         f"{type(terminal).__name__}")
+    if isinstance(terminal, TerminalEpigraph):
+        for name in ("H", "G"):
+            M = getattr(terminal, name)
+            if np.ndim(M) != 2 or np.shape(M)[1] != n:
+                raise ValueError(f"build_ftocp: terminal epigraph {name!r} must have shape "
+                                 f"(rows, {n}), got {np.shape(M)}")
+        if np.shape(terminal.h) != np.shape(terminal.H)[:1] or \
+                np.shape(terminal.g) != np.shape(terminal.G)[:1]:
+            raise ValueError(f"build_ftocp: terminal epigraph 'h' / 'g' must have shapes "
+                             f"{np.shape(terminal.H)[:1]} / {np.shape(terminal.G)[:1]}, got "
+                             f"{np.shape(terminal.h)} / {np.shape(terminal.g)}")
     lay = layout_of(n, m, N, terminal)
     return _build(A_dyn, B_dyn, cost, state_set, input_set, N, x0, terminal, offset), lay
 
@@ -176,8 +203,12 @@ def _build(A_dyn, B_dyn, cost, state_set, input_set, N, x0, terminal, offset) ->
     P = jnp.zeros((nz, nz), dtype).at[:nx, :nx].set(2 * Pxx).at[nx:nx + nu, nx:nx + nu].set(
         2 * Puu)
     qx = jnp.concatenate([jnp.tile(-2 * Q @ cost.x_ref, N), -2 * Pf @ cost.x_ref])
-    qlam = (jnp.where(jnp.asarray(terminal.mask), jnp.asarray(terminal.values, dtype), 0.0)
-            if isinstance(terminal, TerminalHull) else jnp.zeros((0,), dtype))
+    if isinstance(terminal, TerminalHull):
+        qlam = jnp.where(jnp.asarray(terminal.mask), jnp.asarray(terminal.values, dtype), 0.0)
+    elif isinstance(terminal, TerminalEpigraph):
+        qlam = jnp.ones((1,), dtype)  # the epigraph variable t is the terminal cost
+    else:
+        qlam = jnp.zeros((0,), dtype)
     q = jnp.concatenate([qx, jnp.tile(-2 * R @ cost.u_ref, N), qlam]).astype(dtype)
 
     blocks_A, blocks_l, blocks_u = [], [], []
@@ -224,6 +255,11 @@ def _build(A_dyn, B_dyn, cost, state_set, input_set, N, x0, terminal, offset) ->
         add(hull, jnp.zeros(n + 1, dtype).at[n].set(1.0), jnp.zeros(n + 1, dtype).at[n].set(1.0))
         lam_rows = jnp.zeros((K, nz), dtype).at[:, nx + nu:].set(jnp.eye(K, dtype=dtype))
         add(lam_rows, 0.0, jnp.where(mask, INF, 0.0))
+    elif isinstance(terminal, TerminalEpigraph):
+        H, G = jnp.asarray(terminal.H, dtype), jnp.asarray(terminal.G, dtype)
+        add(at_states(H, N, 1), -INF, jnp.asarray(terminal.h, dtype))
+        epi = at_states(G, N, 1).at[:, nx + nu].set(-1.0)
+        add(epi, -INF, jnp.asarray(terminal.g, dtype))
 
     return QP(P, q, jnp.concatenate(blocks_A), jnp.concatenate(blocks_l),
               jnp.concatenate(blocks_u))

@@ -50,6 +50,40 @@ def rollout(dynamics: Callable, policy: Callable, x0, steps: int,
                    jnp.concatenate([done0[None], dones]), infos)
 
 
+def rollout_batch(dynamics: Callable, policy: Callable, X0, steps: int,
+                  goal: Callable | None = None) -> Rollout:
+    """B closed loops of `steps` steps at once: one `lax.scan` over time whose body calls the
+    batched policy(X [B, n]) -> (U [B, m], info with leading axis B); dynamics(x, u) and
+    goal(x) are per state (vmapped). The same closed loops as `vmap(rollout)`; returns a
+    Rollout with leading axis B."""
+    if not isinstance(steps, int) or steps < 1:
+        raise ValueError(f"rollout_batch: argument 'steps' must be a positive int, "
+                         f"got {steps!r}")
+    if jnp.ndim(X0) != 2:
+        raise ValueError(f"rollout_batch: argument 'X0' must have shape (B, n), got "
+                         f"{jnp.shape(X0)}")
+    goal = jax.vmap(goal or (lambda x: jnp.asarray(False)))
+    dyn = jax.vmap(dynamics)
+
+    def body(carry, _):
+        X, done = carry
+        U, info = policy(X)
+        U = jnp.where(done[:, None], jnp.zeros_like(U), U)
+        X_next = jnp.where(done[:, None], X, dyn(X, U))
+        done_next = done | goal(X_next)
+        return (X_next, done_next), (X_next, U, done_next, info)
+
+    done0 = goal(X0)
+    _, (xs, us, dones, infos) = jax.lax.scan(body, (X0, done0), None, length=steps)
+
+    def swap(a):
+        return jnp.swapaxes(a, 0, 1)
+
+    return Rollout(jnp.concatenate([X0[:, None], swap(xs)], axis=1), swap(us),
+                   jnp.concatenate([done0[:, None], swap(dones)], axis=1),
+                   jax.tree_util.tree_map(swap, infos))
+
+
 def trajectory_cost(stage_cost: Callable, r: Rollout):
     """sum_t h(x_t, u_t) over the steps before the goal is reached (4.10 at t = 0), plus
     h(x_T, 0) of the state where the goal was first reached."""

@@ -80,3 +80,74 @@ def test_policy_argument_validation():
         cl.mpc_policy(mpc, calibration_states=np.zeros((2, 3)))
     with pytest.raises(ValueError, match="'steps'"):
         cl.batched_closed_loop(system, lambda x: (jnp.zeros(1), None), 0)
+
+
+def _clqr_memory():
+    """Three saturated linear-feedback closed loops of the CLQR double integrator to the
+    origin (feasible, so their states and cost-to-go define a valid convex safe set (4.8)
+    and Q-function (4.14))."""
+    from jlmpc.memory import add_iteration, empty_memory
+
+    A, B = np.array([[1.0, 1.0], [0.0, 1.0]]), np.array([[0.0], [1.0]])
+    K = np.array([[0.4, 1.1]])
+    cost = quadratic_cost(np.eye(2), np.eye(1))
+    mem = empty_memory(3, 80, 2, 1, dtype=jnp.float64)
+    for x0 in ([-12.0, 1.0], [10.0, -2.0], [-4.0, 3.5]):
+        xs, us = [np.array(x0)], []
+        for _ in range(79):
+            u = np.clip(-K @ xs[-1], -5.0, 5.0)
+            us.append(u)
+            xs.append(A @ xs[-1] + B @ u)
+        assert np.all(np.abs(xs) <= 15.0) and xs[-1] @ xs[-1] < 1e-8
+        mem = add_iteration(mem, cost, np.array(xs), np.array(us))
+    return mem, cost
+
+
+def test_epigraph_terminal_is_the_hull_terminal():
+    """(4.19) with the hull in facet form (TerminalEpigraph) has the K-multiplier form's
+    optimal value and first input (Clarabel on both), and the batched JAX closed loops on it
+    (the reduced interior point; engine "batch" and "vmap" alike) reproduce the host
+    Clarabel loops on the hull form."""
+    from jlmpc.policies import ConvexLMPC, terminal_epigraph, terminal_hull
+
+    mem, cost = _clqr_memory()
+    system = LinearSystem(np.array([[1.0, 1.0], [0.0, 1.0]]), np.array([[0.0], [1.0]]))
+    lmpc = ConvexLMPC(system, cost, box(-15.0, 15.0, dim=2), box(-5.0, 5.0, dim=1), 3)
+    hull = terminal_hull(mem, np.zeros(2))
+    epi = terminal_epigraph(hull)
+    assert epi.G.shape[0] >= 3 and epi.H.shape[0] >= 3
+    host_hull, host_epi = lmpc.host(hull, "clarabel"), lmpc.host(epi, "clarabel")
+    pts = np.asarray(mem.flat()[0])[np.asarray(mem.flat()[2])]
+    rng = np.random.default_rng(0)
+    X0 = np.einsum("bk,bkn->bn", rng.dirichlet(np.ones(3), 12), pts[rng.integers(0, len(pts),
+                                                                              (12, 3))])
+    for x in X0:
+        a, b = host_hull.solve(x), host_epi.solve(x)
+        assert a.status == b.status == Status.SOLVED
+        assert abs(a.obj - b.obj) <= 1e-7 * max(1.0, abs(a.obj)), (a.obj, b.obj)
+        # the inputs are fixed by the objective only to ~sqrt(Clarabel's gap tolerance 1e-10)
+        np.testing.assert_allclose(b.u0, a.u0, atol=3e-5)
+    steps, tol = 40, 1e-8
+    policy, factor = cl.lmpc_policy(lmpc, epi, backend="jax-ipm")
+    assert factor.red is not None  # the dynamics and x0 rows are eliminated
+    assert factor.red.Z.shape[1] == 4  # the interior point iterates on u_0..u_2 and t
+    goal = cl.goal_test(np.zeros(2), tol)
+    rb = cl.batched_closed_loop(system, policy, steps, goal)(jnp.asarray(X0))
+    rv = cl.batched_closed_loop(system, policy, steps, goal, engine="vmap")(jnp.asarray(X0))
+    np.testing.assert_allclose(rb.x, rv.x, rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(rb.info.iterations, rv.info.iterations)
+    J = np.asarray(cl.iteration_costs(cost, rb))
+    A, B = np.asarray(system.A), np.asarray(system.B)
+    for b in range(X0.shape[0]):
+        Jh = _host_cost(host_hull.solve, A, B, np.eye(2), np.eye(1), X0[b], steps, tol)
+        assert abs(J[b] - Jh) <= 1e-6 * max(1.0, abs(Jh)), (b, J[b], Jh)
+
+
+def test_engine_validation():
+    import pytest
+
+    system = LinearSystem(np.eye(2), np.ones((2, 1)))
+    with pytest.raises(ValueError, match="'engine'"):
+        cl.batched_closed_loop(system, lambda x: (x[:1], None), 3, engine="fast")
+    with pytest.raises(ValueError, match="batched form"):
+        cl.batched_closed_loop(system, lambda x: (x[:1], None), 3, engine="batch")

@@ -91,7 +91,7 @@ def test_solve_batch_equals_vmap(elim):
 
 
 def test_level_sizes():
-    assert _admm_batched.level_sizes(1000) == (1000, 250, 63, 16)
+    assert _admm_batched.level_sizes(1000) == (1000, 500, 250, 125, 63, 32, 16)
     assert _admm_batched.level_sizes(10) == (10,)
     assert _admm_batched.level_sizes(17) == (17, 16)
 

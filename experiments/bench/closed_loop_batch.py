@@ -1,7 +1,12 @@
 """Batched, fully jitted ch4-clqr closed loops: the convex LMPC (4.19), N = 3, double
 integrator (CLQR (4.25)), with a fixed terminal hull (`terminal_hull(memory, goal,
-prune=False)`), `vmap` over initial states of one `lax.scan` per closed loop, the QP solved
-by the JAX ADMM with one shared factor (`jlmpc.closed_loop`).
+prune=False)`), the QP solved by the JAX ADMM with one shared factor (`jlmpc.closed_loop`).
+
+Terminal block (`--terminal`): "epigraph" (default) is the hull in facet form
+(`terminal_epigraph`: conv as H x <= h, the cost (4.14) as the max of the lower-envelope
+planes, one epigraph variable: exactly (4.19e) with (4.14)); "hull" is the K-multiplier form.
+Engine (`--engine`): "batch" (one scan over time around `solve_batch`) or "vmap" (vmap of
+per-loop scans).
 
 The hull: the memory of a few LMPC iterations from x_S = [-15, 1]. On a machine with
 Clarabel these are learned (`jlmpc.learning.learn`, Clarabel) and saved next to --out; on a
@@ -9,7 +14,8 @@ GPU machine without Clarabel pass --memory FILE (that .npz), or the script learn
 the JAX backend (`--learn-backend jax`, default when Clarabel is absent). Initial states:
 random convex combinations of stored states (inside the convex safe set, so feasible).
 Reference (skippable with --no-cpu-baselines): the same closed loops one by one on the host
-with Clarabel; reported: max relative difference of the iteration cost (realised cost).
+with OSQP and with Clarabel, both on the K-multiplier form (4.19); reported: max relative
+difference of the iteration cost (realised cost) and the host time per closed loop.
 
     PYTHONPATH=. python experiments/bench/closed_loop_batch.py --out results/bench/cl.json
     PYTHONPATH=. python experiments/bench/closed_loop_batch.py --no-cpu-baselines \\
@@ -33,7 +39,7 @@ from experiments.bench._machine import machine  # noqa: E402
 from jlmpc import closed_loop as cl  # noqa: E402
 from jlmpc.costs import quadratic_cost  # noqa: E402
 from jlmpc.memory import add_iteration, empty_memory  # noqa: E402
-from jlmpc.policies import ConvexLMPC, terminal_hull  # noqa: E402
+from jlmpc.policies import ConvexLMPC, terminal_epigraph, terminal_hull  # noqa: E402
 from jlmpc.sets import box  # noqa: E402
 from jlmpc.solvers import _jax_backend as jb  # noqa: E402
 
@@ -108,6 +114,11 @@ def main(argv=None):
     ap.add_argument("--reference", type=int, default=100,
                     help="closed loops re-run one by one with Clarabel for the agreement")
     ap.add_argument("--no-cpu-baselines", action="store_true")
+    ap.add_argument("--terminal", default="epigraph", choices=["epigraph", "hull"])
+    ap.add_argument("--engine", default="batch", choices=["batch", "vmap"])
+    ap.add_argument("--backend", default="jax-ipm", choices=["jax-ipm", "jax"],
+                    help="the reduced interior point (default) or the ADMM")
+    ap.add_argument("--dtype", default="float64", choices=["float64", "float32"])
     ap.add_argument("--out", default="results/bench/closed_loop_batch.json")
     args = ap.parse_args(argv)
     sizes = [int(float(s)) for s in args.batch_sizes.split(",")]
@@ -132,24 +143,52 @@ def main(argv=None):
                  **{f"x{j}": x for j, x in enumerate(xs)}, **{f"u{j}": u for j, u in enumerate(us)})
     memory = memory_from(xs, us, problem)
     hull = terminal_hull(memory, problem.goal, prune=False)
+    terminal = terminal_epigraph(hull) if args.terminal == "epigraph" else hull
     lmpc = ConvexLMPC(problem.system, problem.cost, problem.state_set, problem.input_set, 3)
-    settings = jb.JaxQPSettings(eps_abs=args.eps, eps_rel=args.eps)
+    dt = jnp.float64 if args.dtype == "float64" else jnp.float32
+    eps = args.eps if args.dtype == "float64" else max(args.eps, 1e-4)
+    from jlmpc.solvers import IPMSettings
+
+    settings = (IPMSettings() if args.backend == "jax-ipm"
+                else jb.JaxQPSettings(eps_abs=eps, eps_rel=eps))
     X_all = initial_states(memory, max(sizes))
     payload = {"benchmark": "closed_loop_batch", "machine": machine(),
                "problem": {"name": "ch4-clqr convex LMPC (4.19)", "N": 3,
                            "hull_points": int(hull.points.shape[0]), "steps": args.steps,
-                           "goal_tol": GOAL_TOL, "stored_iterations": len(xs)},
-               "settings": {"eps": args.eps, "dtype": "float64"}, "runs": []}
+                           "goal_tol": GOAL_TOL, "stored_iterations": len(xs),
+                           "terminal": args.terminal},
+               "settings": {"eps": eps if args.backend == "jax" else "IPMSettings()",
+                            "dtype": args.dtype, "engine": args.engine,
+                            "backend": args.backend},
+               "runs": []}
+    if args.terminal == "epigraph":
+        payload["problem"]["epigraph_rows"] = {"hull_facets": int(terminal.H.shape[0]),
+                                               "cost_planes": int(terminal.G.shape[0])}
     t0 = time.perf_counter()
-    policy, factor = cl.lmpc_policy(lmpc, hull, settings, calibration_states=X_all[:8])
+    def cast(tree):
+        return jax.tree_util.tree_map(
+            lambda a: jnp.asarray(a, dt) if jnp.issubdtype(jnp.asarray(a).dtype, jnp.floating)
+            else a, tree)
+
+    lmpc_dt = ConvexLMPC(cast(problem.system), cast(problem.cost), problem.state_set,
+                         problem.input_set, 3)
+    terminal_dt = cast(terminal)
+    policy, factor = cl.lmpc_policy(lmpc_dt, terminal_dt, settings,
+                                    calibration_states=jnp.asarray(X_all[:8], dt),
+                                    backend=args.backend)
     run = cl.batched_closed_loop(problem.system, policy, args.steps,
-                                 cl.goal_test(problem.goal, GOAL_TOL))
+                                 cl.goal_test(problem.goal, GOAL_TOL), engine=args.engine)
     payload["setup_seconds"] = time.perf_counter() - t0
-    payload["structure"] = {"nz": factor.structure.nz, "nc": factor.structure.nc,
-                            "n_kept": factor.structure.n1, "general_rows": factor.structure.mg,
-                            "rho": float(factor.op.rho)}
+    nz, nc = int(factor.P.shape[0]), int(factor.A.shape[0])
+    payload["structure"] = {"nz": nz, "nc": nc, "equalities_eliminated": factor.red is not None}
+    if factor.red is not None:
+        payload["structure"].update(iterated_variables=int(factor.red.Z.shape[1]),
+                                    iterated_rows=int(factor.red.Ar.shape[0]))
+    if args.backend == "jax":
+        inner = factor.inner if factor.inner is not None else factor
+        payload["structure"]["rho"] = float(inner.op.rho)
     for B in sizes:
-        X0 = jnp.asarray(X_all[:B])
+        X0 = jnp.asarray(X_all[:B], dt)
         t0 = time.perf_counter()
         r = run(X0)
         jax.block_until_ready(r)
@@ -172,19 +211,24 @@ def main(argv=None):
                "iterations_mean": float(it[active].mean()), "iterations_max": int(it.max()),
                "reached_goal": int(np.asarray(r.done[:, -1]).sum())}
         if have_cpu and args.reference:
-            host = lmpc.host(hull, "clarabel")
+            from jlmpc.solvers import OSQPSettings
+
             k = min(B, args.reference)
-            t0 = time.perf_counter()
-            Jh = np.array([host_closed_loop(host.solve, problem, X_all[b], args.steps)
-                           for b in range(k)])
-            row["clarabel_loop_seconds_per_closed_loop"] = (time.perf_counter() - t0) / k
-            err = np.abs(J[:k] - Jh) / np.maximum(1.0, np.abs(Jh))
             row["reference_closed_loops"] = k
-            row["max_rel_iteration_cost_diff_vs_clarabel"] = float(err.max())
+            for name, sett in (("osqp", OSQPSettings(eps_abs=1e-9, eps_rel=1e-9)),
+                               ("clarabel", None)):
+                host = lmpc.host(hull, name, sett)
+                t0 = time.perf_counter()
+                Jh = np.array([host_closed_loop(host.solve, problem, X_all[b], args.steps)
+                               for b in range(k)])
+                row[f"{name}_loop_seconds_per_closed_loop"] = (time.perf_counter() - t0) / k
+                err = np.abs(J[:k] - Jh) / np.maximum(1.0, np.abs(Jh))
+                row[f"max_rel_iteration_cost_diff_vs_{name}"] = float(err.max())
         payload["runs"].append(row)
         print(f"B={B}: {best:.3f} s ({B / best:.3g} loops/s), compile+run {first:.1f} s, "
               f"iters mean {row['iterations_mean']:.0f} max {row['iterations_max']}, "
-              f"diff {row.get('max_rel_iteration_cost_diff_vs_clarabel')}", flush=True)
+              f"diff vs OSQP {row.get('max_rel_iteration_cost_diff_vs_osqp')}, vs Clarabel "
+              f"{row.get('max_rel_iteration_cost_diff_vs_clarabel')}", flush=True)
     from experiments._output import write_json
 
     write_json(out, payload)

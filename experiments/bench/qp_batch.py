@@ -3,12 +3,15 @@ the same QPs one by one on the CPU.
 
 The problem: the double-integrator MPC QP with N = 10 (A = [[1, 1], [0, 1]], B = [0; 1],
 Q = I, R = 1, |x| <= 5, |u| <= 1), one random initial state per problem: P, A shared, only
-l, u (the initial-state rows) differ. The JAX backend runs, inside one timed `jit`,
-`factorize(P, A, L[:8], U[:8])` (scaling, rho calibration on the first 8 problems, explicit
-shared x-update) and `vmap(solve)` over the batch. Default accuracy mode: ADMM to 1e-7
-(float64) / 1e-4 (float32) without polishing (polishing under vmap is per-problem linear
-algebra; `--polish` turns it on). Accuracy: max relative objective error against Clarabel
-(tight) on a subsample.
+l, u (the initial-state rows) differ. The JAX backend: `factorize(P, A, L[:8], U[:8])`
+(equality elimination, scaling, rho calibration on the first 8 problems, explicit shared
+x-update), then `solve_batch` (batch-last shared phase with compaction; `--engine vmap` for
+`vmap(solve)`). Two timings per batch: the whole call (factorize + solve, one jit) and the
+solve alone with the factor reused (the MPC case: one factor for every step of every closed
+loop). Default accuracy mode: ADMM to 1e-7 (float64) / 1e-4 (float32) without polishing.
+Accuracy: max relative objective error against Clarabel (tight) on a subsample.
+OSQP runs twice: eps 1e-6 with polishing (its most accurate) and eps 1e-7 without (the JAX
+settings); it updates q, l, u and warm-starts between problems (its best case for MPC).
 
     python experiments/bench/qp_batch.py                      # full, CPU baselines included
     python experiments/bench/qp_batch.py --quick
@@ -59,18 +62,16 @@ def bounds_for(l, u, X0):
     return L, U
 
 
-def flops_per_iteration(P, A):
-    """Multiply-adds x 2 of one ADMM iteration with the structured factor (matvecs, two
-    triangular solves with W~, one with S1, elementwise work)."""
-    st = detect_structure(P, A)
-    n1, n2, mg, nz, nc = st.n1, st.n2, st.mg, st.nz, st.nc
-    f = 2 * mg * nz * 2          # A x~ and A' (rho z - y)
-    f += 2 * n1 * n1 + 2 * n1 * n1  # P11 in residual-free step? S1 solve (two triangular)
-    if n2:
-        f += 2 * mg * n2 * 2 + 2 * 2 * mg * mg * 2  # B products, two W~ solves
-    f += 2 * mg * n1 * 2
-    f += 12 * (nz + nc)          # projections, relaxation, dual update
-    return f, st
+def flops_per_iteration(P, A, l, u, settings):
+    """Flops (2 x multiply-adds) of one shared-phase ADMM iteration of the factor that
+    `factorize` builds for these settings (reduced or structured), and the structure."""
+    from jlmpc.solvers import _admm_shared, _eq_elim
+
+    st = detect_structure(P, A, l, u)
+    if jb._eliminates(settings, st):
+        me = sum(1 for k in st.row_kind if k == 1)
+        return 2 * _eq_elim.iteration_cost(st.nz - me, st.nc - me), st
+    return 2 * _admm_shared.iteration_cost(st, _admm_shared.op_form(st, settings.op_form)), st
 
 
 def gemm_flops(dtype, n=1024, reps=5):
@@ -83,28 +84,42 @@ def gemm_flops(dtype, n=1024, reps=5):
     return 2 * n ** 3 * reps / (time.perf_counter() - t)
 
 
-def time_jax(P, q, A, L, U, dtype, settings, repeats):
+def time_jax(P, q, A, L, U, dtype, settings, repeats, engine="batch"):
+    """(result, seconds with set-up, seconds solve only, first-call seconds)."""
     Pj, qj, Aj = (np.asarray(a, dtype) for a in (P, q, A))
     structure = jb.qp_structure(P, A, L[0], U[0])
     k = min(8, L.shape[0])
 
+    def solve(f, L, U):
+        if engine == "vmap":
+            return jax.vmap(jb.solve, in_axes=(None, None, 0, 0))(f, qj, L, U)
+        return jb.solve_batch(f, qj, L, U)
+
     @jax.jit
-    def batch(L, U):
-        f = jb.factorize(Pj, Aj, L[:k], U[:k], settings, structure, q=qj)
-        return jax.vmap(jb.solve, in_axes=(None, None, 0, 0))(f, qj, L, U)
+    def whole(L, U):
+        return solve(jb.factorize(Pj, Aj, L[:k], U[:k], settings, structure, q=qj), L, U)
+
+    only = jax.jit(solve)
+
+    def best_of(fn, *a):
+        best = np.inf
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            out = fn(*a)
+            jax.block_until_ready(out)
+            best = min(best, time.perf_counter() - t0)
+        return out, best
 
     Lj, Uj = jnp.asarray(L, dtype), jnp.asarray(U, dtype)
     t0 = time.perf_counter()
-    res = batch(Lj, Uj)
-    jax.block_until_ready(res)
+    jax.block_until_ready(whole(Lj, Uj))
     compile_s = time.perf_counter() - t0
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        res = batch(Lj, Uj)
-        jax.block_until_ready(res)
-        best = min(best, time.perf_counter() - t0)
-    return res, best, compile_s
+    res, t_whole = best_of(whole, Lj, Uj)
+    f = jax.jit(lambda L, U: jb.factorize(Pj, Aj, L[:k], U[:k], settings, structure, q=qj))(
+        Lj, Uj)
+    jax.block_until_ready(only(f, Lj, Uj))
+    _, t_only = best_of(only, f, Lj, Uj)
+    return res, t_whole, t_only, compile_s
 
 
 def time_cpu_loop(backend, settings, P, q, A, L, U):
@@ -140,6 +155,8 @@ def main(argv=None):
     ap.add_argument("--eps32", type=float, default=1e-4, help="ADMM eps_abs = eps_rel, f32")
     ap.add_argument("--polish", action="store_true", help="polish (slower under vmap)")
     ap.add_argument("--max-iter", type=int, default=4000)
+    ap.add_argument("--engine", default="batch", choices=["batch", "vmap"],
+                    help="solve_batch (compaction) or vmap(solve)")
     ap.add_argument("--fixed-iter", action="store_true",
                     help="run exactly --max-iter iterations, no early exit (GPU mode)")
     args = ap.parse_args(argv)
@@ -149,9 +166,9 @@ def main(argv=None):
     sample = min(args.accuracy_sample, 50 if args.quick else args.accuracy_sample)
 
     P, q, A, l, u = mpc_qp()
-    f_iter, st = flops_per_iteration(P, A)
     X0 = initial_states(max(sizes))
     L_all, U_all = bounds_for(l, u, X0)
+    f_iter, st = flops_per_iteration(P, A, L_all[0], U_all[0], jb.JaxQPSettings())
     have_cpu = not args.no_cpu_baselines
     ref_obj = ref_status = None
     if have_cpu:
@@ -177,7 +194,8 @@ def main(argv=None):
                     "backend": jax.default_backend()},
         "settings": {"rho_rule": args.rho_rule, "quick": args.quick, "polish": args.polish,
                      "eps64": args.eps64, "eps32": args.eps32, "max_iter": args.max_iter,
-                     "fixed_iter": args.fixed_iter},
+                     "fixed_iter": args.fixed_iter, "engine": args.engine,
+                     "eliminate_equalities": jb._eliminates(jb.JaxQPSettings(), st)},
         "flops_per_admm_iteration": f_iter,
         "jax": [], "cpu": [],
     }
@@ -188,16 +206,18 @@ def main(argv=None):
                                     fixed_iter=args.fixed_iter)
         peak = gemm_flops(dtype)
         for B in sizes:
-            res, t, comp = time_jax(P, q, A, L_all[:B], U_all[:B], dtype, settings,
-                                    repeats=3 if B <= 10000 else 1)
+            res, t, t_only, comp = time_jax(P, q, A, L_all[:B], U_all[:B], dtype, settings,
+                                            repeats=3 if B <= 10000 else 2, engine=args.engine)
             it = np.asarray(res.iterations)
             row = {"dtype": np.dtype(dtype).name, "batch": B, "eps": eps,
                    "seconds_per_qp": t / B, "qps_per_second": B / t, "compile_seconds": comp,
+                   "seconds_per_qp_solve_only": t_only / B,
+                   "qps_per_second_solve_only": B / t_only,
                    "iterations_mean": float(it.mean()), "iterations_max": int(it.max()),
                    "statuses": status_counts(res.status),
                    "gemm_flops_per_second": peak,
-                   # the floor: every problem's iterations at the device's GEMM rate; under
-                   # vmap every problem runs max(iterations) of the batch
+                   # the floor: every problem's own iterations at the device's GEMM rate
+                   # (solve_batch approaches it); vmap runs max(iterations) for every problem
                    "floor_qps_per_second_mean_iters": peak / (f_iter * max(it.mean(), 1)),
                    "floor_qps_per_second_max_iters": peak / (f_iter * max(it.max(), 1))}
             if ref_obj is not None:
@@ -209,12 +229,15 @@ def main(argv=None):
                 row["status_agreement"] = float(np.mean(
                     np.asarray(res.status)[:k] == ref_status[:k]))
             payload["jax"].append(row)
-            print(f"jax {row['dtype']:8s} B={B:>6d}: {t / B * 1e6:9.2f} us/QP "
-                  f"({B / t:.3g} QP/s), iters mean {it.mean():.0f} max {it.max()}, "
+            print(f"jax {row['dtype']:8s} B={B:>6d}: {t / B * 1e6:9.2f} us/QP with set-up "
+                  f"({B / t:.3g} QP/s), solve only {t_only / B * 1e6:9.2f} us/QP "
+                  f"({B / t_only:.3g} QP/s), iters mean {it.mean():.0f} max {it.max()}, "
                   f"err {row.get('max_rel_obj_error_vs_clarabel')}", flush=True)
     if have_cpu:
         cpu_sizes = sorted({min(B, loop_max) for B in sizes})
         for name, sett in (("osqp", OSQPSettings(eps_abs=1e-6, eps_rel=1e-6)),
+                           ("osqp", OSQPSettings(eps_abs=1e-7, eps_rel=1e-7, polishing=False,
+                                                 refine_eps=None)),
                            ("clarabel", ClarabelSettings())):
             for n in cpu_sizes:
                 out, per = time_cpu_loop(name, sett, P, q, A, L_all[:n], U_all[:n])
@@ -223,10 +246,13 @@ def main(argv=None):
                 ok = ref_status[:k] == 0
                 err = np.abs(obj[ok] - ref_obj[:k][ok]) / np.maximum(1.0, np.abs(ref_obj[:k][ok]))
                 payload["cpu"].append({"solver": name, "problems_timed": n,
+                                       "settings": {k: v for k, v in sett.__dict__.items()
+                                                    if k.startswith(("eps_a", "polish", "refine"))},
                                        "seconds_per_qp": per, "qps_per_second": 1 / per,
                                        "statuses": status_counts([r.status for r in out]),
                                        "max_rel_obj_error_vs_clarabel": float(err.max())})
-                print(f"{name:8s} loop n={n:>5d}: {per * 1e6:9.2f} us/QP, err {err.max():.2e}",
+                print(f"{name:8s} loop n={n:>5d} eps {getattr(sett, 'eps_abs', '-')}: {per * 1e6:9.2f} us/QP, "
+                      f"err {err.max():.2e}",
                       flush=True)
     from experiments._output import write_json
 

@@ -6,9 +6,10 @@ from jlmpc.policies.lmpc import (
                                  HostMixedInteger,
                                  MixedIntegerLMPC,
                                  padded_hull,
+                                 terminal_epigraph,
                                  terminal_hull,
 )
 from jlmpc.policies.mpc import MPC
 
 __all__ = ["MPC", "ConvexLMPC", "FTOCPSolution", "HostFTOCP", "HostMixedInteger",
-           "MixedIntegerLMPC", "padded_hull", "terminal_hull"]
+           "MixedIntegerLMPC", "padded_hull", "terminal_epigraph", "terminal_hull"]

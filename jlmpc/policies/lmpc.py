@@ -15,9 +15,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from jlmpc.costs import QuadraticCost
-from jlmpc.ftocp import Layout, TerminalHull, TerminalPoint, build_ftocp
+from jlmpc.ftocp import Layout, TerminalEpigraph, TerminalHull, TerminalPoint, build_ftocp
 from jlmpc.memory import Memory
 from jlmpc.policies._host import FTOCPSolution, HostFTOCP
+from jlmpc.robust.pwa import polyhedral_terminal
 from jlmpc.safe_sets import _require_nonempty, lower_hull_indices
 from jlmpc.sets import Box, Polytope
 from jlmpc.solvers import QP, Status, solve_qp
@@ -49,6 +50,22 @@ def terminal_hull(memory: Memory, goal=None, prune: bool = False) -> TerminalHul
     P, V = P[M], V[M]
     keep = lower_hull_indices(P, V)
     return padded_hull(P[keep], V[keep])
+
+
+def terminal_epigraph(hull: TerminalHull) -> TerminalEpigraph:
+    """The same terminal block in facet form (`TerminalEpigraph`): conv of the hull's points
+    as H x <= h and its barycentric cost (4.14) as the max of the lower facets' planes of the
+    lifted points (`jlmpc.robust.pwa`; qhull, host-side). Exactly equivalent in (4.19); the QP
+    has one epigraph variable instead of K multipliers, F + p rows instead of n + 1 + K.
+    Needs a full-dimensional hull (n + 1 affinely independent points)."""
+    P, V, M = (np.asarray(a, dtype=float) for a in hull)
+    M = M.astype(bool)
+    pt = polyhedral_terminal(points=P[M], values=V[M])
+    keep_h, keep_g = np.asarray(pt.h_mask), np.asarray(pt.g_mask)
+    return TerminalEpigraph(jnp.asarray(np.asarray(pt.H)[keep_h]),
+                            jnp.asarray(np.asarray(pt.h)[keep_h]),
+                            jnp.asarray(np.asarray(pt.G)[keep_g]),
+                            jnp.asarray(np.asarray(pt.g)[keep_g]))
 
 
 def padded_hull(points, values, minimum: int = 16) -> TerminalHull:

@@ -5,9 +5,10 @@ the slow problems.
 frozen by selects but still computed), so a batch costs B x its *maximum* iteration count.
 Here the batch is explicit: arrays are [n, B] (features first, problems along the last axis,
 which is what XLA's CPU matmuls run fastest on: x~ = M^-1 r is one [nz, nz] x [nz, B] GEMM),
-and the loop runs in *levels*: level 0 iterates all B problems until at most B / 4 are
-undecided, then those are gathered into a [n, B / 4] batch and iterated until at most B / 16
-remain, and so on down to `MIN_LEVEL` problems, whose level runs to the end. A batch then
+and the loop runs in *levels*: level 0 iterates all B problems until at most B / 2 are
+undecided, then those are gathered into a [n, B / 2] batch and iterated until at most B / 4
+remain, and so on down to `MIN_LEVEL` problems, whose level runs to the end (`SHRINK` = 2
+measured 15% faster than 4 on the MPC QP: the iteration counts are concentrated). A batch then
 costs about sum_l B_l x (iterations of the B_l-th slowest problem) instead of B x max.
 
 Iterations, checks and statuses are exactly those of `_admm_shared.run_shared` (the same
@@ -25,11 +26,11 @@ from jlmpc.solvers._admm import QPStructure
 from jlmpc.solvers._status import Status
 
 MIN_LEVEL = 16
-SHRINK = 4
+SHRINK = 2
 
 
 def level_sizes(B: int) -> tuple:
-    """Static batch sizes of the levels: B, B/4, B/16, ... (>= MIN_LEVEL)."""
+    """Static batch sizes of the levels: B, B/2, B/4, ... (>= MIN_LEVEL)."""
     sizes = [B]
     while sizes[-1] > MIN_LEVEL:
         sizes.append(max(MIN_LEVEL, -(-sizes[-1] // SHRINK)))

@@ -63,8 +63,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
-from jax.scipy.linalg import cho_solve
 
+from jlmpc.solvers import _small_chol
 from jlmpc.solvers._qp import INF, QPResult, check_qp_values, validate_qp_shapes
 from jlmpc.solvers._scaling import ruiz
 from jlmpc.solvers._status import Status
@@ -268,8 +268,8 @@ def _initial_point(dat: _Data, tol: _Tol):
     M = dat.Ph + _normal_matrix(dat.Ah, act)
     reg = tol.reg_primal * (1.0 + jnp.max(jnp.diag(M), initial=0.0)) + 1e-6
     M = M + reg * jnp.eye(n, dtype=dt)
-    L = jnp.linalg.cholesky(M)
-    z = cho_solve((L, True), -dat.qh + dat.Ah.T @ (act * target))
+    L = _small_chol.factor(M)
+    z = _small_chol.solve(L, -dat.qh + dat.Ah.T @ (act * target))
     Az = dat.Ah @ z
     one = jnp.ones_like(Az)
     su = jnp.where(dat.mu > 0, jnp.maximum(dat.uh - Az, 1.0), one)
@@ -299,11 +299,11 @@ def _iterate(dat: _Data, tol: _Tol, cfg: IPMSettings, st: _State) -> _State:
     # (not to the 1/delta of the equality rows, which would swamp it)
     d_ineq = jnp.diag(Ph) + (Ah * Ah).T @ (wu + wl)
     rho = tol.reg_primal + jnp.finfo(dt).eps * jnp.max(d_ineq, initial=0.0)
-    L = jnp.linalg.cholesky(M + rho * jnp.eye(n, dtype=dt))
+    L = _small_chol.factor(M + rho * jnp.eye(n, dtype=dt))
 
     def core(rd_, gu, gl, re_):
         rhs = -rd_ - Ah.T @ (gu - gl + me_ * re_ * inv_delta)
-        dz = cho_solve((L, True), rhs)
+        dz = _small_chol.solve(L, rhs)
         Adz = Ah @ dz
         return dz, wu * Adz + gu, -wl * Adz + gl, me_ * (Adz + re_) * inv_delta
 
