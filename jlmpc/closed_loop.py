@@ -113,13 +113,13 @@ def lmpc_policy(lmpc, terminal: TerminalHull, settings=None, calibration_states=
     (the ADMM, settings a `JaxQPSettings`) or "jax-ipm" (the interior point on the null
     space of the equality rows, `_ipm_reduced`, settings an `IPMSettings`: accurate on the
     LP-like hull QPs where the ADMM is not). Returns (policy, factor), policy a `QPPolicy`."""
-    qp, lay = lmpc.qp(jnp.zeros(lmpc.system.n), terminal)
+    qp, lay = lmpc.qp(jnp.zeros(lmpc.system.n, jnp.result_type(lmpc.system.A)), terminal)
     return _policy_from_qp(qp, lay, settings, calibration_states, backend)
 
 
 def mpc_policy(mpc, settings=None, calibration_states=None, backend: str = "jax"):
     """The MPC (3.2)-(3.3) policy on a JAX backend (see `lmpc_policy`)."""
-    qp, lay = mpc.qp(jnp.zeros(mpc.system.n))
+    qp, lay = mpc.qp(jnp.zeros(mpc.system.n, jnp.result_type(mpc.system.A)))
     return _policy_from_qp(qp, lay, settings, calibration_states, backend)
 
 
@@ -135,13 +135,16 @@ def goal_test(goal, tol: float) -> Callable:
 
 
 def batched_closed_loop(system, policy: Callable, steps: int,
-                        goal: Callable | None = None, engine: str = "auto") -> Callable:
+                        goal: Callable | None = None, engine: str = "auto",
+                        chunk: int | None = None) -> Callable:
     """A jitted function X0 [B, n] -> Rollout (leading axis B): `steps` steps of
     x+ = system.step(x, u) under `policy`.
 
     engine: "batch" (one `lax.scan` over time around `policy.batch`, see the module
     docstring), "vmap" (`vmap` of one `lax.scan` per closed loop; any pure policy), or "auto"
-    ("batch" when the policy has a batched form)."""
+    ("batch" when the policy has a batched form). chunk (engine "batch"): solve only the
+    unfinished loops' FTOCPs, `chunk` at a time (`rollouts.rollout_batch`); finished loops'
+    info entries are then zeros (masked by `done`)."""
     if not isinstance(steps, int) or steps < 1:
         raise ValueError(f"batched_closed_loop: argument 'steps' must be a positive int, "
                          f"got {steps!r}")
@@ -153,7 +156,8 @@ def batched_closed_loop(system, policy: Callable, steps: int,
         raise ValueError("batched_closed_loop: engine 'batch' needs a policy with a batched "
                          f"form (policy.batch), got {type(policy).__name__}")
     if engine == "batch" or (engine == "auto" and has_batch):
-        return jax.jit(lambda X0: rollout_batch(system.step, policy.batch, X0, steps, goal))
+        return jax.jit(lambda X0: rollout_batch(system.step, policy.batch, X0, steps, goal,
+                                                chunk))
 
     def one(x0):
         return rollout(system.step, policy, x0, steps, goal)

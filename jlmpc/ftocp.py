@@ -214,6 +214,7 @@ def _build(A_dyn, B_dyn, cost, state_set, input_set, N, x0, terminal, offset) ->
     blocks_A, blocks_l, blocks_u = [], [], []
 
     def add(rows, lo, hi):
+        rows = rows.astype(dtype)  # set rows may come in float64 with a float32 system
         blocks_A.append(rows)
         blocks_l.append(jnp.broadcast_to(jnp.asarray(lo, dtype), rows.shape[:1]))
         blocks_u.append(jnp.broadcast_to(jnp.asarray(hi, dtype), rows.shape[:1]))

@@ -51,23 +51,57 @@ def rollout(dynamics: Callable, policy: Callable, x0, steps: int,
 
 
 def rollout_batch(dynamics: Callable, policy: Callable, X0, steps: int,
-                  goal: Callable | None = None) -> Rollout:
+                  goal: Callable | None = None, chunk: int | None = None) -> Rollout:
     """B closed loops of `steps` steps at once: one `lax.scan` over time whose body calls the
-    batched policy(X [B, n]) -> (U [B, m], info with leading axis B); dynamics(x, u) and
+    batched policy(X [b, n]) -> (U [b, m], info with leading axis b); dynamics(x, u) and
     goal(x) are per state (vmapped). The same closed loops as `vmap(rollout)`; returns a
-    Rollout with leading axis B."""
+    Rollout with leading axis B.
+
+    chunk: if given, each step calls the policy only on the loops that have not reached the
+    goal, gathered into chunks of `chunk` states (a `while_loop` over as many chunks as there
+    are unfinished loops), so a step costs what its unfinished loops cost. Finished loops
+    then get u = 0 and zeros as info (their entries are masked by `done` anyway)."""
     if not isinstance(steps, int) or steps < 1:
         raise ValueError(f"rollout_batch: argument 'steps' must be a positive int, "
                          f"got {steps!r}")
     if jnp.ndim(X0) != 2:
         raise ValueError(f"rollout_batch: argument 'X0' must have shape (B, n), got "
                          f"{jnp.shape(X0)}")
+    if chunk is not None and (not isinstance(chunk, int) or chunk < 1):
+        raise ValueError(f"rollout_batch: argument 'chunk' must be a positive int or None, "
+                         f"got {chunk!r}")
     goal = jax.vmap(goal or (lambda x: jnp.asarray(False)))
     dyn = jax.vmap(dynamics)
+    B = X0.shape[0]
+
+    def act(X, done):
+        if chunk is None or chunk >= B:
+            return policy(X)
+        C = chunk
+        n_chunks = -(-B // C)
+        order = jnp.argsort(done, stable=True)          # unfinished loops first
+        pad = jnp.concatenate([order, jnp.full((n_chunks * C - B,), order[0])])
+        n_open = jnp.sum(~done)
+        todo = -(-n_open // C)
+        U0, info0 = jax.eval_shape(policy, X[:C])
+        U = jnp.zeros((B,) + U0.shape[1:], U0.dtype)
+        info = jax.tree_util.tree_map(lambda a: jnp.zeros((B,) + a.shape[1:], a.dtype), info0)
+
+        def body(c):
+            i, U, info = c
+            idx = jax.lax.dynamic_slice(pad, (i * C,), (C,))
+            Uc, ic = policy(X[idx])
+            put = jnp.where(jnp.arange(C) + i * C < n_open, idx, B)  # only unfinished loops
+            U = U.at[put].set(Uc, mode="drop")
+            info = jax.tree_util.tree_map(lambda a, b: a.at[put].set(b, mode="drop"), info, ic)
+            return i + 1, U, info
+
+        _, U, info = jax.lax.while_loop(lambda c: c[0] < todo, body, (0, U, info))
+        return U, info
 
     def body(carry, _):
         X, done = carry
-        U, info = policy(X)
+        U, info = act(X, done)
         U = jnp.where(done[:, None], jnp.zeros_like(U), U)
         X_next = jnp.where(done[:, None], X, dyn(X, U))
         done_next = done | goal(X_next)

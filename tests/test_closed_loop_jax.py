@@ -151,3 +151,23 @@ def test_engine_validation():
         cl.batched_closed_loop(system, lambda x: (x[:1], None), 3, engine="fast")
     with pytest.raises(ValueError, match="batched form"):
         cl.batched_closed_loop(system, lambda x: (x[:1], None), 3, engine="batch")
+
+
+def test_chunked_batch_engine_equals_full_batch():
+    """Solving only the unfinished loops' FTOCPs, a few at a time, gives the same loops."""
+    A, B = np.array([[1.0, 1.0], [0.0, 1.0]]), np.array([[0.0], [1.0]])
+    system = LinearSystem(A, B)
+    mpc = MPC(system, quadratic_cost(np.eye(2), np.eye(1)), box(-10.0, 10.0, dim=2),
+              box(-1.0, 1.0, dim=1), 5)
+    X0 = np.random.default_rng(1).uniform([-3.0, -1.0], [3.0, 1.0], (11, 2))
+    X0[:3] = 0.0  # already at the goal: never solved with chunks
+    policy, _ = cl.mpc_policy(mpc, calibration_states=X0[3:6])
+    goal = cl.goal_test(np.zeros(2), 1e-6)
+    full = cl.batched_closed_loop(system, policy, 25, goal)(jnp.asarray(X0))
+    part = cl.batched_closed_loop(system, policy, 25, goal, chunk=4)(jnp.asarray(X0))
+    np.testing.assert_allclose(part.x, full.x, rtol=1e-10, atol=1e-12)
+    np.testing.assert_array_equal(part.done, full.done)
+    active = ~np.asarray(full.done[:, :-1])
+    np.testing.assert_array_equal(np.asarray(part.info.iterations)[active],
+                                  np.asarray(full.info.iterations)[active])
+    assert np.all(np.asarray(part.info.iterations)[:3] == 0)  # finished loops not solved

@@ -66,7 +66,7 @@ def test_reduced_ipm_gradients_match_finite_differences():
     h = 1e-5
     rng = np.random.default_rng(2)
     for j in range(2):
-        gx, gq = jax.grad(lambda a, b: outs(a, b)[j], argnums=(0, 1))(x0, qv)
+        gx, gq = jax.grad(lambda a, b, j=j: outs(a, b)[j], argnums=(0, 1))(x0, qv)
         for arg, g in ((0, gx), (1, gq)):
             d = rng.standard_normal(np.shape((x0, qv)[arg]))
             plus = [x0, qv]

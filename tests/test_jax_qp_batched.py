@@ -9,8 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jlmpc.solvers import Status
-from jlmpc.solvers import _admm_batched
+from jlmpc.solvers import Status, _admm_batched
 from jlmpc.solvers import _jax_backend as jb
 from tests.test_jax_qp import clarabel, feasible_di, mpc_qp, rel_err
 

@@ -119,6 +119,8 @@ def main(argv=None):
     ap.add_argument("--backend", default="jax-ipm", choices=["jax-ipm", "jax"],
                     help="the reduced interior point (default) or the ADMM")
     ap.add_argument("--dtype", default="float64", choices=["float64", "float32"])
+    ap.add_argument("--chunk", type=int, default=0,
+                    help="solve only unfinished loops, this many at a time (0: all, every step)")
     ap.add_argument("--out", default="results/bench/closed_loop_batch.json")
     args = ap.parse_args(argv)
     sizes = [int(float(s)) for s in args.batch_sizes.split(",")]
@@ -159,7 +161,7 @@ def main(argv=None):
                            "terminal": args.terminal},
                "settings": {"eps": eps if args.backend == "jax" else "IPMSettings()",
                             "dtype": args.dtype, "engine": args.engine,
-                            "backend": args.backend},
+                            "backend": args.backend, "chunk": args.chunk},
                "runs": []}
     if args.terminal == "epigraph":
         payload["problem"]["epigraph_rows"] = {"hull_facets": int(terminal.H.shape[0]),
@@ -177,7 +179,8 @@ def main(argv=None):
                                     calibration_states=jnp.asarray(X_all[:8], dt),
                                     backend=args.backend)
     run = cl.batched_closed_loop(problem.system, policy, args.steps,
-                                 cl.goal_test(problem.goal, GOAL_TOL), engine=args.engine)
+                                 cl.goal_test(problem.goal, GOAL_TOL), engine=args.engine,
+                                 chunk=args.chunk or None)
     payload["setup_seconds"] = time.perf_counter() - t0
     nz, nc = int(factor.P.shape[0]), int(factor.A.shape[0])
     payload["structure"] = {"nz": nz, "nc": nc, "equalities_eliminated": factor.red is not None}
@@ -205,7 +208,8 @@ def main(argv=None):
         active = ~np.asarray(r.done[:, :-1])
         row = {"batch": B, "seconds": best, "first_call_seconds_incl_compile": first,
                "closed_loops_per_second": B / best,
-               "qp_solves_per_second": B * args.steps / best,
+               "qp_solves_per_second_unfinished_loops": int(
+                   (~np.asarray(r.done[:, :-1])).sum()) / best,
                "status_counts_active_steps": {int(v): int(c) for v, c in
                                               zip(*np.unique(st[active], return_counts=True))},
                "iterations_mean": float(it[active].mean()), "iterations_max": int(it.max()),
@@ -215,15 +219,15 @@ def main(argv=None):
 
             k = min(B, args.reference)
             row["reference_closed_loops"] = k
-            for name, sett in (("osqp", OSQPSettings(eps_abs=1e-9, eps_rel=1e-9)),
-                               ("clarabel", None)):
+            for name, sett in (("osqp", OSQPSettings()), ("clarabel", None)):
                 host = lmpc.host(hull, name, sett)
                 t0 = time.perf_counter()
                 Jh = np.array([host_closed_loop(host.solve, problem, X_all[b], args.steps)
                                for b in range(k)])
                 row[f"{name}_loop_seconds_per_closed_loop"] = (time.perf_counter() - t0) / k
                 err = np.abs(J[:k] - Jh) / np.maximum(1.0, np.abs(Jh))
-                row[f"max_rel_iteration_cost_diff_vs_{name}"] = float(err.max())
+                row[f"{name}_failed_closed_loops"] = int(np.sum(~np.isfinite(Jh)))
+                row[f"max_rel_iteration_cost_diff_vs_{name}"] = float(np.nanmax(err))
         payload["runs"].append(row)
         print(f"B={B}: {best:.3f} s ({B / best:.3g} loops/s), compile+run {first:.1f} s, "
               f"iters mean {row['iterations_mean']:.0f} max {row['iterations_max']}, "

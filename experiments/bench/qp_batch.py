@@ -251,7 +251,8 @@ def main(argv=None):
                                        "seconds_per_qp": per, "qps_per_second": 1 / per,
                                        "statuses": status_counts([r.status for r in out]),
                                        "max_rel_obj_error_vs_clarabel": float(err.max())})
-                print(f"{name:8s} loop n={n:>5d} eps {getattr(sett, 'eps_abs', '-')}: {per * 1e6:9.2f} us/QP, "
+                eps_s = getattr(sett, "eps_abs", "-")
+                print(f"{name:8s} loop n={n:>5d} eps {eps_s}: {per * 1e6:9.2f} us/QP, "
                       f"err {err.max():.2e}",
                       flush=True)
     from experiments._output import write_json

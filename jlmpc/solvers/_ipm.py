@@ -65,6 +65,7 @@ import numpy as np
 from jax import lax
 
 from jlmpc.solvers import _small_chol
+from jlmpc.solvers._precision import highest
 from jlmpc.solvers._qp import INF, QPResult, check_qp_values, validate_qp_shapes
 from jlmpc.solvers._scaling import ruiz
 from jlmpc.solvers._status import Status
@@ -371,6 +372,7 @@ def _check(dat: _Data, tol: _Tol, st: _State) -> _State:
     return st._replace(status=status.astype(jnp.int32), res=jnp.where(finite, res, jnp.inf))
 
 
+@highest
 def _solve_impl(P, q, A, l, u, cfg: IPMSettings):
     dt = jnp.result_type(P, q, A, l, u)
     if not jnp.issubdtype(dt, jnp.floating):

@@ -23,6 +23,7 @@ import numpy as np
 from jlmpc.solvers import _eq_elim, _ipm
 from jlmpc.solvers._admm import ROW_EQ, row_kinds
 from jlmpc.solvers._admm_diff import kkt_vjp
+from jlmpc.solvers._precision import highest
 from jlmpc.solvers._qp import QPResult
 from jlmpc.solvers._status import Status
 
@@ -47,8 +48,11 @@ class IPMFactor:
 def factorize(P, A, l, u, settings: _ipm.IPMSettings | None = None) -> IPMFactor:
     """Reduces once for every solve with these P, A (concrete) and the row kinds of l, u
     ([nc] or [k, nc]: a row is eliminated when it is an equality in all of them). Without
-    equality rows, or with linearly dependent ones, nothing is eliminated."""
-    settings = settings or _ipm.IPMSettings()
+    equality rows, or with linearly dependent ones, nothing is eliminated. Default settings:
+    `IPMSettings(refine_iters=0)`: without equality rows the normal equations carry only the
+    tiny primal regularisation, and refinement changed the ch4-clqr closed-loop costs by 1e-9
+    while costing 40% of the time."""
+    settings = settings or _ipm.IPMSettings(refine_iters=0)
     if not isinstance(settings, _ipm.IPMSettings):
         raise ValueError(f"factorize: argument 'settings' must be an IPMSettings, got "
                          f"{type(settings).__name__}")
@@ -70,6 +74,7 @@ def factorize(P, A, l, u, settings: _ipm.IPMSettings | None = None) -> IPMFactor
     return IPMFactor(P, A, red, eq, ineq, settings)
 
 
+@highest
 def _impl(f: IPMFactor, q, l, u):
     dt = f.P.dtype
     q, l, u = (jnp.asarray(a, dt) for a in (q, l, u))
@@ -106,6 +111,7 @@ def _fwd(f, q, l, u):
     return out, (f, q, out[0], out[1], *masks, l, u)
 
 
+@highest
 def _bwd(res, g):
     f, q, x, y, lo, up, l, u = res
     dt = x.dtype

@@ -28,6 +28,7 @@ import numpy as np
 from jlmpc.solvers import _admm, _admm_batched, _admm_shared, _eq_elim
 from jlmpc.solvers._admm import QPStructure, Tolerances, dense_structure, detect_structure
 from jlmpc.solvers._admm_diff import kkt_vjp
+from jlmpc.solvers._precision import highest
 from jlmpc.solvers._qp import INF, QPResult, check_qp_values, validate_qp_shapes
 from jlmpc.solvers._scaling import ruiz
 from jlmpc.solvers._status import Status
@@ -291,6 +292,7 @@ def _factorize_reduced(P, A, L, U, Q, settings, st: QPStructure) -> Factor:
                   settings=settings, structure=st, tol=inner.tol, eq_rows=eq, in_rows=ineq)
 
 
+@highest
 def _factorize(P, A, L, U, Q, settings, st: QPStructure) -> Factor:
     """L, U [k, nc], Q [k, nz]: calibration problems (or None)."""
     dt = _float_dtype(P, A)
@@ -442,6 +444,7 @@ def _finish(f: Factor, pr, q, s: _admm.State):
     return out, (loo, upo)
 
 
+@highest
 def _solve_impl(f: Factor, q, l, u, x0, y0):
     """Returns (x, y, obj, status, iterations) and the active masks (original row order)."""
     if f.red is not None:
@@ -451,6 +454,7 @@ def _solve_impl(f: Factor, q, l, u, x0, y0):
     return _finish(f, pr, q, _iterate(f, pr, x0s, y0s))
 
 
+@highest
 def _solve_batch_impl(f: Factor, Q, L, U, X0, Y0):
     """`_solve_impl` for a batch [B, ...] sharing the factor: the shared phase runs batch-last
     with compaction (`_admm_batched`); set-up, adaptive fallback and polishing are vmapped."""
@@ -503,6 +507,7 @@ def _solve_fwd(f, q, l, u, x0, y0):
     return out, (f, q, out[0], out[1], lo, up, l, u, x0, y0)
 
 
+@highest
 def _solve_bwd(res, g):
     f, q, x, y, lo, up, l, u, x0, y0 = res
     gx, gy, gobj = g[0], g[1], g[2]
@@ -532,6 +537,7 @@ def _solve_batch_fwd(f, Q, L, U, X0, Y0):
     return out, (f, Q, out[0], out[1], lo, up, L, U, X0, Y0)
 
 
+@highest
 def _solve_batch_bwd(res, g):
     """Per-problem KKT VJPs (vmapped); the shared P, A get the sum over the batch."""
     f, Q, X, Y, LO, UP, L, U, X0, Y0 = res
