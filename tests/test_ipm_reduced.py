@@ -56,6 +56,7 @@ def test_reduced_ipm_gradients_match_finite_differences():
     f = _ipm_reduced.factorize(P, A, l, u)
     cvec = np.random.default_rng(0).standard_normal(q.size)
 
+    @jax.jit
     def outs(x0, qv):
         lx = jnp.asarray(l).at[:2].set(x0)
         ux = jnp.asarray(u).at[:2].set(x0)
@@ -66,7 +67,7 @@ def test_reduced_ipm_gradients_match_finite_differences():
     h = 1e-5
     rng = np.random.default_rng(2)
     for j in range(2):
-        gx, gq = jax.grad(lambda a, b, j=j: outs(a, b)[j], argnums=(0, 1))(x0, qv)
+        gx, gq = jax.jit(jax.grad(lambda a, b, j=j: outs(a, b)[j], argnums=(0, 1)))(x0, qv)
         for arg, g in ((0, gx), (1, gq)):
             d = rng.standard_normal(np.shape((x0, qv)[arg]))
             plus = [x0, qv]

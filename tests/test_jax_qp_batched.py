@@ -4,6 +4,8 @@ differences."""
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -71,7 +73,7 @@ def test_eliminated_batch_matches_clarabel(kw, dtype):
     assert kinds == {Status.SOLVED, Status.PRIMAL_INFEASIBLE}
 
 
-@pytest.mark.parametrize("elim", ["never", "always"])
+@pytest.mark.parametrize("elim", [pytest.param("never", marks=pytest.mark.slow), "always"])
 def test_solve_batch_equals_vmap(elim):
     """solve_batch (batch-last levels with compaction) = vmap(solve): the same statuses,
     iteration counts and solutions, problem by problem."""
@@ -105,6 +107,7 @@ def test_solve_batch_gradients_match_finite_differences():
     f = jb.factorize(P, A, L, U, s, jb.qp_structure(P, A, L[0], U[0]), q=q)
     cvec = np.random.default_rng(0).standard_normal(q.size)
 
+    @functools.partial(jax.jit, static_argnames="batched")
     def total(X0, q, batched=True):
         Lx = jnp.asarray(L).at[:, :2].set(X0)
         Ux = jnp.asarray(U).at[:, :2].set(X0)
@@ -138,11 +141,12 @@ def test_changed_equality_row_is_a_status():
     (P, q, A, l, u), _ = feasible_di(1, N=5)
     s = jb.JaxQPSettings(eliminate_equalities="always")
     f = jb.factorize(P, A, l, u, s, jb.qp_structure(P, A, l, u), q=q)
-    ok = jb.solve(f, q, l, u)
+    solve = jax.jit(jb.solve)
+    ok = solve(f, q, l, u)
     assert int(ok.status) == Status.SOLVED
     u2 = np.array(u)
     u2[0] += 0.1
-    bad = jb.solve(f, q, l, u2)
+    bad = solve(f, q, l, u2)
     assert int(bad.status) == Status.NUMERICAL_ERROR
     assert np.all(np.isnan(np.asarray(bad.x)))
 
