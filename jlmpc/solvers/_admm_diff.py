@@ -17,6 +17,9 @@ than NaN; at weakly active rows (y_i = 0 and slack 0) the mask picks one one-sid
 
 from __future__ import annotations
 
+import dataclasses
+
+import jax
 import jax.numpy as jnp
 from jax.scipy.linalg import lu_factor, lu_solve
 
@@ -46,3 +49,15 @@ def kkt_vjp(P, A, q, x, y, lo, up, gx, gy, gobj):
     gu = jnp.where(up, wy, 0.0)
     gl = jnp.where(lo, wy, 0.0)
     return gP, gq, gA, gl, gu
+
+
+def factor_cotangent(f, gP, gA):
+    """The cotangent of a factor pytree with raw fields P, A (every other leaf zero: the
+    scaled and factored parts are stop_gradient-ed set-up data)."""
+    zeros = jax.tree_util.tree_map(jnp.zeros_like, f)
+    return dataclasses.replace(zeros, P=gP.astype(f.P.dtype), A=gA.astype(f.A.dtype))
+
+
+def cotangent_like(gv, v):
+    """gv cast and shaped like the primal input v (a cotangent must match it)."""
+    return jnp.asarray(gv).astype(jnp.result_type(v)).reshape(jnp.shape(v))

@@ -12,7 +12,6 @@ ADMM (`_jax_backend`), so they do not depend on the iterations.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from dataclasses import dataclass, field
 
@@ -22,7 +21,7 @@ import numpy as np
 
 from jlmpc.solvers import _eq_elim, _ipm
 from jlmpc.solvers._admm import ROW_EQ, row_kinds
-from jlmpc.solvers._admm_diff import kkt_vjp
+from jlmpc.solvers._admm_diff import cotangent_like, factor_cotangent, kkt_vjp
 from jlmpc.solvers._precision import highest
 from jlmpc.solvers._qp import QPResult
 from jlmpc.solvers._status import Status
@@ -117,13 +116,8 @@ def _bwd(res, g):
     dt = x.dtype
     gP, gq, gA, gl, gu = kkt_vjp(f.P, f.A, jnp.asarray(q, dt), x, y, lo, up, g[0].astype(dt),
                                  g[1].astype(dt), jnp.asarray(g[2], dt))
-    zeros = jax.tree_util.tree_map(jnp.zeros_like, f)
-    gf = dataclasses.replace(zeros, P=gP.astype(f.P.dtype), A=gA.astype(f.A.dtype))
-
-    def like(gv, v):
-        return jnp.asarray(gv).astype(jnp.result_type(v)).reshape(jnp.shape(v))
-
-    return gf, like(gq, q), like(gl, l), like(gu, u)
+    return (factor_cotangent(f, gP, gA), cotangent_like(gq, q), cotangent_like(gl, l),
+            cotangent_like(gu, u))
 
 
 _solve.defvjp(_fwd, _bwd)

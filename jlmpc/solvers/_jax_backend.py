@@ -27,7 +27,7 @@ import numpy as np
 
 from jlmpc.solvers import _admm, _admm_batched, _admm_shared, _eq_elim
 from jlmpc.solvers._admm import QPStructure, Tolerances, dense_structure, detect_structure
-from jlmpc.solvers._admm_diff import kkt_vjp
+from jlmpc.solvers._admm_diff import cotangent_like, factor_cotangent, kkt_vjp
 from jlmpc.solvers._precision import highest
 from jlmpc.solvers._qp import INF, QPResult, check_qp_values, validate_qp_shapes
 from jlmpc.solvers._scaling import ruiz
@@ -514,14 +514,8 @@ def _solve_bwd(res, g):
     dt = x.dtype
     gP, gq, gA, gl, gu = kkt_vjp(f.P, f.A, jnp.asarray(q, dt), x, y, lo, up,
                                  gx.astype(dt), gy.astype(dt), jnp.asarray(gobj, dt))
-    zeros = jax.tree_util.tree_map(jnp.zeros_like, f)
-    gf = dataclasses.replace(zeros, P=gP.astype(f.P.dtype), A=gA.astype(f.A.dtype))
-
-    def like(gv, v):
-        return jnp.asarray(gv).astype(jnp.result_type(v)).reshape(jnp.shape(v))
-
-    return (gf, like(gq, q), like(gl, l), like(gu, u), jnp.zeros_like(x0),
-            jnp.zeros_like(y0))
+    return (factor_cotangent(f, gP, gA), cotangent_like(gq, q), cotangent_like(gl, l),
+            cotangent_like(gu, u), jnp.zeros_like(x0), jnp.zeros_like(y0))
 
 
 _solve.defvjp(_solve_fwd, _solve_bwd)
@@ -548,14 +542,9 @@ def _solve_batch_bwd(res, g):
 
     gP, gQ, gA, gL, gU = jax.vmap(one)(jnp.asarray(Q, dt), X, Y, LO, UP, g[0].astype(dt),
                                        g[1].astype(dt), jnp.asarray(g[2], dt))
-    zeros = jax.tree_util.tree_map(jnp.zeros_like, f)
-    gf = dataclasses.replace(zeros, P=gP.sum(0).astype(f.P.dtype),
-                             A=gA.sum(0).astype(f.A.dtype))
-
-    def like(gv, v):
-        return jnp.asarray(gv).astype(jnp.result_type(v)).reshape(jnp.shape(v))
-
-    return (gf, like(gQ, Q), like(gL, L), like(gU, U), jnp.zeros_like(X0), jnp.zeros_like(Y0))
+    return (factor_cotangent(f, gP.sum(0), gA.sum(0)), cotangent_like(gQ, Q),
+            cotangent_like(gL, L), cotangent_like(gU, U), jnp.zeros_like(X0),
+            jnp.zeros_like(Y0))
 
 
 _solve_batch.defvjp(_solve_batch_fwd, _solve_batch_bwd)
