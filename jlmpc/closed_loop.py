@@ -91,8 +91,7 @@ def _policy_from_qp(qp, lay: Layout, settings, calibration_states, backend="jax"
         raise ValueError(f"argument 'calibration_states' must have shape (k, {n}), "
                          f"got {tuple(Xc.shape)}")
     if backend == "jax-ipm":
-        Ln, Un = np.tile(ln, (2, 1)), np.tile(un, (2, 1))  # the x0 rows are equalities
-        factor = _ipm_reduced.factorize(P, A, Ln, Un, settings)
+        factor = _ipm_reduced.factorize(P, A, ln, un, settings)  # x0 rows: l = u, eliminated
         return QPPolicy(factor, q, l, u, lay), factor
     settings = settings or jb.JaxQPSettings()
     structure = jb.qp_structure(Pn, An, ln, un)
