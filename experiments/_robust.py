@@ -5,12 +5,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from jlmpc.robust.examples import U_BOUND, W_BOUND, X_BOUND, A, B, double_integrator_problem
+from jlmpc.examples import ROBUST_U_BOUND as U_BOUND
+from jlmpc.examples import ROBUST_W_BOUND as W_BOUND
+from jlmpc.examples import ROBUST_X_BOUND as X_BOUND
+from jlmpc.examples import robust_double_integrator
 from jlmpc.robust.iteration import RobustProblem
 
-__all__ = ["A", "B", "U_BOUND", "W_BOUND", "X_BOUND", "N", "add_common_arguments", "problem",
+__all__ = ["U_BOUND", "W_BOUND", "X_BOUND", "add_common_arguments", "problem",
            "plot_polygon", "terminal_value_grid"]
-N = 3
+N = 3  # the thesis' horizon for (6.26)
 
 
 def add_common_arguments(parser, R: int, iterations: int | None = None):
@@ -35,7 +38,7 @@ def add_common_arguments(parser, R: int, iterations: int | None = None):
 
 def problem(args, w_x: float = 1.0, w_u: float = 1.0) -> RobustProblem:
     """(6.26) with O the mRPI of the LQR gain for Q = I, R = 1, h = w_x |x|_O + w_u |u|_KO."""
-    return double_integrator_problem(args.N, w_x, w_u, args.mrpi_epsilon)
+    return robust_double_integrator(args.N, w_x, w_u, args.mrpi_epsilon)
 
 
 def plot_polygon(ax, V, **kw):

@@ -8,8 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments._output import save_figure
-from experiments._systems import double_integrator
 from jlmpc.costs import quadratic_cost
+from jlmpc.examples import double_integrator
 from jlmpc.ftocp import NoTerminal, TerminalSet
 from jlmpc.learning import LinearProblem, run_closed_loop
 from jlmpc.policies import MPC

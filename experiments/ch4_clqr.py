@@ -5,18 +5,11 @@ from __future__ import annotations
 
 import time
 
-import jax.numpy as jnp
 import numpy as np
-import scipy.linalg
 
 from experiments._output import save_figure
-from experiments._systems import clqr_problem
-from jlmpc.costs import quadratic_cost
-from jlmpc.ftocp import TerminalSet
-from jlmpc.learning import LinearProblem, Trajectory, learn, run_closed_loop
-from jlmpc.policies import MPC
-from jlmpc.sets import box
-from jlmpc.solvers import Status, solve_qp
+from jlmpc.examples import clqr_first_trajectory, clqr_optimum, clqr_problem
+from jlmpc.learning import learn
 
 DESCRIPTION = "Sec. 4.6.1: convex LMPC on the constrained LQR (4.25), N=3, 20 iterations"
 
@@ -46,47 +39,9 @@ def add_arguments(parser):
                         help="horizon of the long QP that computes the CLQR optimum")
 
 
-def first_trajectory(problem: LinearProblem, x0, N: int, q_scale: float,
-                     goal_tol: float) -> Trajectory:
-    """Iteration 0: an MPC with the terminal constraint x_N = 0 (recursively feasible) and a
-    deliberately low state weight q_scale * Q, run to the goal. Mirrors the authors' code
-    (an FTOCP with 0.01 Q, N = 10)."""
-    cost = quadratic_cost(q_scale * np.asarray(problem.cost.Q), problem.cost.R)
-    mpc = MPC(problem.system, cost, problem.state_set, problem.input_set, N,
-              TerminalSet(box(0.0, 0.0, dim=problem.system.n)))
-    traj, _, failure = run_closed_loop(mpc.host("clarabel").solve, problem, x0, goal_tol, 500)
-    if failure:
-        raise RuntimeError(f"first feasible trajectory: {failure}")
-    return traj
-
-
-def clqr_optimum(problem: LinearProblem, x0, N: int) -> dict:
-    """The infinite-horizon optimum of (4.25), independently of the LMPC: a horizon-N QP with
-    the unconstrained LQR cost-to-go x'P x (DARE) as terminal cost, solved by Clarabel. Exact
-    when the constraints are inactive after step N; checked by also solving with the
-    terminal constraint x_N = 0 (an upper bound) and 2N."""
-    A, B = np.asarray(problem.system.A), np.asarray(problem.system.B)
-    Q, R = np.asarray(problem.cost.Q), np.asarray(problem.cost.R)
-    P = scipy.linalg.solve_discrete_are(A, B, Q, R)
-    out = {}
-    for name, terminal, horizon in (
-            ("dare_terminal", TerminalSet(box(-np.inf, np.inf, dim=2), P), N),
-            ("dare_terminal_2N", TerminalSet(box(-np.inf, np.inf, dim=2), P), 2 * N),
-            ("zero_terminal", TerminalSet(box(0.0, 0.0, dim=2)), N)):
-        mpc = MPC(problem.system, problem.cost, problem.state_set, problem.input_set, horizon,
-                  terminal)
-        qp, lay = mpc.qp(jnp.asarray(x0))
-        res = solve_qp(*qp, backend="clarabel")
-        if res.status != Status.SOLVED:
-            raise RuntimeError(f"CLQR optimum ({name}): status {Status(res.status).name}")
-        out[name] = float(res.obj)
-        if name == "dare_terminal":
-            out["x"] = lay.states(res.x)
-    return out
-
-
 def run_one(problem, x0, args) -> dict:
-    traj0 = first_trajectory(problem, x0, args.first_N, args.first_q_scale, args.goal_tol)
+    traj0 = clqr_first_trajectory(problem, x0, args.first_N, args.first_q_scale,
+                                  args.goal_tol)
     t0 = time.perf_counter()
     res = learn(problem, x0, traj0, args.N, args.iterations, backend=args.backend,
                 goal_tol=args.goal_tol)

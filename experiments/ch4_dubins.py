@@ -6,14 +6,12 @@ from __future__ import annotations
 
 import time
 
-import jax.numpy as jnp
 import numpy as np
 
 from experiments._output import save_figure
-from jlmpc.memory import add_iteration, empty_memory
+from jlmpc.examples import dubins_first_trajectory, dubins_task
 from jlmpc.nlp import SQPSettings
-from jlmpc.nlp.dubins import dubins_step, ellipse_violation
-from jlmpc.policies.local_lmpc import LocalLMPC, NonlinearTask, run_local_iteration
+from jlmpc.policies.local_lmpc import LocalLMPC, learn_local
 
 DESCRIPTION = ("Sec. 4.6.2: local LMPC (4.21) by SQP on the minimum-time Dubins car (4.26), "
                "N=6, K=10, last 2 iterations")
@@ -60,112 +58,24 @@ def add_arguments(parser):
                         help="x is at x_F when |x - x_F|_2 <= goal-tol")
 
 
-def dubins_task(goal_tol: float = 1e-6, reg: float = 0.0,
-                progress: float = 0.0) -> NonlinearTask:
-    """(4.26): x_F = [54, 0, 0], obstacle (27, -1) with semi-axes (8, 6), |theta| <= pi/2,
-    |a| <= 1, minimum time. `reg`, `progress`: the tie-breakers of `NonlinearTask`."""
-    obs = jnp.asarray(THESIS["obstacle"])
-    return NonlinearTask(
-        dynamics=dubins_step, n=3, m=2, goal=np.asarray(THESIS["goal"]),
-        u_lb=np.array([-THESIS["theta_max"], -THESIS["a_max"]]),
-        u_ub=np.array([THESIS["theta_max"], THESIS["a_max"]]),
-        state_ineq=lambda x, p: ellipse_violation(x, obs), minimum_time=True,
-        goal_tol=goal_tol, reg=reg, progress=progress)
-
-
-def first_trajectory(steps: int = 39, ramp: int = 3):
-    """Iteration 0 (Assumption 1), hand-made: full acceleration for `ramp` steps, cruise,
-    full braking for the last `ramp` steps; heading +theta until half of the travelled
-    distance, then -theta, so y returns to 0; theta = arccos(54 / distance). Only step counts
-    whose half distance falls on a step boundary close exactly (39 does)."""
-    a = np.zeros(steps)
-    a[:ramp], a[-ramp:] = 1.0, -1.0
-    v = np.concatenate([[0.0], np.cumsum(a)])[:-1]          # speed before each input
-    dist = np.cumsum(v)
-    total = dist[-1]
-    goal = np.asarray(THESIS["goal"])
-    if total < goal[0]:
-        raise ValueError(f"first_trajectory: {steps} steps travel only {total}, need {goal[0]}")
-    before = np.concatenate([[0.0], dist[:-1]])
-    if not np.any(np.isclose(dist, total / 2)):
-        raise ValueError(f"first_trajectory: with {steps} steps the half distance does not fall "
-                         f"on a step boundary; use e.g. 39")
-    theta = np.arccos(goal[0] / total)
-    u = np.stack([np.where(before < total / 2 - 1e-9, theta, -theta), a], axis=1)
-    x = [np.zeros(3)]
-    for t in range(steps):
-        x.append(np.asarray(dubins_step(jnp.asarray(x[-1]), jnp.asarray(u[t]))))
-    x = np.array(x)
-    x[-1] = np.where(np.abs(x[-1] - goal) < 1e-9, goal, x[-1])   # round-off at the goal
-    return x, u
-
-
-def check_feasible(task: NonlinearTask, x, u, tol: float = 1e-7) -> str | None:
-    """None if (x, u) obeys (4.26b)-(4.26e) and ends at x_F; else the first violation."""
-    if not np.allclose(x[0], 0.0):
-        return f"does not start at x_S = 0: {x[0]}"
-    for t in range(len(u)):
-        nxt = np.asarray(task.dynamics(jnp.asarray(x[t]), jnp.asarray(u[t]), None))
-        if np.abs(nxt - x[t + 1]).max() > tol:
-            return f"dynamics violated at t = {t}"
-        if np.any(u[t] < task.u_lb - tol) or np.any(u[t] > task.u_ub + tol):
-            return f"input bound violated at t = {t}: {u[t]}"
-    for t in range(len(x)):
-        if float(task.state_ineq(jnp.asarray(x[t]), None)[0]) > tol:
-            return f"obstacle violated at t = {t}: {x[t]}"
-    if not task.at_goal(x[-1]):
-        return f"does not reach x_F: {x[-1]}"
-    return None
-
-
 def run(args) -> dict:
     iterations = 3 if args.quick else args.iterations
     task = dubins_task(args.goal_tol, args.reg, getattr(args, "progress", 0.0))
-    x0_traj, u0_traj = first_trajectory(args.first_steps)
-    bad = check_feasible(task, x0_traj, u0_traj)
-    if bad:
-        raise RuntimeError(f"first feasible trajectory: {bad}")
-    memory = empty_memory(iterations + 1, args.first_steps + 2 * args.N + 2, 3, 2)
-    memory = add_iteration(memory, task.cost, x0_traj, u0_traj)
+    x0_traj, u0_traj = dubins_first_trajectory(args.first_steps)
     settings = SQPSettings(max_iter=30, backend=args.backend)
     policy = LocalLMPC(task, args.N, args.K, args.num_iterations, settings=settings,
                        batch_size=None if args.batch_size == 0 else args.batch_size,
                        ord=int(args.norm) if float(args.norm).is_integer() else args.norm)
-    trajs = [(x0_traj, u0_traj)]
-    costs = [float(memory.iteration_cost()[0])]
-    durations = [len(u0_traj)]
-    step_times, solved, sqp_its, failures, violations = [], [], [], [], []
     start = time.perf_counter()
-    for j in range(1, iterations + 1):
-        it = run_local_iteration(policy, memory, np.zeros(3), max_steps=4 * args.first_steps)
-        if it.failure:
-            failures.append(f"iteration {j}: {it.failure}")
-            break
-        bad = check_feasible(task, it.x, it.u)
-        if bad:
-            failures.append(f"iteration {j}: closed loop infeasible: {bad}")
-            break
-        # Theorem 8's argument: the planned cost drops by at least 1 per step
-        drops = np.diff(it.planned_cost)
-        if np.any(drops > -1 + 1e-9):
-            t = int(np.argmax(drops > -1 + 1e-9))
-            violations.append(f"iteration {j}, step {t + 1}: planned cost {it.planned_cost[t]} "
-                              f"-> {it.planned_cost[t + 1]} (expected a drop of >= 1)")
-        memory = add_iteration(memory, task.cost, it.x, it.u)
-        trajs.append((it.x, it.u))
-        costs.append(float(memory.iteration_cost()[j]))
-        durations.append(len(it.u))
-        step_times += list(it.step_time)
-        solved += list(it.solved)
-        sqp_its += list(it.sqp_iterations)
+    res = learn_local(policy, np.zeros(3), x0_traj, u0_traj, iterations,
+                      max_steps=4 * args.first_steps)
     learning_time = time.perf_counter() - start
-    increases = [f"J^{j} = {costs[j]} > J^{j - 1} = {costs[j - 1]}"
-                 for j in range(1, len(costs)) if costs[j] > costs[j - 1]]
-    if increases:
-        failures.append("iteration cost increased: " + "; ".join(increases) +
-                        " (cause: an SQP declared a feasible candidate infeasible, or a "
-                        "candidate's plan was not tracked; see step records)")
-    non_increasing = not increases
+    trajs, costs, durations = res.trajectories, res.iteration_cost, res.durations
+    failures, violations = list(res.failures), res.theorem8_violations
+    step_times = [float(v) for it in res.iterations for v in it.step_time]
+    solved = [int(v) for it in res.iterations for v in it.solved]
+    sqp_its = [int(v) for it in res.iterations for v in it.sqp_iterations]
+    non_increasing = res.non_increasing
     _figures(args.out, task, trajs, costs)
 
     st = np.array(step_times)

@@ -13,8 +13,11 @@ import numpy as np
 
 from experiments._ch5 import common_rows, plot_step_time, plot_steps, run_configs, summary
 from experiments._output import save_figure
+from jlmpc.examples import min_time_double_integrator as double_integrator
+from jlmpc.examples import (
+    min_time_double_integrator_first_trajectory as double_integrator_first_trajectory,
+)
 from jlmpc.timevarying.assumptions import check_assumption4_double_integrator
-from jlmpc.timevarying.systems import double_integrator, double_integrator_first_trajectory
 
 DESCRIPTION = "Ch. 5.6.2: nonlinear double integrator, relaxed time-varying LMPC (Fig. 5.9-5.11)"
 CONFIGS = [(12, 1), (25, 3), (50, 4), (200, 10)]

@@ -9,9 +9,9 @@ import numpy as np
 
 from experiments._ch5 import common_rows, plot_step_time, plot_steps, run_configs, summary
 from experiments._output import save_figure
+from jlmpc.examples import RACING_R, dubins_racing, racing_first_trajectory
 from jlmpc.timevarying import goal_vertices
 from jlmpc.timevarying.assumptions import sample_assumption6
-from jlmpc.timevarying.systems import RACING_R, dubins_racing, racing_first_trajectory
 
 DESCRIPTION = ("Ch. 5.6.3: Dubins car racing, relaxed time-varying LMPC + Assumption 6 "
                "(Fig. 5.12-5.17)")

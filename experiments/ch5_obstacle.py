@@ -9,7 +9,8 @@ import numpy as np
 
 from experiments._ch5 import common_rows, plot_step_time, plot_steps, run_configs, summary
 from experiments._output import save_figure
-from jlmpc.timevarying.systems import dubins_first_trajectory, dubins_obstacle
+from jlmpc.examples import dubins_obstacle
+from jlmpc.examples import tv_dubins_first_trajectory as dubins_first_trajectory
 
 DESCRIPTION = ("Ch. 5.6.1: Dubins obstacle avoidance, mixed-integer time-varying LMPC "
                "(Fig. 5.5-5.8)")

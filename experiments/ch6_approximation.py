@@ -11,11 +11,12 @@ import numpy as np
 
 from experiments import _robust
 from experiments._output import save_figure
+from jlmpc.examples import double_integrator
 from jlmpc.polytopes import from_vertices
 from jlmpc.robust.host_loops import host_closed_loops
 from jlmpc.robust.iteration import next_terminal, run_iteration
-from jlmpc.robust.pwa import polyhedral_terminal
 from jlmpc.robust.sample_based import RolloutData, sample_based_sets
+from jlmpc.terminals import polyhedral_terminal
 from rollouts.disturbances import box_uniform
 from rollouts.monte_carlo import proportion
 
@@ -43,7 +44,9 @@ def _outer_reachable(x0, u0, steps):
     R_{t+1} in A R_t + B U + W (any admissible input), by vertex propagation."""
     from scipy.spatial import ConvexHull
 
-    A, B, w, ub = _robust.A, _robust.B, _robust.W_BOUND, _robust.U_BOUND
+    sys = double_integrator()
+    A, B = np.asarray(sys.A), np.asarray(sys.B)
+    w, ub = _robust.W_BOUND, _robust.U_BOUND
     VW = np.array([[a, b] for a in (-w, w) for b in (-w, w)])
     VU = np.array([[-ub], [ub]])
     R = [(A @ x0 + B @ u0)[None] + VW]

@@ -5,15 +5,12 @@ feasible state along a = [-1, 0] (6.16); CS~ and Q~ are rebuilt from all roll-ou
 
 from __future__ import annotations
 
-import time
-
 import jax
 import numpy as np
 
 from experiments import _robust
 from experiments._output import save_figure, write_json
-from jlmpc.robust.iteration import next_terminal, realised_costs, run_iteration
-from jlmpc.robust.pwa import polyhedral_terminal
+from jlmpc.robust.iteration import learn_robust, realised_costs
 from jlmpc.solvers import Status
 from rollouts.disturbances import box_uniform
 from rollouts.monte_carlo import proportion
@@ -34,25 +31,18 @@ def run(args) -> dict:
     if args.quick:
         args.R, args.iterations = min(args.R, 100), min(args.iterations, 3)
     prob = _robust.problem(args)
-    terminal = polyhedral_terminal(prob.O)               # CS~^0 = O, Q~^0 = 0
-    key = jax.random.PRNGKey(args.seed)
-    lifted, rows, its = [], [], []
-    for j in range(1, args.iterations + 1):
-        t0 = time.perf_counter()
-        lp = prob.ctrl.lp(terminal)
-        x0, status = prob.ctrl.explore(lp, THESIS["direction"], args.explore_margin)
-        if not np.all(np.isfinite(x0)):
-            its.append({"iteration": j, "explore_status": status.name})
-            break
-        key, k = jax.random.split(key)
-        ws = box_uniform(k, [-_robust.W_BOUND] * 2, [_robust.W_BOUND] * 2, (args.R, args.T))
-        t1 = time.perf_counter()
-        res = run_iteration(prob, terminal, x0, ws, args.executor, args.backend, args.workers)
-        t2 = time.perf_counter()
+    its, lifted = [], []
+    W = _robust.W_BOUND
+
+    def record(r):
+        """One iteration's entry of results.json (and partial.json, kept if a later one
+        crashes); the arrays for the figures under keys starting with '_'."""
+        if r.result is None:
+            its.append({"iteration": r.iteration, "explore_status": r.x0_status.name})
+            return
+        res = r.result
         if res.lifted is not None:
             lifted.append(res.lifted)
-            terminal = next_terminal(lifted)
-        t3 = time.perf_counter()
         J = realised_costs(prob, res)
         completed = (res.arrival >= 0) & ~res.failed
         x, u = res.x, res.u
@@ -60,8 +50,9 @@ def run(args) -> dict:
         in_X = bool(np.all(np.abs(x[fin]) <= _robust.X_BOUND + 1e-7))
         uf = u[np.isfinite(u).all(-1)]
         in_U = bool(np.all(np.abs(uf) <= _robust.U_BOUND + 1e-7))
+        t_x0, t_loops, t_sets = r.seconds
         its.append({
-            "iteration": j, "x0": x0, "explore_status": status.name,
+            "iteration": r.iteration, "x0": r.x0, "explore_status": r.x0_status.name,
             "completed": proportion(completed)._asdict(), "failed": int(res.failed.sum()),
             "backup_steps": int(res.backup.sum()),
             "lp_not_solved": {Status(int(k)).name: int(c) for k, c in
@@ -72,23 +63,30 @@ def run(args) -> dict:
             "realised_cost": {"max": float(np.nanmax(J)) if completed.any() else None,
                               "mean": float(np.nanmean(J)) if completed.any() else None},
             "steps": int(np.isfinite(u).all(-1).sum()),
-            "lp_rows": int(lp.A.shape[0]),
+            "lp_rows": r.lp_rows, "lp_vars": r.lp_vars,
             # the leftmost stored state: from (p, 0), N = 3 steps with |u| <= 1 reach at most
             # p + 3 (nominal), so the next x0 cannot lie left of this minus 3 (plus noise)
             "stored_min_position": float(min(np.min(pts[:, 0]) for pts, _ in lifted))
             if lifted else None,
-            "terminal_facets": int(np.asarray(terminal.h_mask).sum()),
-            "q_pieces": int(np.asarray(terminal.g_mask).sum()),
-            "time_explore_s": t1 - t0, "time_closed_loops_s": t2 - t1,
-            "time_build_sets_s": t3 - t2,
-            "_x": x, "_terminal": terminal,
+            "terminal_facets": int(np.asarray(r.updated.h_mask).sum()),
+            "q_pieces": int(np.asarray(r.updated.g_mask).sum()),
+            "time_explore_s": t_x0, "time_closed_loops_s": t_loops,
+            "time_build_sets_s": t_sets,
+            "_x": x, "_terminal": r.updated,
         })
         write_json(args.out / "partial.json",  # kept if a later iteration crashes
                    {"x0": [it["x0"] for it in its if "x0" in it],
                     "iterations": [{k_: v for k_, v in it.items() if not k_.startswith("_")}
                                    for it in its]})
-        print(f"iteration {j}: x0 = {x0[0]:.3f}, {completed.sum()}/{args.R} completed, "
-              f"closed loops {t2 - t1:.1f} s, sets {t3 - t2:.2f} s", flush=True)
+        print(f"iteration {r.iteration}: x0 = {r.x0[0]:.3f}, {completed.sum()}/{args.R} "
+              f"completed, closed loops {t_loops:.1f} s, sets {t_sets:.2f} s", flush=True)
+
+    learn_robust(prob, args.iterations, jax.random.PRNGKey(args.seed),
+                 lambda k: box_uniform(k, [-W] * 2, [W] * 2, (args.R, args.T)),
+                 direction=THESIS["direction"], margin=args.explore_margin,
+                 executor=args.executor, backend=args.backend, workers=args.workers,
+                 callback=record)
+    rows = []
     x0s = [it["x0"] for it in its if "x0" in it]
     for j, x0 in enumerate(x0s, start=1):
         thesis = THESIS["x0"][j - 1] if j <= len(THESIS["x0"]) else None

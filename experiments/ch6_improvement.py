@@ -12,21 +12,18 @@ Table 6.1 converges to, and take the thesis' vector to be transposed.
 
 from __future__ import annotations
 
-import time
-
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from experiments import _robust
 from experiments._output import save_figure, write_json
-from jlmpc.polytopes import lqr_gain, robust_reachable_vertices
-from jlmpc.robust.iteration import next_terminal, realised_costs, run_iteration
-from jlmpc.robust.sample_based import RolloutData, realised_cost_to_go, sample_based_sets
-from jlmpc.sets import box
-from jlmpc.solvers import Status, solve_qp
+from jlmpc.robust.iteration import (
+    learn_robust,
+    linear_iteration,
+    realised_costs,
+    robust_linear_gain,
+)
 from rollouts.disturbances import box_uniform
-from rollouts.stochastic import batch_rollouts
 
 DESCRIPTION = "Sec. 6.6.4: worst-case realised cost (6.27) over iterations from one x0 (Fig. 6.7)"
 
@@ -41,84 +38,49 @@ def add_arguments(parser):
                         help="closed-loop steps of the iteration-0 controller")
 
 
-def robust_linear_gain(x0, horizon: int = 120):
-    """The first LQR gain (Q = I, R = r, r on a ladder) whose exact robust tube from x0
-    (vertex propagation, (6.5) for linear feedback) stays in X with inputs in U."""
-    A, B = _robust.A, _robust.B
-    W = box(-_robust.W_BOUND, _robust.W_BOUND, dim=2)
-    for r in (1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0):
-        K = lqr_gain(A, B, np.eye(2), r * np.eye(1))
-        tube = robust_reachable_vertices(A + B @ K, x0, W, horizon)
-        V = np.vstack(tube)
-        if np.all(np.abs(V) <= _robust.X_BOUND) and np.all(np.abs(V @ K.T) <= _robust.U_BOUND):
-            return K, r
-    raise RuntimeError("no LQR gain on the ladder is robustly feasible from x0")
-
-
-def iteration_zero(prob, K, x0, ws):
-    """Roll-outs of u = K x until O (the iteration-0 data)."""
-    Kj = jnp.asarray(K)
-    A, B = jnp.asarray(_robust.A), jnp.asarray(_robust.B)
-    r = batch_rollouts(lambda x, u: A @ x + B @ u, lambda x: (Kj @ x, ()), jnp.asarray(x0),
-                       jnp.asarray(ws), goal=prob.in_goal)
-    done = np.asarray(r.done)
-    arrival = np.where(done.any(1), np.argmax(done, 1), -1)
-    if np.any(arrival < 0):
-        raise RuntimeError(f"iteration 0: {int((arrival < 0).sum())} roll-outs did not reach O; "
-                           f"raise --T0")
-    valid = np.arange(done.shape[1])[None] <= arrival[:, None]
-    x = np.where(valid[..., None], np.asarray(r.x), 0.0)
-    data = RolloutData(jnp.asarray(x), r.u, jnp.asarray(valid))
-    J = np.asarray(realised_cost_to_go(prob.stage_cost, data))[:, 0]
-    pts, vals, _ = sample_based_sets(prob.stage_cost, data, prob.O_vertices)
-    return (pts, vals), J, arrival
-
-
 def run(args) -> dict:
     if args.quick:
         args.R, args.iterations = min(args.R, 50), min(args.iterations, 3)
     prob = _robust.problem(args, w_x=THESIS["w_x"], w_u=THESIS["w_u"])
     x0 = np.asarray(args.x0, dtype=float)
-    K, r_lqr = robust_linear_gain(x0, args.T0)
+    K, r_lqr = robust_linear_gain(prob, x0, args.T0)
     key = jax.random.PRNGKey(args.seed)
     box_ = ([-_robust.W_BOUND] * 2, [_robust.W_BOUND] * 2)
     key, k = jax.random.split(key)
-    lifted0, J0, arr0 = iteration_zero(prob, K, x0, box_uniform(k, *box_, (args.R, args.T0)))
-    lifted = [lifted0]
-    terminal = next_terminal(lifted)
+    lifted0, J0, arr0 = linear_iteration(prob, K, x0, box_uniform(k, *box_, (args.R, args.T0)))
     worst, mean, its = [float(J0.max())], [float(J0.mean())], []
-    for j in range(1, args.iterations + 1):
-        lp = prob.ctrl.lp(terminal)
-        feas = solve_qp(*lp.at(jnp.asarray(x0)), backend="clarabel")
-        if feas.status != Status.SOLVED:
-            its.append({"iteration": j, "x0_status": Status(int(feas.status)).name})
-            break
-        key, k = jax.random.split(key)
-        t0 = time.perf_counter()
-        res = run_iteration(prob, terminal, x0, box_uniform(k, *box_, (args.R, args.T)),
-                            args.executor, args.backend, args.workers)
-        t1 = time.perf_counter()
+
+    def record(r):
+        """One iteration's entry of results.json (and partial.json, kept if a later one
+        crashes)."""
+        if r.result is None:
+            its.append({"iteration": r.iteration, "x0_status": r.x0_status.name})
+            return
+        res = r.result
         J = realised_costs(prob, res)
         ok = np.isfinite(J)
-        its.append({"iteration": j, "lmpc_bound": float(feas.obj),
+        its.append({"iteration": r.iteration, "lmpc_bound": r.lmpc_value,
                     "completed": int(ok.sum()), "failed": int(res.failed.sum()),
                     "backup_steps": int(res.backup.sum()),
                     "worst_case_cost": float(np.nanmax(J)) if ok.any() else None,
                     "mean_cost": float(np.nanmean(J)) if ok.any() else None,
                     "steps_to_O_max": int(res.arrival[ok].max()) if ok.any() else None,
-                    "time_closed_loops_s": t1 - t0, "_J": J})
+                    "lp_rows": r.lp_rows, "lp_vars": r.lp_vars,
+                    "time_closed_loops_s": r.seconds[1], "_J": J})
         write_json(args.out / "partial.json",  # kept if a later iteration crashes
                    {"worst_case_cost": worst + [float(np.nanmax(J))] if ok.any() else worst,
                     "iterations": [{k_: v for k_, v in it.items() if not k_.startswith("_")}
                                    for it in its]})
-        print(f"iteration {j}: worst {np.nanmax(J):.4f}, mean {np.nanmean(J):.4f}, "
-              f"{res.failed.sum()} failed, {t1 - t0:.1f} s", flush=True)
-        if not ok.any():
-            break
-        worst.append(float(np.nanmax(J)))
-        mean.append(float(np.nanmean(J)))
-        lifted.append(res.lifted)
-        terminal = next_terminal(lifted)
+        print(f"iteration {r.iteration}: worst {np.nanmax(J):.4f}, mean {np.nanmean(J):.4f}, "
+              f"{res.failed.sum()} failed, {r.seconds[1]:.1f} s", flush=True)
+        if ok.any():
+            worst.append(float(np.nanmax(J)))
+            mean.append(float(np.nanmean(J)))
+
+    learn_robust(prob, args.iterations, key,
+                 lambda k: box_uniform(k, *box_, (args.R, args.T)), x0=x0, lifted=[lifted0],
+                 executor=args.executor, backend=args.backend, workers=args.workers,
+                 callback=record)
     bounds = [it["lmpc_bound"] for it in its if "lmpc_bound" in it]
     bound_up = [int(j) + 2 for j in np.nonzero(np.diff(bounds) > 1e-9 * np.abs(bounds[:-1]))[0]]
     w = np.array(worst)

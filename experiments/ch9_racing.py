@@ -207,7 +207,7 @@ def run_track(args, name: str) -> dict:
         summ = _summary(res, track, cfg.dt, args.mu, args.path_laps)
         summ["wall_s"] = time.perf_counter() - t0
         summ["plant_compile_s"] = compile_s
-        summ["clarabel_fallback_solves"] = ctrl.retries
+        summ["clarabel_fallback_solves"] = ctrl.fallbacks
         runs[plant] = (res, summ)
         summaries[plant] = summ
         lt = summ["lap_times_s"]

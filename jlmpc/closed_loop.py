@@ -1,13 +1,13 @@
 """Fully jitted, batched closed loops with the JAX QP backend (issue 3, item 4).
 
-The policy is a pure function x [n] -> (u [m], info) that solves the FTOCP with the JAX
-ADMM from a factor computed ONCE (P and A of the FTOCP do not depend on the state: only the
+The policy is a pure function x [n] -> (u [m], info) that solves the FTOCP with a JAX solver
+from a state (`jlmpc.solvers.init`: scaling, factor, rho) computed ONCE (P and A of the FTOCP do not depend on the state: only the
 initial-state rows of l, u do), so under `vmap` over initial states every closed loop of the
 batch shares the scaled KKT matrices and the explicit x-update (see docs/JAX_QP.md). The
 closed loop itself is `rollouts.rollout` (one `lax.scan` with a done mask); `rollouts` does
 not import `jlmpc`, the policy closure is built here.
 
-    policy, factor = lmpc_policy(ConvexLMPC(...), hull, calibration_states=X0[:8])
+    policy, state = lmpc_policy(ConvexLMPC(...), hull, calibration_states=X0[:8])
     run = batched_closed_loop(system, policy, steps=50, goal=goal_test(x_F, 1e-8))
     rollouts = run(X0)        # X0 [B, n]: Rollout with leading axis B, one jitted call
 
@@ -27,9 +27,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jlmpc.ftocp import Layout, TerminalHull
-from jlmpc.solvers import _ipm_reduced
-from jlmpc.solvers import _jax_backend as jb
+from jlmpc.ftocp import Layout, TerminalHull, set_initial_state
+from jlmpc.solvers import (
+    IPM,
+    EqualityEliminated,
+    IPMSettings,
+    JaxQPSettings,
+    init,
+    qp_structure,
+    solve,
+    solve_batch,
+    usable,
+)
 from rollouts.deterministic import Rollout, rollout, rollout_batch, trajectory_cost
 
 __all__ = ["PolicyInfo", "QPPolicy", "batched_closed_loop", "goal_test", "iteration_costs",
@@ -45,34 +54,26 @@ class PolicyInfo(NamedTuple):
 
 
 class QPPolicy:
-    """x [n] -> (u [m], PolicyInfo): the FTOCP solved from the shared `factor` (pure; runs
-    under jit/vmap/scan); `batch(X [B, n])` -> (U [B, m], PolicyInfo [B]) solves B of them
-    (ADMM: `solve_batch`; interior point: vmap). u is NaN where the QP was not solved."""
+    """x [n] -> (u [m], PolicyInfo): the FTOCP solved from the shared solver `state` (pure;
+    runs under jit/vmap/scan); `batch(X [B, n])` -> (U [B, m], PolicyInfo [B]) solves B of
+    them with `solve_batch`. u is NaN where the QP's status is not `usable`."""
 
-    def __init__(self, factor, q, l, u, lay: Layout):
-        self.factor, self.q, self.l, self.u, self.lay = factor, q, l, u, lay
-        self.ipm = isinstance(factor, _ipm_reduced.IPMFactor)
+    def __init__(self, state, q, l, u, lay: Layout):
+        self.state, self.q, self.l, self.u, self.lay = state, q, l, u, lay
 
-    def _one(self, q, l, u):
-        if self.ipm:
-            return _ipm_reduced.solve(self.factor, q, l, u)
-        return jb.solve(self.factor, q, l, u)
+    def _input(self, r, first):
+        u0 = first(self.lay.inputs(r.x))
+        ok = usable(r.status)
+        return jnp.where(ok[..., None] if jnp.ndim(ok) else ok, u0, jnp.nan)
 
     def __call__(self, x):
-        n = self.lay.n
-        r = self._one(self.q, self.l.at[:n].set(x), self.u.at[:n].set(x))
-        return self.lay.inputs(r.x)[0], PolicyInfo(r.status, r.iterations, r.obj)
+        r = solve(self.state, self.q, *set_initial_state(self.l, self.u, x))
+        return self._input(r, lambda U: U[0]), PolicyInfo(r.status, r.iterations, r.obj)
 
     def batch(self, X):
-        n = self.lay.n
-        B = X.shape[0]
-        L = jnp.broadcast_to(self.l, (B, self.l.shape[0])).at[:, :n].set(X)
-        U = jnp.broadcast_to(self.u, (B, self.u.shape[0])).at[:, :n].set(X)
-        if self.ipm:
-            r = jax.vmap(self._one, in_axes=(None, 0, 0))(self.q, L, U)
-        else:
-            r = jb.solve_batch(self.factor, self.q, L, U)
-        return self.lay.inputs(r.x)[:, 0], PolicyInfo(r.status, r.iterations, r.obj)
+        L, U = set_initial_state(self.l, self.u, X)
+        r = solve_batch(self.state, self.q, L, U)
+        return self._input(r, lambda U: U[:, 0]), PolicyInfo(r.status, r.iterations, r.obj)
 
 
 _BACKENDS = ("jax", "jax-ipm")
@@ -90,15 +91,19 @@ def _policy_from_qp(qp, lay: Layout, settings, calibration_states, backend="jax"
     if Xc.ndim != 2 or Xc.shape[1] != n:
         raise ValueError(f"argument 'calibration_states' must have shape (k, {n}), "
                          f"got {tuple(Xc.shape)}")
+    structure = qp_structure(Pn, An, ln, un)     # the x0 rows: l = u, equalities
     if backend == "jax-ipm":
-        factor = _ipm_reduced.factorize(P, A, ln, un, settings)  # x0 rows: l = u, eliminated
-        return QPPolicy(factor, q, l, u, lay), factor
-    settings = settings or jb.JaxQPSettings()
-    structure = jb.qp_structure(Pn, An, ln, un)
-    Lc = jnp.broadcast_to(l, (Xc.shape[0], l.shape[0])).at[:, :n].set(Xc)
-    Uc = jnp.broadcast_to(u, (Xc.shape[0], u.shape[0])).at[:, :n].set(Xc)
-    factor = jb.factorize(P, A, Lc, Uc, settings, structure, q=q)
-    return QPPolicy(factor, q, l, u, lay), factor
+        # the interior point on the null space of the equalities; without them in the normal
+        # equations only the tiny primal regularisation is left, and refinement changed the
+        # ch4-clqr closed-loop costs by 1e-9 while costing 40% of the time
+        ipm = IPM(settings or IPMSettings(refine_iters=0))
+        solver = EqualityEliminated(ipm) if structure.eq_full_rank else ipm
+        state = init(solver, P, A, ln, un, structure=structure)
+        return QPPolicy(state, q, l, u, lay), state
+    Lc, Uc = set_initial_state(l, u, Xc)
+    state = init("jax", P, A, Lc, Uc, q, settings=settings or JaxQPSettings(),
+                 structure=structure)
+    return QPPolicy(state, q, l, u, lay), state
 
 
 def lmpc_policy(lmpc, terminal: TerminalHull, settings=None, calibration_states=None,
@@ -110,8 +115,9 @@ def lmpc_policy(lmpc, terminal: TerminalHull, settings=None, calibration_states=
     (`terminal_epigraph(hull)`: the same policy, a much smaller QP); calibration_states
     [k, n]: states whose FTOCPs choose the shared rho (default: the origin); backend "jax"
     (the ADMM, settings a `JaxQPSettings`) or "jax-ipm" (the interior point on the null
-    space of the equality rows, `_ipm_reduced`, settings an `IPMSettings`: accurate on the
-    LP-like hull QPs where the ADMM is not). Returns (policy, factor), policy a `QPPolicy`."""
+    space of the equality rows, `EqualityEliminated(IPM(...))`, settings an `IPMSettings`:
+    accurate on the LP-like hull QPs where the ADMM is not). Returns (policy, state), policy a
+    `QPPolicy`, state the `SolverState` it shares."""
     qp, lay = lmpc.qp(jnp.zeros(lmpc.system.n, jnp.result_type(lmpc.system.A)), terminal)
     return _policy_from_qp(qp, lay, settings, calibration_states, backend)
 

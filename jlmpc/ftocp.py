@@ -30,51 +30,18 @@ import numpy as np
 from jlmpc.costs import QuadraticCost
 from jlmpc.sets import Box, Polytope
 from jlmpc.solvers import INF, QP
+from jlmpc.terminals import (
+    NoTerminal,
+    Terminal,
+    TerminalEpigraph,
+    TerminalHull,
+    TerminalPoint,
+    TerminalSet,
+)
 
-
-class NoTerminal(NamedTuple):
-    """(3.2) without terminal constraint or cost."""
-
-
-class TerminalSet(NamedTuple):
-    """x_N in `region` (3.2d) with optional terminal cost (x_N - x_ref)' P (x_N - x_ref)."""
-
-    region: Box | Polytope
-    P: object = None
-
-
-class TerminalHull(NamedTuple):
-    """(4.19e) x_N = sum lam_k x_k, sum lam_k = 1, lam >= 0, with terminal cost
-    sum lam_k J_k (4.19a): the convex safe set (4.8) and convex Q-function (4.14).
-
-    points [K, n], values [K], mask [K] (False entries are forced to lam = 0)."""
-
-    points: object
-    values: object
-    mask: object
-
-
-class TerminalPoint(NamedTuple):
-    """x_N = point: one integer choice of the mixed-integer LMPC (4.16d); its terminal cost
-    Q^{j-1}(point) is a constant added by the caller."""
-
-    point: object
-
-
-class TerminalEpigraph(NamedTuple):
-    """The terminal block of (4.19) in facet form: x_N in {x : H x <= h} and terminal cost
-    max_j (G_j x_N - g_j), carried by one epigraph variable t (G x_N - t <= g). With
-    (H, h) the facets of conv{x_k} and (G, g) the lower envelope of the lifted points
-    (x_k, J_k) (`jlmpc.robust.pwa`), this is exactly (4.19e) with the cost (4.14): the same
-    optimal value and (x, u), without the K multipliers. H [F, n], h [F], G [p, n], g [p]."""
-
-    H: object
-    h: object
-    G: object
-    g: object
-
-
-Terminal = NoTerminal | TerminalSet | TerminalHull | TerminalPoint | TerminalEpigraph
+__all__ = ["Layout", "NoTerminal", "Terminal", "TerminalEpigraph", "TerminalHull",
+           "TerminalPoint", "TerminalSet", "build_ftocp", "ftocp_value", "layout_of",
+           "set_initial_state", "to_numpy", "with_initial_state"]
 
 
 class Layout(NamedTuple):
@@ -266,15 +233,30 @@ def _build(A_dyn, B_dyn, cost, state_set, input_set, N, x0, terminal, offset) ->
               jnp.concatenate(blocks_u))
 
 
+def set_initial_state(l, u, x):
+    """The bounds (l, u) [nc] with the initial-state rows (the first n) fixed to x [n]; for a
+    batch of states x [B, n], bounds [B, nc]. Every QP of this project whose first n rows are
+    x_0 = x (the FTOCP here, the robust LP of (6.12)) changes with the state only there.
+    NumPy bounds give NumPy copies, JAX bounds JAX arrays."""
+    n = np.shape(x)[-1]
+    if isinstance(l, np.ndarray) and isinstance(u, np.ndarray):
+        shape = np.shape(x)[:-1] + l.shape[-1:]
+        l, u = np.array(np.broadcast_to(l, shape)), np.array(np.broadcast_to(u, shape))
+        l[..., :n] = x
+        u[..., :n] = x
+        return l, u
+    if jnp.ndim(x) == 1:
+        return l.at[:n].set(x), u.at[:n].set(x)
+    B = jnp.shape(x)[0]
+    L = jnp.broadcast_to(l, (B, jnp.shape(l)[-1])).at[:, :n].set(x)
+    U = jnp.broadcast_to(u, (B, jnp.shape(u)[-1])).at[:, :n].set(x)
+    return L, U
+
+
 def with_initial_state(qp: QP, x0) -> QP:
     """The same FTOCP from another measured state: only `l[:n]`, `u[:n]` change."""
-    n = jnp.shape(x0)[-1]
-    if isinstance(qp.l, np.ndarray):
-        l, u = qp.l.copy(), qp.u.copy()
-        l[:n] = x0
-        u[:n] = x0
-        return qp._replace(l=l, u=u)
-    return qp._replace(l=qp.l.at[:n].set(x0), u=qp.u.at[:n].set(x0))
+    l, u = set_initial_state(qp.l, qp.u, x0)
+    return qp._replace(l=l, u=u)
 
 
 def ftocp_value(obj, cost: QuadraticCost, N: int, terminal: Terminal = NoTerminal()):

@@ -19,10 +19,12 @@ import numpy as np
 
 from jlmpc.costs import QuadraticCost
 from jlmpc.memory import Memory, add_iteration, empty_memory
-from jlmpc.policies import ConvexLMPC, MixedIntegerLMPC, terminal_hull
+from jlmpc.policies import ConvexLMPC, MixedIntegerLMPC
 from jlmpc.sets import Box, Polytope
 from jlmpc.solvers import Status
 from jlmpc.systems import LinearSystem
+from jlmpc.terminals import terminal_hull
+from rollouts.host import host_rollout
 
 
 @dataclass(frozen=True)
@@ -116,7 +118,7 @@ class ClosedLoopStats(NamedTuple):
     setup_time: float          # seconds to build the QP (once per iteration)
 
 
-@dataclass
+@dataclass(frozen=True)
 class LearningResult:
     """What `learn` returns: every stored trajectory (iteration 0 first), their iteration
     costs J^j_{0->inf}(x_S), the memory, per-iteration statistics, and `failure` (None, or
@@ -133,31 +135,39 @@ class LearningResult:
         return self.failure is None
 
 
-def run_closed_loop(solve, problem: LinearProblem, x_start, goal_tol: float, max_steps: int):
-    """Applies u_t = solve(x_t).u0 (4.18) to x+ = A x + B u until the goal is reached.
+class StepStats(NamedTuple):
+    """Per closed-loop step: the FTOCP's status, solver seconds and iterations."""
 
-    Returns (trajectory, stats, failure) with failure None or a message (a solve that did not
-    reach status SOLVED, or max_steps exceeded).
-    """
+    status: int
+    solve_time: float
+    iterations: int
+
+
+def run_closed_loop(solve, problem: LinearProblem, x_start, goal_tol: float, max_steps: int):
+    """Applies u_t = solve(x_t).u0 (4.18) to x+ = A x + B u until the goal is reached
+    (`rollouts.host_rollout`: preallocated buffers).
+
+    Returns (trajectory, stats, failure) with failure None or a message (a solve whose status
+    is not `usable`, or max_steps exceeded)."""
     A, B = np.asarray(problem.system.A), np.asarray(problem.system.B)
-    xs, us, st, tt, it = [np.asarray(x_start, dtype=float)], [], [], [], []
-    while not reached(problem, xs[-1], goal_tol):
-        if len(us) >= max_steps:
-            return Trajectory(np.array(xs), np.array(us)), None, (
-                f"the closed loop did not reach the goal within max_steps = {max_steps}")
-        t0 = time.perf_counter()
-        sol = solve(xs[-1])
-        if not sol.ok:
-            return Trajectory(np.array(xs), np.array(us)), None, (
-                f"the FTOCP at t = {len(us)}, x = {xs[-1]} returned status "
-                f"{Status(sol.status).name}")
-        us.append(np.asarray(sol.u0, dtype=float))
-        xs.append(A @ xs[-1] + B @ us[-1])
-        tt.append(time.perf_counter() - t0)
-        st.append(sol.solve_time)
-        it.append(sol.iterations)
-    traj = Trajectory(np.array(xs), np.array(us).reshape(len(us), problem.system.m))
-    return traj, (np.array(st), np.array(tt), np.array(it)), None
+
+    def policy(state, x, t):
+        sol = solve(x)
+        info = StepStats(int(sol.status), float(sol.solve_time), int(sol.iterations))
+        return (np.asarray(sol.u0, dtype=float) if sol.ok else None), state, info
+
+    r = host_rollout(lambda x, u, t: A @ x + B @ u, policy, np.asarray(x_start, dtype=float),
+                     max_steps, lambda x: reached(problem, x, goal_tol), m=problem.system.m)
+    traj = Trajectory(*r.trajectory())
+    if r.stop == "max_steps":
+        return traj, None, (
+            f"the closed loop did not reach the goal within max_steps = {max_steps}")
+    if r.stop == "policy":
+        return traj, None, (
+            f"the FTOCP at t = {r.length}, x = {r.x[r.length]} returned status "
+            f"{Status(r.last_info.status).name}")
+    st = r.infos()
+    return traj, (st.solve_time, r.step_time[: r.length], st.iterations), None
 
 
 def learn(problem: LinearProblem, x_start, first_trajectory: Trajectory, N: int,
@@ -191,8 +201,8 @@ def learn(problem: LinearProblem, x_start, first_trajectory: Trajectory, N: int,
                           dtype=jnp.asarray(first_trajectory.x).dtype)
     memory = add_iteration(memory, problem.cost, first_trajectory.x, first_trajectory.u,
                            problem.cost.u_ref)
-    result = LearningResult([Trajectory(*map(np.asarray, first_trajectory))],
-                            np.array([float(memory.cost_to_go[0, 0])]), memory)
+    trajectories = [Trajectory(*map(np.asarray, first_trajectory))]
+    costs, all_stats, why = [float(memory.cost_to_go[0, 0])], [], None
     goal = problem.goal if include_goal else None
     args = (problem.system, problem.cost, problem.state_set, problem.input_set, N)
     for j in range(1, iterations + 1):
@@ -206,12 +216,11 @@ def learn(problem: LinearProblem, x_start, first_trajectory: Trajectory, N: int,
         traj, stats, failure = run_closed_loop(controller.solve, problem, x_start, goal_tol,
                                                max_steps)
         if failure is not None:
-            result.failure = f"iteration {j}: {failure}; the iteration was not stored"
-            warnings.warn(f"learn: {result.failure}", RuntimeWarning, stacklevel=2)
+            why = f"iteration {j}: {failure}; the iteration was not stored"
+            warnings.warn(f"learn: {why}", RuntimeWarning, stacklevel=2)
             break
         memory = add_iteration(memory, problem.cost, traj.x, traj.u, problem.cost.u_ref)
-        result.trajectories.append(traj)
-        result.iteration_cost = np.append(result.iteration_cost, float(memory.cost_to_go[j, 0]))
-        result.stats.append(ClosedLoopStats(*stats, setup_time=setup))
-        result.memory = memory
-    return result
+        trajectories.append(traj)
+        costs.append(float(memory.cost_to_go[j, 0]))
+        all_stats.append(ClosedLoopStats(*stats, setup_time=setup))
+    return LearningResult(trajectories, np.array(costs), memory, all_stats, why)

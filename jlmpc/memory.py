@@ -117,3 +117,11 @@ def _store(memory: Memory, stage_cost, xp, up, L) -> Memory:
         length=memory.length.at[j].set(L),
         count=memory.count + 1,
     )
+
+
+def require_nonempty(memory: Memory, where: str) -> None:
+    """Raises ValueError naming `where` when a concrete `memory` holds no iteration (the safe
+    set built from it would be empty)."""
+    if not isinstance(memory.count, jax.core.Tracer) and int(memory.count) == 0:
+        raise ValueError(f"{where}: argument 'memory' holds no iteration: the safe set is empty "
+                         f"(store a first feasible trajectory with add_iteration)")

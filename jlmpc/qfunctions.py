@@ -12,14 +12,14 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jlmpc.memory import Memory
-from jlmpc.safe_sets import LocalSafeSet, _require_nonempty
+from jlmpc.memory import Memory, require_nonempty
+from jlmpc.safe_sets import LocalSafeSet
 from jlmpc.solvers import INF, Status, solve_qp
 
 
 def sampled_q(memory: Memory, x, tol: float = 1e-9):
     """(4.11): min J^i_t over stored x^i_t with |x^i_t - x|_inf <= tol; +inf if none."""
-    _require_nonempty(memory, "sampled_q")
+    require_nonempty(memory, "sampled_q")
     pts, vals, mask = memory.flat()
     close = (jnp.max(jnp.abs(pts - x), axis=-1) <= tol) & mask
     return jnp.min(jnp.where(close, vals, jnp.inf))
@@ -62,7 +62,7 @@ def convex_q(memory: Memory, x, backend: str = "clarabel", settings=None) -> Con
     `jit` and `vmap` (the batch reaches the host once). `x` outside CS^j (4.8) gives
     value +inf and status PRIMAL_INFEASIBLE.
     """
-    _require_nonempty(memory, "convex_q")
+    require_nonempty(memory, "convex_q")
     pts, vals, mask = memory.flat()
     res = solve_qp(*barycentric_lp(pts, vals, mask, x), backend=backend, settings=settings)
     solved = (res.status == int(Status.SOLVED)) | (res.status == int(Status.SOLVED_INACCURATE))

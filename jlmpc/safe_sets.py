@@ -16,18 +16,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jlmpc.memory import Memory
-
-
-def _require_nonempty(memory: Memory, where: str) -> None:
-    if not isinstance(memory.count, jax.core.Tracer) and int(memory.count) == 0:
-        raise ValueError(f"{where}: argument 'memory' holds no iteration: the safe set is empty "
-                         f"(store a first feasible trajectory with add_iteration)")
+from jlmpc.memory import Memory, require_nonempty
 
 
 def in_sampled_safe_set(memory: Memory, x, tol: float = 1e-9):
     """(4.6): True if x [n] equals a stored state (max-norm distance <= tol)."""
-    _require_nonempty(memory, "in_sampled_safe_set")
+    require_nonempty(memory, "in_sampled_safe_set")
     pts, _, mask = memory.flat()
     close = jnp.max(jnp.abs(pts - x), axis=-1) <= tol
     return jnp.any(close & mask)
@@ -52,7 +46,7 @@ def local_safe_set(memory: Memory, x, K: int, num_iterations: int, ord: int | fl
     `weight` [n] scales each coordinate before the norm (e.g. Chapter 9's D). Iterations with
     fewer than K states, or missing, have masked entries.
     """
-    _require_nonempty(memory, "local_safe_set")
+    require_nonempty(memory, "local_safe_set")
     J, T = memory.capacity
     if not isinstance(K, int) or K < 1 or K > T:
         raise ValueError(f"local_safe_set: argument 'K' must be an int in [1, {T}], got {K!r}")

@@ -10,7 +10,7 @@ import pytest
 
 from jlmpc.costs import quadratic_cost
 from jlmpc.memory import add_iteration, empty_memory
-from jlmpc.policies import terminal_hull
+from jlmpc.terminals import terminal_hull
 from jlmpc.qfunctions import convex_q, in_convex_safe_set, local_q, sampled_q
 from jlmpc.safe_sets import in_sampled_safe_set, local_safe_set, lower_hull_indices
 from jlmpc.solvers import Status

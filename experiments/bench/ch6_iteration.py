@@ -34,9 +34,9 @@ from experiments._output import write_json  # noqa: E402
 from experiments.bench._machine import machine  # noqa: E402
 from jlmpc.robust.host_loops import host_closed_loops  # noqa: E402
 from jlmpc.robust.iteration import next_terminal, run_iteration  # noqa: E402
-from jlmpc.robust.pwa import polyhedral_terminal  # noqa: E402
 from jlmpc.robust.sample_based import sample_based_sets  # noqa: E402
-from jlmpc.solvers import Status, make_solver  # noqa: E402
+from jlmpc.solvers import Status, init, solve  # noqa: E402
+from jlmpc.terminals import polyhedral_terminal  # noqa: E402
 from rollouts.disturbances import box_uniform  # noqa: E402
 
 
@@ -46,7 +46,7 @@ def serial_loops(backend, ctrl, lp, O, x0, ws):
 
     H, h = as_h(O)
     P, q, A, l, u = (np.array(a, dtype=float) for a in lp)
-    solver = make_solver(backend)
+    state = init(backend, P, A)
     n = ctrl.n
     seen = {}
     t0 = time.perf_counter()
@@ -56,7 +56,7 @@ def serial_loops(backend, ctrl, lp, O, x0, ws):
             if np.all(H @ x <= h + 1e-9):
                 break
             l[:n], u[:n] = x, x
-            res = solver.solve(P, q, A, l, u)
+            res = solve(state, q, l, u)
             name = Status(int(res.status)).name
             seen[name] = seen.get(name, 0) + 1
             if res.status not in (Status.SOLVED, Status.SOLVED_INACCURATE):

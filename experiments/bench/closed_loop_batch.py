@@ -37,23 +37,14 @@ jax.config.update("jax_enable_x64", True)  # the script, not the library, choose
 
 from experiments.bench._machine import machine  # noqa: E402
 from jlmpc import closed_loop as cl  # noqa: E402
-from jlmpc.costs import quadratic_cost  # noqa: E402
+from jlmpc.examples import CLQR_START, clqr_first_trajectory, clqr_problem  # noqa: E402
 from jlmpc.memory import add_iteration, empty_memory  # noqa: E402
-from jlmpc.policies import ConvexLMPC, terminal_epigraph, terminal_hull  # noqa: E402
-from jlmpc.sets import box  # noqa: E402
-from jlmpc.solvers import _jax_backend as jb  # noqa: E402
+from jlmpc.policies import ConvexLMPC  # noqa: E402
+from jlmpc.solvers import EqualityEliminated, IPMSettings, JaxQPSettings  # noqa: E402
+from jlmpc.terminals import terminal_epigraph, terminal_hull  # noqa: E402
 
-X_START = np.array([-15.0, 1.0])
+X_START = CLQR_START
 GOAL_TOL = 1e-8
-
-
-def clqr_problem():
-    from jlmpc.learning import LinearProblem
-    from jlmpc.systems import LinearSystem
-
-    system = LinearSystem(np.array([[1.0, 1.0], [0.0, 1.0]]), np.array([[0.0], [1.0]]))
-    return LinearProblem(system, quadratic_cost(np.eye(2), np.eye(1)), box(-15.0, 15.0, dim=2),
-                         box(-5.0, 5.0, dim=1))
 
 
 def host_closed_loop(solve, problem, x0, steps):
@@ -74,10 +65,9 @@ def host_closed_loop(solve, problem, x0, steps):
 
 def learned_memory(problem, iterations, backend):
     """Memory after `iterations` LMPC iterations from X_START (capacity = longest loop)."""
-    from experiments.ch4_clqr import first_trajectory
     from jlmpc.learning import learn
 
-    traj0 = first_trajectory(problem, X_START, 10, 0.01, GOAL_TOL)
+    traj0 = clqr_first_trajectory(problem, X_START, 10, 0.01, GOAL_TOL)
     res = learn(problem, X_START, traj0, 3, iterations, backend=backend,
                 max_steps=traj0.x.shape[0], prune=True)
     if not res.ok:
@@ -149,10 +139,8 @@ def main(argv=None):
     lmpc = ConvexLMPC(problem.system, problem.cost, problem.state_set, problem.input_set, 3)
     dt = jnp.float64 if args.dtype == "float64" else jnp.float32
     eps = args.eps if args.dtype == "float64" else max(args.eps, 1e-4)
-    from jlmpc.solvers import IPMSettings
-
     settings = (IPMSettings() if args.backend == "jax-ipm"
-                else jb.JaxQPSettings(eps_abs=eps, eps_rel=eps))
+                else JaxQPSettings(eps_abs=eps, eps_rel=eps))
     X_all = initial_states(memory, max(sizes))
     payload = {"benchmark": "closed_loop_batch", "machine": machine(),
                "problem": {"name": "ch4-clqr convex LMPC (4.19)", "N": 3,
@@ -182,13 +170,14 @@ def main(argv=None):
                                  cl.goal_test(problem.goal, GOAL_TOL), engine=args.engine,
                                  chunk=args.chunk or None)
     payload["setup_seconds"] = time.perf_counter() - t0
-    nz, nc = int(factor.P.shape[0]), int(factor.A.shape[0])
-    payload["structure"] = {"nz": nz, "nc": nc, "equalities_eliminated": factor.red is not None}
-    if factor.red is not None:
-        payload["structure"].update(iterated_variables=int(factor.red.Z.shape[1]),
-                                    iterated_rows=int(factor.red.Ar.shape[0]))
+    nz, nc = factor.nz, factor.nc
+    eliminated = isinstance(factor.solver, EqualityEliminated)
+    payload["structure"] = {"nz": nz, "nc": nc, "equalities_eliminated": eliminated}
+    if eliminated:
+        payload["structure"].update(iterated_variables=int(factor.data.red.Z.shape[1]),
+                                    iterated_rows=int(factor.data.red.Ar.shape[0]))
     if args.backend == "jax":
-        inner = factor.inner if factor.inner is not None else factor
+        inner = factor.data.inner if eliminated else factor.data
         payload["structure"]["rho"] = float(inner.op.rho)
     for B in sizes:
         X0 = jnp.asarray(X_all[:B], dt)

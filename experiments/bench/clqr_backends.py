@@ -15,9 +15,9 @@ import jax
 import numpy as np
 
 from experiments._output import write_json
-from experiments._systems import clqr_problem
 from experiments.bench._machine import machine
-from experiments.ch4_clqr import clqr_optimum, first_trajectory
+from jlmpc.examples import clqr_first_trajectory as first_trajectory
+from jlmpc.examples import clqr_optimum, clqr_problem
 from jlmpc.learning import learn
 
 REFERENCE = {"cvxpy_seconds_20_iterations": 25.0, "cvxpy_ms_per_qp": 55.0}

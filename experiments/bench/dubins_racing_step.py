@@ -35,8 +35,8 @@ def main(argv=None) -> dict:
     p.add_argument("--iterations", type=int, default=10)
     args = p.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
+    from jlmpc.examples import dubins_racing, racing_first_trajectory
     from jlmpc.timevarying import TVLMPC, learn_tv
-    from jlmpc.timevarying.systems import dubins_racing, racing_first_trajectory
 
     problem = dubins_racing()
     x0, u0 = racing_first_trajectory(problem)

@@ -46,7 +46,8 @@ def main(argv=None) -> dict:
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
 
-    from experiments.ch4_dubins import dubins_task, first_trajectory
+    from jlmpc.examples import dubins_first_trajectory as first_trajectory
+    from jlmpc.examples import dubins_task
     from jlmpc.memory import add_iteration, empty_memory
     from jlmpc.nlp import Guess, NLPStatus, SQPSettings, solve_ocp_batch
     from jlmpc.nlp.reference import IpoptDubins
@@ -61,16 +62,18 @@ def main(argv=None) -> dict:
         mem = add_iteration(empty_memory(args.iterations + 1, 60, 3, 2), task.cost, x0, u0)
         pol = LocalLMPC(task, N, 10, 2, settings=settings, batch_size=batch)
         if record is not None:
-            step = pol.step
+            plain = pol
 
-            def recording(x):
-                rec = {"x": np.asarray(x, float), "guess": pol._guess,
-                       "cands": pol.candidates()}
-                u, info = step(x)
-                rec["solved"] = info.solved
-                record.append(rec)
-                return u, info
-            pol.step = recording
+            class Recording(LocalLMPC):      # the same controller, recording its steps
+                def step(self, state, x):
+                    rec = {"x": np.asarray(x, float), "guess": state.guess,
+                           "cands": plain.candidates(state)}
+                    u, state, info = plain.step(state, x)
+                    rec["solved"] = info.solved
+                    record.append(rec)
+                    return u, state, info
+
+            pol = Recording(task, N, 10, 2, settings=settings, batch_size=batch)
         times, durations = [], [len(u0)]
         t0 = time.perf_counter()
         for _ in range(args.iterations):

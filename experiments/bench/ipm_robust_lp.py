@@ -1,4 +1,4 @@
-"""Time per LP of the JAX interior-point backend (`jlmpc.solvers._ipm`) on the chapter 6
+"""Time per LP of the JAX interior-point backend (`jlmpc.solvers.IPM`) on the chapter 6
 robust LMPC LP (double integrator, N = 3, 130 variables, 2401 rows), A shared across a
 vmapped batch of initial states (only the x_0 rows of l, u differ), beside Clarabel solving
 the same LPs one by one (skipped with --no-reference).
@@ -30,12 +30,12 @@ jax.config.update("jax_enable_x64", True)
 
 from experiments._output import write_json  # noqa: E402
 from experiments.bench._machine import machine  # noqa: E402
-from jlmpc.solvers import _ipm  # noqa: E402
+from jlmpc.solvers import IPMSettings, init, solve, solve_qp  # noqa: E402
 
 
 def robust_lp():
-    from jlmpc.robust.examples import double_integrator_problem
-    from jlmpc.robust.pwa import polyhedral_terminal
+    from jlmpc.examples import robust_double_integrator as double_integrator_problem
+    from jlmpc.terminals import polyhedral_terminal
 
     prob = double_integrator_problem(mrpi_epsilon=1e-2)
     return prob.ctrl.lp(polyhedral_terminal(prob.O))
@@ -62,29 +62,28 @@ def main(argv=None):
     lp = robust_lp()
     P, q, A, l, u = (jnp.asarray(a, dt) for a in lp)
     n = 2
-    settings = _ipm.IPMSettings()
+    settings = IPMSettings()
 
     @jax.jit
     def batch(X):
         def one(x):
-            return _ipm.solve(P, q, A, l.at[:n].set(x), u.at[:n].set(x), settings=settings)
+            return solve_qp(P, q, A, l.at[:n].set(x), u.at[:n].set(x), backend="jax-ipm",
+                            settings=settings, check=False)
         return jax.vmap(one)(X)
 
     out = {"machine": machine(), "problem": {"nz": int(q.shape[0]), "nc": int(l.shape[0])},
            "dtype": args.dtype, "settings": repr(settings), "runs": []}
     ref_obj = {}
     if not args.no_reference:
-        from jlmpc.solvers._clarabel import ClarabelSolver
-
         X = initial_states(max(args.batch_sizes))[:args.reference_count]
-        solver = ClarabelSolver()
         Pn, qn, An = (np.asarray(a, np.float64) for a in lp[:3])
+        state = init("clarabel", Pn, An)
         t0 = time.perf_counter()
         iters = []
         for i, x in enumerate(X):
             ln, un = np.asarray(lp.l, np.float64).copy(), np.asarray(lp.u, np.float64).copy()
             ln[:n] = un[:n] = x
-            r = solver.solve(Pn, qn, An, ln, un)
+            r = solve(state, qn, ln, un)
             ref_obj[i] = (r.obj, r.status)
             iters.append(r.iterations)
         out["clarabel"] = {"count": len(X), "s_per_lp": (time.perf_counter() - t0) / len(X),

@@ -3,10 +3,10 @@ the same QPs one by one on the CPU.
 
 The problem: the double-integrator MPC QP with N = 10 (A = [[1, 1], [0, 1]], B = [0; 1],
 Q = I, R = 1, |x| <= 5, |u| <= 1), one random initial state per problem: P, A shared, only
-l, u (the initial-state rows) differ. The JAX backend: `factorize(P, A, L[:8], U[:8])`
+l, u (the initial-state rows) differ. The JAX backend: `init("jax", P, A, L[:8], U[:8])`
 (equality elimination, scaling, rho calibration on the first 8 problems, explicit shared
 x-update), then `solve_batch` (batch-last shared phase with compaction; `--engine vmap` for
-`vmap(solve)`). Two timings per batch: the whole call (factorize + solve, one jit) and the
+`vmap(solve)`). Two timings per batch: the whole call (init + solve, one jit) and the
 solve alone with the factor reused (the MPC case: one factor for every step of every closed
 loop). Default accuracy mode: ADMM to 1e-7 (float64) / 1e-4 (float32) without polishing.
 Accuracy: max relative objective error against Clarabel (tight) on a subsample.
@@ -32,8 +32,16 @@ import numpy as np
 jax.config.update("jax_enable_x64", True)  # the script, not the library, chooses float64
 
 from experiments.bench._machine import machine  # noqa: E402
-from jlmpc.solvers import _jax_backend as jb  # noqa: E402
-from jlmpc.solvers._admm import detect_structure  # noqa: E402
+from jlmpc.solvers import (  # noqa: E402
+    ADMM,
+    EqualityEliminated,
+    JaxQPSettings,
+    as_solver,
+    init,
+    qp_structure,
+    solve,
+    solve_batch,
+)
 
 N_HORIZON = 10
 
@@ -63,15 +71,13 @@ def bounds_for(l, u, X0):
 
 
 def flops_per_iteration(P, A, l, u, settings):
-    """Flops (2 x multiply-adds) of one shared-phase ADMM iteration of the factor that
-    `factorize` builds for these settings (reduced or structured), and the structure."""
-    from jlmpc.solvers import _admm_shared, _eq_elim
-
-    st = detect_structure(P, A, l, u)
-    if jb._eliminates(settings, st):
-        me = sum(1 for k in st.row_kind if k == 1)
-        return 2 * _eq_elim.iteration_cost(st.nz - me, st.nc - me), st
-    return 2 * _admm_shared.iteration_cost(st, _admm_shared.op_form(st, settings.op_form)), st
+    """Flops (2 x multiply-adds) of one shared-phase ADMM iteration of the solver that
+    backend "jax" builds for these settings (reduced or structured), and the structure."""
+    st = qp_structure(P, A, l, u)
+    solver = as_solver("jax", settings, st)
+    if isinstance(solver, EqualityEliminated):
+        return 2 * solver.iteration_cost(st), st
+    return 2 * ADMM(settings).iteration_cost(st), st
 
 
 def gemm_flops(dtype, n=1024, reps=5):
@@ -87,19 +93,22 @@ def gemm_flops(dtype, n=1024, reps=5):
 def time_jax(P, q, A, L, U, dtype, settings, repeats, engine="batch"):
     """(result, seconds with set-up, seconds solve only, first-call seconds)."""
     Pj, qj, Aj = (np.asarray(a, dtype) for a in (P, q, A))
-    structure = jb.qp_structure(P, A, L[0], U[0])
+    structure = qp_structure(P, A, L[0], U[0])
     k = min(8, L.shape[0])
 
-    def solve(f, L, U):
+    def run(f, L, U):
         if engine == "vmap":
-            return jax.vmap(jb.solve, in_axes=(None, None, 0, 0))(f, qj, L, U)
-        return jb.solve_batch(f, qj, L, U)
+            return jax.vmap(solve, in_axes=(None, None, 0, 0))(f, qj, L, U)
+        return solve_batch(f, qj, L, U)
+
+    def setup(L, U):
+        return init("jax", Pj, Aj, L[:k], U[:k], qj, settings=settings, structure=structure)
 
     @jax.jit
     def whole(L, U):
-        return solve(jb.factorize(Pj, Aj, L[:k], U[:k], settings, structure, q=qj), L, U)
+        return run(setup(L, U), L, U)
 
-    only = jax.jit(solve)
+    only = jax.jit(run)
 
     def best_of(fn, *a):
         best = np.inf
@@ -115,21 +124,18 @@ def time_jax(P, q, A, L, U, dtype, settings, repeats, engine="batch"):
     jax.block_until_ready(whole(Lj, Uj))
     compile_s = time.perf_counter() - t0
     res, t_whole = best_of(whole, Lj, Uj)
-    f = jax.jit(lambda L, U: jb.factorize(Pj, Aj, L[:k], U[:k], settings, structure, q=qj))(
-        Lj, Uj)
+    f = jax.jit(setup)(Lj, Uj)
     jax.block_until_ready(only(f, Lj, Uj))
     _, t_only = best_of(only, f, Lj, Uj)
     return res, t_whole, t_only, compile_s
 
 
 def time_cpu_loop(backend, settings, P, q, A, L, U):
-    from jlmpc.solvers import make_solver
-
-    solver = make_solver(backend, settings)
+    state = init(backend, P, A, settings=settings)
     out = []
     t0 = time.perf_counter()
     for b in range(L.shape[0]):
-        out.append(solver.solve(P, q, A, L[b], U[b]))
+        out.append(solve(state, q, L[b], U[b]))
     return out, (time.perf_counter() - t0) / L.shape[0]
 
 
@@ -168,7 +174,7 @@ def main(argv=None):
     P, q, A, l, u = mpc_qp()
     X0 = initial_states(max(sizes))
     L_all, U_all = bounds_for(l, u, X0)
-    f_iter, st = flops_per_iteration(P, A, L_all[0], U_all[0], jb.JaxQPSettings())
+    f_iter, st = flops_per_iteration(P, A, L_all[0], U_all[0], JaxQPSettings())
     have_cpu = not args.no_cpu_baselines
     ref_obj = ref_status = None
     if have_cpu:
@@ -195,15 +201,16 @@ def main(argv=None):
         "settings": {"rho_rule": args.rho_rule, "quick": args.quick, "polish": args.polish,
                      "eps64": args.eps64, "eps32": args.eps32, "max_iter": args.max_iter,
                      "fixed_iter": args.fixed_iter, "engine": args.engine,
-                     "eliminate_equalities": jb._eliminates(jb.JaxQPSettings(), st)},
+                     "eliminate_equalities": isinstance(as_solver("jax", JaxQPSettings(), st),
+                                                        EqualityEliminated)},
         "flops_per_admm_iteration": f_iter,
         "jax": [], "cpu": [],
     }
     for dtype in dtypes:
         eps = args.eps64 if dtype == np.float64 else args.eps32
-        settings = jb.JaxQPSettings(eps_abs=eps, eps_rel=eps, rho_rule=args.rho_rule,
-                                    polish=args.polish, max_iter=args.max_iter,
-                                    fixed_iter=args.fixed_iter)
+        settings = JaxQPSettings(eps_abs=eps, eps_rel=eps, rho_rule=args.rho_rule,
+                                 polish=args.polish, max_iter=args.max_iter,
+                                 fixed_iter=args.fixed_iter)
         peak = gemm_flops(dtype)
         for B in sizes:
             res, t, t_only, comp = time_jax(P, q, A, L_all[:B], U_all[:B], dtype, settings,

@@ -43,7 +43,7 @@ def main(argv=None) -> dict:
     from jlmpc.racing import LocalLMPC, RacingConfig, race
     from jlmpc.racing.atv import atv_model
     from jlmpc.racing.sysid import velocity_models
-    from jlmpc.solvers import Status
+    from jlmpc.solvers import usable
     from rollouts.envs import bicycle as bic
     from rollouts.envs import track as trk
 
@@ -93,26 +93,15 @@ def main(argv=None) -> dict:
                 iters.append(sol.iterations)
             entry = {"build_and_solve": timing_stats(t_solve), "compile_s": first,
                      "note": "build + ADMM fused in one jit: no split"}
-        else:
-            c = LocalLMPC(cfg, track, backend="osqp", clarabel_fallback=False)
+        else:   # the host solvers through the solver layer (OSQP alone: no fallback)
+            c = LocalLMPC(cfg, track, backend=backend, clarabel_fallback=False)
             c.solve(rec[0])
             for d in rec:
-                if backend == "osqp":
-                    sol, _ = c.solve(d)
-                    tb, ts = sol.time_build, sol.time_solve
-                    st, it = sol.status, sol.iterations
-                else:
-                    t0 = time.perf_counter()
-                    nums, _ = c._build(track, d)
-                    Ax, q, l, u = (np.asarray(a, dtype=np.float64) for a in nums)
-                    t1 = time.perf_counter()
-                    r = c._clarabel(Ax, q, l, u)
-                    tb, ts = t1 - t0, time.perf_counter() - t1
-                    st, it = int(r.status), int(r.iterations)
-                t_build.append(tb)
-                t_solve.append(ts)
-                status.append(st)
-                iters.append(it)
+                sol, _ = c.solve(d)
+                t_build.append(sol.time_build)
+                t_solve.append(sol.time_solve)
+                status.append(sol.status)
+                iters.append(sol.iterations)
             tb_ = np.asarray(t_build)
             entry = {"sysid_plus_build": timing_stats(tb_),
                      "qp_build_only_estimate": timing_stats(np.maximum(
@@ -120,11 +109,10 @@ def main(argv=None) -> dict:
                      "solve": timing_stats(t_solve),
                      "total": timing_stats(tb_ + np.asarray(t_solve))}
             if backend == "clarabel":
-                entry["note"] = "dense -> CSC conversion included in solve (reference only)"
+                entry["note"] = "Clarabel set up anew each step (its matrices change)"
         entry["iterations_median"] = float(np.median(iters))
         entry["iterations_p95"] = float(np.percentile(iters, 95))
-        entry["not_solved"] = int(sum(s not in (Status.SOLVED, Status.SOLVED_INACCURATE)
-                                      for s in status))
+        entry["not_solved"] = int(sum(not usable(s) for s in status))
         out["backends"][backend] = entry
         print(backend, {k: v for k, v in entry.items()}, flush=True)
     print("sysid", out["sysid"])

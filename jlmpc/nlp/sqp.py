@@ -32,7 +32,10 @@ import numpy as np
 from jlmpc.nlp.ocp import OCP, Bounds, Guess, make_bounds
 from jlmpc.nlp.status import NLPStatus
 from jlmpc.nlp.subproblem import batched_builder, batched_merit
-from jlmpc.solvers import Status, available_backends, solve_qp
+from jlmpc.solvers import solve_qp, usable
+
+#: the host QP backends the SQP solves its subproblems with
+QP_BACKENDS = ("clarabel", "osqp")
 
 
 @dataclass(frozen=True)
@@ -71,9 +74,9 @@ class SQPSettings:
     qp_settings: object = None
 
     def __post_init__(self):
-        if self.backend not in available_backends():
+        if self.backend not in QP_BACKENDS:
             raise ValueError(f"SQPSettings: argument 'backend' must be one of "
-                             f"{sorted(available_backends())}, got {self.backend!r}")
+                             f"{list(QP_BACKENDS)}, got {self.backend!r}")
         for name in ("tol_feas", "tol_step", "tol_opt", "hess_reg", "max_step", "mu0",
                      "elastic_penalty"):
             v = getattr(self, name)
@@ -300,7 +303,7 @@ def _solve(ocp: OCP, x0, params, bounds: Bounds, guess, s: SQPSettings,
             r = solve_qp(P[b], q[b], A[b], l[b], u[b], backend=s.backend,
                          settings=s.qp_settings, check=False)
             iters[b] += 1
-            if int(r.status) in (int(Status.SOLVED), int(Status.SOLVED_INACCURATE)):
+            if usable(int(r.status)):
                 d[b] = r.x
                 y_eq[b], y_in[b] = r.y[:ne], r.y[ne:ne + ni]
             else:
@@ -310,7 +313,7 @@ def _solve(ocp: OCP, x0, params, bounds: Bounds, guess, s: SQPSettings,
             for b in need_el:
                 r = solve_qp(Pe[b], qe[b], Ae[b], le[b], ue[b], backend=s.backend,
                              settings=s.qp_settings, check=False)
-                if int(r.status) in (int(Status.SOLVED), int(Status.SOLVED_INACCURATE)):
+                if usable(int(r.status)):
                     d[b] = r.x[:nz]
                     y_eq[b], y_in[b] = r.y[:ne], r.y[ne:ne + ni]
                     elastic[b] = True

@@ -1,11 +1,12 @@
-"""Outcome of an SQP solve."""
+"""Outcome of an SQP solve: `NLPStatus`, in the same `Result` family as the QP `Status` (int
+codes with messages)."""
 
 from __future__ import annotations
 
-import enum
+from jlmpc.solvers import Result
 
 
-class NLPStatus(enum.IntEnum):
+class NLPStatus(Result):
     """Status of `solve_ocp` / `solve_ocp_batch`; an int array of these for a batch.
 
     Only `CONVERGED` certifies a KKT point (step below `tol_step`, constraint violation below
@@ -21,11 +22,19 @@ class NLPStatus(enum.IntEnum):
     LINE_SEARCH_FAILED = 4
     NOT_RUN = 5
 
-    @property
-    def ok(self) -> bool:
-        return self is NLPStatus.CONVERGED
+
+NLPStatus.describe({
+    NLPStatus.CONVERGED: "a KKT point: step below tol_step and violation below tol_feas",
+    NLPStatus.MAX_ITER: "the SQP iteration limit was reached",
+    NLPStatus.INFEASIBLE: "converged to an infeasible stationary point of the violation "
+                          "(locally infeasible; not a proof for a nonconvex problem)",
+    NLPStatus.QP_FAILED: "a QP subproblem (and its elastic relaxation) was not usable",
+    NLPStatus.LINE_SEARCH_FAILED: "the merit line search found no acceptable step",
+    NLPStatus.NOT_RUN: "not run",
+})
 
 
 def is_converged(status):
-    """True where `status` (int or array) is `NLPStatus.CONVERGED`."""
+    """True where `status` (int or array) is `NLPStatus.CONVERGED`: the acceptance rule for
+    SQP results (the NLP counterpart of `jlmpc.solvers.usable`)."""
     return status == int(NLPStatus.CONVERGED)

@@ -1,6 +1,6 @@
-"""Host-side FTOCP solving for the CPU backends: the QP is built once (per safe set), kept in
-numpy, and at each time step only the initial-state bounds are updated; the persistent OSQP
-instance is warm-started from the previous step's solution."""
+"""Host-side FTOCP solving for the host solvers: the QP is built once (per safe set), kept in
+numpy, and at each time step only the initial-state bounds are updated; the solver's session
+(`jlmpc.solvers.init`) is set up once and warm-started from the previous step's solution."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from jlmpc.ftocp import Layout, with_initial_state
-from jlmpc.solvers import QP, Status, make_solver
+from jlmpc.ftocp import Layout, set_initial_state
+from jlmpc.solvers import QP, init, solve, usable
 
 
 class FTOCPSolution(NamedTuple):
@@ -28,29 +28,26 @@ class FTOCPSolution(NamedTuple):
 
     @property
     def ok(self) -> bool:
-        return self.status == int(Status.SOLVED)
+        """`usable(status)`: the project's acceptance rule (jlmpc.solvers.usable)."""
+        return bool(usable(self.status))
 
 
 class HostFTOCP:
     """A fixed FTOCP structure solved repeatedly from new initial states on a CPU backend."""
 
-    def __init__(self, qp: QP, layout: Layout, backend: str = "osqp", settings=None):
+    def __init__(self, qp: QP, layout: Layout, backend="osqp", settings=None):
         self.qp = QP(*(np.array(a, dtype=np.float64) for a in qp))
         self.layout = layout
         self.backend = backend
-        self.solver = make_solver(backend, settings)
+        self.state = init(backend, self.qp.P, self.qp.A, settings=settings)
 
     def solve(self, x0, l=None, u=None) -> FTOCPSolution:
         """Solves from state x0 [n]; `l`, `u` override the whole bound vectors if given."""
-        qp = with_initial_state(self.qp, np.asarray(x0, dtype=np.float64))
-        lo = qp.l if l is None else l
-        hi = qp.u if u is None else u
-        if l is not None or u is not None:
-            n = self.layout.n
-            lo, hi = lo.copy(), hi.copy()
-            lo[:n] = hi[:n] = x0
+        x0 = np.asarray(x0, dtype=np.float64)
+        lo, hi = set_initial_state(self.qp.l if l is None else np.asarray(l),
+                                   self.qp.u if u is None else np.asarray(u), x0)
         t0 = time.perf_counter()
-        res = self.solver.solve(self.qp.P, qp.q, self.qp.A, lo, hi)
+        res = solve(self.state, self.qp.q, lo, hi)
         dt = time.perf_counter() - t0
         z = res.x
         lay = self.layout

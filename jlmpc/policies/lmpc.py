@@ -15,69 +15,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from jlmpc.costs import QuadraticCost
-from jlmpc.ftocp import Layout, TerminalEpigraph, TerminalHull, TerminalPoint, build_ftocp
-from jlmpc.memory import Memory
+from jlmpc.ftocp import Layout, TerminalHull, TerminalPoint, build_ftocp
+from jlmpc.memory import Memory, require_nonempty
 from jlmpc.policies._host import FTOCPSolution, HostFTOCP
-from jlmpc.robust.pwa import polyhedral_terminal
-from jlmpc.safe_sets import _require_nonempty, lower_hull_indices
 from jlmpc.sets import Box, Polytope
 from jlmpc.solvers import QP, Status, solve_qp
 from jlmpc.systems import LinearSystem
-
-
-def terminal_hull(memory: Memory, goal=None, prune: bool = False) -> TerminalHull:
-    """The stored states and their cost-to-go as the terminal block of (4.19).
-
-    goal [n]: the equilibrium x_F, added as a safe point of cost 0 (x_F is a feasible
-      equilibrium with h(x_F, 0) = 0, Section 4.1; a closed loop that stops at
-      |x - x_F| <= tol stores only states near it).
-    prune: keep only the vertices of the lower convex envelope of the lifted points (x, J)
-      (`lower_hull_indices`): CS^j and Q_c^j are unchanged, the QP is much smaller. Host-side,
-      so the result's size depends on the data (padded with masked entries to a power of two
-      so jitted builders compile a few times only); without pruning the shape is the
-      memory's capacity (+1 with the goal), padded entries masked.
-    """
-    _require_nonempty(memory, "terminal_hull")
-    pts, vals, mask = memory.flat()
-    if goal is not None:
-        goal = jnp.asarray(goal, pts.dtype)
-        pts = jnp.concatenate([pts, goal[None]])
-        vals = jnp.concatenate([vals, jnp.zeros((1,), vals.dtype)])
-        mask = jnp.concatenate([mask, jnp.ones((1,), bool)])
-    if not prune:
-        return TerminalHull(pts, jnp.where(mask, vals, 0.0), mask)
-    P, V, M = (np.asarray(a) for a in (pts, vals, mask))
-    P, V = P[M], V[M]
-    keep = lower_hull_indices(P, V)
-    return padded_hull(P[keep], V[keep])
-
-
-def terminal_epigraph(hull: TerminalHull) -> TerminalEpigraph:
-    """The same terminal block in facet form (`TerminalEpigraph`): conv of the hull's points
-    as H x <= h and its barycentric cost (4.14) as the max of the lower facets' planes of the
-    lifted points (`jlmpc.robust.pwa`; qhull, host-side). Exactly equivalent in (4.19); the QP
-    has one epigraph variable instead of K multipliers, F + p rows instead of n + 1 + K.
-    Needs a full-dimensional hull (n + 1 affinely independent points)."""
-    P, V, M = (np.asarray(a, dtype=float) for a in hull)
-    M = M.astype(bool)
-    pt = polyhedral_terminal(points=P[M], values=V[M])
-    keep_h, keep_g = np.asarray(pt.h_mask), np.asarray(pt.g_mask)
-    return TerminalEpigraph(jnp.asarray(np.asarray(pt.H)[keep_h]),
-                            jnp.asarray(np.asarray(pt.h)[keep_h]),
-                            jnp.asarray(np.asarray(pt.G)[keep_g]),
-                            jnp.asarray(np.asarray(pt.g)[keep_g]))
-
-
-def padded_hull(points, values, minimum: int = 16) -> TerminalHull:
-    """A TerminalHull of points [k, n] and values [k], padded with masked entries to a power
-    of two (at least `minimum`) so that jitted builders compile a few times only."""
-    P, V = np.asarray(points), np.asarray(values)
-    k = P.shape[0]
-    K = max(minimum, 1 << int(np.ceil(np.log2(max(1, k)))))
-    pts = np.zeros((K, P.shape[1]), P.dtype)
-    vals = np.zeros((K,), V.dtype)
-    pts[:k], vals[:k] = P, V
-    return TerminalHull(jnp.asarray(pts), jnp.asarray(vals), jnp.asarray(np.arange(K) < k))
 
 
 @dataclass(frozen=True)
@@ -165,7 +108,7 @@ class MixedIntegerLMPC:
     def host(self, memory: Memory, goal=None, backend: str = "clarabel",
              settings=None) -> HostMixedInteger:
         """Candidates: every stored state (and x_F if `goal` is given), cost-to-go (4.10)."""
-        _require_nonempty(memory, "MixedIntegerLMPC.host")
+        require_nonempty(memory, "MixedIntegerLMPC.host")
         pts, vals, mask = (np.asarray(a) for a in memory.flat())
         pts, vals = pts[mask], vals[mask]
         if goal is not None:

@@ -22,6 +22,7 @@ candidate in one batch (the thesis' 20 NLPs at once).
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -30,9 +31,10 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from jlmpc.memory import Memory
+from jlmpc.memory import Memory, add_iteration, empty_memory
 from jlmpc.nlp import OCP, Bounds, Guess, NLPStatus, SQPSettings, shift_guess, solve_ocp_batch
 from jlmpc.safe_sets import local_safe_set
+from rollouts.host import host_rollout
 
 
 @dataclass(frozen=True)
@@ -117,10 +119,22 @@ class Candidate(NamedTuple):
     arrival: int          # 0: terminal point is a stored state; a in 1..N: arrive at x_F at a
 
 
-@dataclass
+class LocalState(NamedTuple):
+    """The local LMPC's controller state (frozen: `step` returns a new one): the stored
+    iterations `memory`, z_t (4.22) the point the local safe set is centred on, the SQP warm
+    start `guess` (the shifted plan) and the last planned cost J^LMPC_{t-1}."""
+
+    memory: Memory
+    z: np.ndarray
+    guess: Guess
+    last_cost: float
+
+
+@dataclass(frozen=True)
 class LocalLMPC:
     """The local LMPC (4.21)-(4.23) on a `NonlinearTask`, horizon N, K nearest neighbours in
-    each of the last `num_iterations` stored iterations (4.9)."""
+    each of the last `num_iterations` stored iterations (4.9). A frozen controller:
+    `init(memory) -> state`, `step(state, x) -> (u or None, state, StepInfo)`."""
 
     task: NonlinearTask
     N: int
@@ -131,53 +145,60 @@ class LocalLMPC:
     ord: int | float = 2
 
     def __post_init__(self):
+        if self.batch_size is not None and (not isinstance(self.batch_size, int)
+                                            or self.batch_size < 1):
+            raise ValueError(f"LocalLMPC: argument 'batch_size' must be a positive int or None, "
+                             f"got {self.batch_size!r}")
+
+    @functools.cached_property
+    def ocp(self) -> OCP:
+        """The FTOCP of one terminal candidate (the candidate enters through the bounds)."""
         t = self.task
-        reg, prog = float(t.reg), float(t.progress)
-        goal = np.asarray(t.goal, float)
+        reg = float(t.reg)
 
         def stage(x, u, p):
             h = 0.0 if t.minimum_time else t.stage_cost(x, u)
             return h + reg * jnp.sum(u * u)
 
+        return OCP(n=t.n, m=t.m, N=self.N, dynamics=lambda x, u, p: t.dynamics(x, u, p),
+                   stage_cost=None if (t.minimum_time and reg <= 0) else stage,
+                   state_ineq=t.state_ineq)
+
+    @functools.cached_property
+    def progress_ocp(self) -> OCP | None:
+        """The `progress` tie-breaker: the chosen candidate re-solved from its feasible plan."""
+        t = self.task
+        reg, prog = float(t.reg), float(t.progress)
+        if not (t.minimum_time and prog > 0):
+            return None
+        goal = np.asarray(t.goal, float)
+
         def progress_stage(x, u, p):
             e = x - jnp.asarray(goal, x.dtype)
             return prog * jnp.sum(e * e) + reg * jnp.sum(u * u)
 
-        if t.minimum_time and reg <= 0:
-            stage = None
-        self.ocp = OCP(n=t.n, m=t.m, N=self.N, dynamics=lambda x, u, p: t.dynamics(x, u, p),
-                       stage_cost=stage, state_ineq=t.state_ineq)
-        # the `progress` tie-breaker: the chosen candidate re-solved from its feasible plan
-        self.progress_ocp = None if not (t.minimum_time and prog > 0) else OCP(
-            n=t.n, m=t.m, N=self.N, dynamics=lambda x, u, p: t.dynamics(x, u, p),
-            stage_cost=progress_stage, state_ineq=t.state_ineq)
-        if self.batch_size is not None and (not isinstance(self.batch_size, int)
-                                            or self.batch_size < 1):
-            raise ValueError(f"LocalLMPC: argument 'batch_size' must be a positive int or None, "
-                             f"got {self.batch_size!r}")
-        self.memory: Memory | None = None
+        return OCP(n=t.n, m=t.m, N=self.N, dynamics=lambda x, u, p: t.dynamics(x, u, p),
+                   stage_cost=progress_stage, state_ineq=t.state_ineq)
 
     # ---- iteration set-up ---------------------------------------------------------------
-    def start_iteration(self, memory: Memory) -> None:
+    def init(self, memory: Memory) -> LocalState:
         """(4.22) at t = 0: z_0 = x^{j-1}_N; warm start: the last iteration's first N steps."""
         if int(memory.count) == 0:
-            raise ValueError("LocalLMPC.start_iteration: argument 'memory' holds no iteration "
+            raise ValueError("LocalLMPC.init: argument 'memory' holds no iteration "
                              "(store a first feasible trajectory, Assumption 1)")
-        self.memory = memory
         j = int(memory.count) - 1
         L = int(memory.length[j])
         X, U = np.asarray(memory.x[j, :L]), np.asarray(memory.u[j, :L])
         idx = np.minimum(np.arange(self.N + 1), L - 1)
-        self._guess = Guess(X[idx], U[np.minimum(np.arange(self.N), L - 1)],
-                            np.zeros((0,)))
-        self.z = X[min(self.N, L - 1)]
-        self.last_cost = float(memory.cost_to_go[j, 0]) + 1.0
+        guess = Guess(X[idx], U[np.minimum(np.arange(self.N), L - 1)], np.zeros((0,)))
+        return LocalState(memory, X[min(self.N, L - 1)], guess,
+                          float(memory.cost_to_go[j, 0]) + 1.0)
 
     # ---- candidates -----------------------------------------------------------------------
-    def candidates(self) -> list[Candidate]:
+    def candidates(self, state: LocalState) -> list[Candidate]:
         """The terminal candidates of (4.21d) around z_t with their costs, cheapest first."""
-        mem, t = self.memory, self.task
-        ls = local_safe_set(mem, jnp.asarray(self.z), self.K, self.num_iterations,
+        mem, t = state.memory, self.task
+        ls = local_safe_set(mem, jnp.asarray(state.z), self.K, self.num_iterations,
                             ord=self.ord)
         pts, vals, mask = (np.asarray(a) for a in (ls.points, ls.values, ls.mask))
         its, tim = np.asarray(ls.iteration), np.asarray(ls.time)
@@ -224,14 +245,12 @@ class LocalLMPC:
                       jnp.asarray(e), jnp.asarray(e))
 
     # ---- one step -------------------------------------------------------------------------
-    def step(self, x) -> tuple[np.ndarray | None, StepInfo]:
+    def step(self, state: LocalState, x) -> tuple[np.ndarray | None, LocalState, StepInfo]:
         """Solves (4.21) at state x; returns (u_t (4.23) or None if no candidate is feasible,
-        info). Updates z_{t+1} (4.22) and the warm start."""
-        if self.memory is None:
-            raise ValueError("LocalLMPC.step: call start_iteration(memory) first")
+        the next state (z_{t+1} (4.22) and the shifted warm start), info)."""
         start = time.perf_counter()
         x = np.asarray(x, float)
-        cands = self.candidates()
+        cands = self.candidates(state)
         chunk = len(cands) if (self.batch_size is None or not self.task.minimum_time) \
             else self.batch_size
         best, solved, sqp_its = None, 0, 0
@@ -240,7 +259,7 @@ class LocalLMPC:
             B = len(part)
             pad = part + [part[-1]] * (chunk - B)       # fixed batch shape: one compile
             res = solve_ocp_batch(self.ocp, jnp.asarray(x), None, self._bounds(pad),
-                                  self._guess, self.settings, batch_size=chunk,
+                                  state.guess, self.settings, batch_size=chunk,
                                   params_batched=False)
             solved += B
             sqp_its += int(np.sum(res.iterations[:B]))
@@ -256,16 +275,17 @@ class LocalLMPC:
                 break
         seconds = time.perf_counter() - start
         if best is None:
-            return None, StepInfo(np.inf, None, None, -1, -1, 0, solved, sqp_its, seconds)
+            return None, state, StepInfo(np.inf, None, None, -1, -1, 0, solved, sqp_its,
+                                         seconds)
         c, xp, up, cost = best
         if self.progress_ocp is not None:
             xp, up, its = self._refine(c, x, xp, up)
             sqp_its += its
             seconds = time.perf_counter() - start
-        self._advance(c, xp, up)
-        self.last_cost = cost
-        return up[0], StepInfo(cost, xp, up, c.iteration, c.time if c.arrival == 0 else -1,
-                               c.arrival, solved, sqp_its, seconds)
+        state = self._advance(state, c, xp, up)._replace(last_cost=cost)
+        return up[0], state, StepInfo(cost, xp, up, c.iteration,
+                                      c.time if c.arrival == 0 else -1, c.arrival, solved,
+                                      sqp_its, seconds)
 
     def _refine(self, c: Candidate, x, xp, up):
         """The `progress` tie-breaker: the chosen candidate (cost fixed) re-solved with the
@@ -285,9 +305,9 @@ class LocalLMPC:
         its = int(res.iterations[0])
         return (np.asarray(res.x[0]), np.asarray(res.u[0]), its) if ok else (xp, up, its)
 
-    def _advance(self, c: Candidate, xp, up) -> None:
+    def _advance(self, state: LocalState, c: Candidate, xp, up) -> LocalState:
         """(4.22): z_{t+1} = successor of the chosen stored point; shifted warm start."""
-        mem, t = self.memory, self.task
+        mem, t = state.memory, self.task
         ur = np.zeros(t.m) if t.u_rest is None else np.asarray(t.u_rest, float)
         if c.arrival:
             z_next, u_last = np.asarray(t.goal, float), ur
@@ -296,9 +316,9 @@ class LocalLMPC:
             k = min(c.time + 1, L - 1)
             z_next = np.asarray(mem.x[c.iteration, k])
             u_last = np.asarray(mem.u[c.iteration, c.time])
-        self.z = z_next
         g = shift_guess(xp, up, x_last=z_next, u_last=u_last)
-        self._guess = Guess(np.asarray(g.x), np.asarray(g.u), np.zeros((0,)))
+        return state._replace(z=z_next, guess=Guess(np.asarray(g.x), np.asarray(g.u),
+                                                    np.zeros((0,))))
 
 
 class LocalIteration(NamedTuple):
@@ -315,28 +335,126 @@ class LocalIteration(NamedTuple):
     failure: str | None
 
 
+def trajectory_violation(task: NonlinearTask, x, u, x_start, tol: float = 1e-7) -> str | None:
+    """None if (x [L+1, n], u [L, m]) starts at x_start, obeys the dynamics, the input bounds
+    and the state constraints of `task` within tol and ends at x_F (Assumption 1); else the
+    first violation, as a message."""
+    if not np.allclose(x[0], x_start):
+        return f"does not start at x_S = {np.asarray(x_start)}: {x[0]}"
+    for t in range(len(u)):
+        nxt = np.asarray(task.dynamics(jnp.asarray(x[t]), jnp.asarray(u[t]), None))
+        if np.abs(nxt - x[t + 1]).max() > tol:
+            return f"dynamics violated at t = {t}"
+        if np.any(u[t] < task.u_lb - tol) or np.any(u[t] > task.u_ub + tol):
+            return f"input bound violated at t = {t}: {u[t]}"
+    for t in range(len(x)):
+        if task.state_ineq is not None and float(
+                np.max(task.state_ineq(jnp.asarray(x[t]), None))) > tol:
+            return f"state constraint violated at t = {t}: {x[t]}"
+    if not task.at_goal(x[-1]):
+        return f"does not reach x_F: {x[-1]}"
+    return None
+
+
 def run_local_iteration(policy: LocalLMPC, memory: Memory, x_start,
                         max_steps: int = 200) -> LocalIteration:
     """Closed loop (4.1) with (4.23) from x_start until the goal is reached (|x - x_F| <=
-    goal_tol). Stops with a message naming the step and state if no candidate is feasible."""
+    goal_tol), on `rollouts.host_rollout`. Stops with a message naming the step and state if
+    no candidate is feasible."""
     task = policy.task
-    policy.start_iteration(memory)
-    xs, us, costs, times, solved, its = [np.asarray(x_start, float)], [], [], [], [], []
+    r = host_rollout(lambda x, u, t: task.dynamics(jnp.asarray(x), jnp.asarray(u), None),
+                     lambda s, x, t: policy.step(s, x), np.asarray(x_start, float), max_steps,
+                     task.at_goal, policy.init(memory), m=task.m)
     failure = None
-    while not task.at_goal(xs[-1]):
-        if len(us) >= max_steps:
-            failure = f"no arrival at the goal within max_steps = {max_steps}"
+    if r.stop == "max_steps":
+        failure = f"no arrival at the goal within max_steps = {max_steps}"
+    elif r.stop == "policy":
+        failure = (f"step t = {r.length}: no terminal candidate of (4.21) is feasible from "
+                   f"x = {r.x[r.length]} ({r.last_info.solved} FTOCPs tried)")
+    x, u = r.trajectory()
+    if r.length == 0:
+        return LocalIteration(x, u, np.zeros(0), np.zeros(0), np.zeros(0, int),
+                              np.zeros(0, int), failure)
+    info = r.infos()
+    return LocalIteration(x, u, np.asarray(info.cost, float), np.asarray(info.seconds, float),
+                          np.asarray(info.solved, int), np.asarray(info.sqp_iterations, int),
+                          failure)
+
+
+class LocalLearning(NamedTuple):
+    """What `learn_local` returns: the memory, every stored closed loop (iteration 0 first)
+    as (x, u), their iteration costs and durations (steps), the iterations' records,
+    `failures` (messages; the loop stops at the first) and the steps where Theorem 8's
+    argument (the planned cost of a minimum-time task drops by at least 1 per step) failed."""
+
+    memory: Memory
+    trajectories: list
+    iteration_cost: list
+    durations: list
+    iterations: list
+    failures: list
+    theorem8_violations: list
+
+    @property
+    def ok(self) -> bool:
+        return not self.failures and not self.theorem8_violations
+
+    @property
+    def non_increasing(self) -> bool:
+        c = self.iteration_cost
+        return all(c[j] <= c[j - 1] for j in range(1, len(c)))
+
+
+def learn_local(policy: LocalLMPC, x_start, first_x, first_u, iterations: int,
+                max_steps: int | None = None, capacity: int | None = None,
+                callback=None) -> LocalLearning:
+    """Iterations 1..`iterations` of the local LMPC (Section 4.3) from a first feasible
+    trajectory (Assumption 1, checked first): each closed loop from x_start, checked
+    (constraints, arrival), stored, and checked against Theorem 8 (minimum-time tasks). Stops
+    at the first failed iteration, keeping the earlier ones; a later iteration whose cost is
+    higher is reported as a failure. max_steps: per closed loop (default 4 x the first's);
+    capacity: stored steps per iteration (default first + 2 N + 2); callback(j, iteration)."""
+    task = policy.task
+    x_start = np.asarray(x_start, float)
+    first_x, first_u = np.asarray(first_x, float), np.asarray(first_u, float)
+    bad = trajectory_violation(task, first_x, first_u, x_start)
+    if bad:
+        raise ValueError(f"learn_local: argument 'first_x'/'first_u' (the first feasible "
+                         f"trajectory) {bad}")
+    L0 = len(first_u)
+    max_steps = 4 * L0 if max_steps is None else max_steps
+    capacity = L0 + 2 * policy.N + 2 if capacity is None else capacity
+    memory = empty_memory(iterations + 1, capacity, task.n, task.m)
+    memory = add_iteration(memory, task.cost, first_x, first_u)
+    trajs, costs, durations = [(first_x, first_u)], [float(memory.iteration_cost()[0])], [L0]
+    its, failures, violations = [], [], []
+    for j in range(1, iterations + 1):
+        it = run_local_iteration(policy, memory, x_start, max_steps=max_steps)
+        if callback is not None:
+            callback(j, it)
+        if it.failure:
+            failures.append(f"iteration {j}: {it.failure}")
             break
-        u, info = policy.step(xs[-1])
-        if u is None:
-            failure = (f"step t = {len(us)}: no terminal candidate of (4.21) is feasible from "
-                       f"x = {xs[-1]} ({info.solved} FTOCPs tried)")
+        bad = trajectory_violation(task, it.x, it.u, x_start)
+        if bad:
+            failures.append(f"iteration {j}: closed loop infeasible: {bad}")
             break
-        us.append(np.asarray(u, float))
-        xs.append(np.asarray(task.dynamics(jnp.asarray(xs[-1]), jnp.asarray(u), None), float))
-        costs.append(info.cost)
-        times.append(info.seconds)
-        solved.append(info.solved)
-        its.append(info.sqp_iterations)
-    return LocalIteration(np.array(xs), np.array(us).reshape(-1, task.m), np.array(costs),
-                          np.array(times), np.array(solved, int), np.array(its, int), failure)
+        if task.minimum_time:   # Theorem 8's argument: the planned cost drops by >= 1 a step
+            drops = np.diff(it.planned_cost)
+            if np.any(drops > -1 + 1e-9):
+                t = int(np.argmax(drops > -1 + 1e-9))
+                violations.append(f"iteration {j}, step {t + 1}: planned cost "
+                                  f"{it.planned_cost[t]} -> {it.planned_cost[t + 1]} "
+                                  f"(expected a drop of >= 1)")
+        memory = add_iteration(memory, task.cost, it.x, it.u)
+        its.append(it)
+        trajs.append((it.x, it.u))
+        costs.append(float(memory.iteration_cost()[j]))
+        durations.append(len(it.u))
+    increases = [f"J^{j} = {costs[j]} > J^{j - 1} = {costs[j - 1]}"
+                 for j in range(1, len(costs)) if costs[j] > costs[j - 1]]
+    if increases:
+        failures.append("iteration cost increased: " + "; ".join(increases) +
+                        " (cause: an SQP declared a feasible candidate infeasible, or a "
+                        "candidate's plan was not tracked; see step records)")
+    return LocalLearning(memory, trajs, costs, durations, its, failures, violations)

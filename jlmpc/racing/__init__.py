@@ -4,7 +4,7 @@ QP (9.8)-(9.11) and the racing loop (Section 9.4). See docs/RACING.md."""
 
 from jlmpc.racing.atv import ATVModel, atv_model
 from jlmpc.racing.config import RacingConfig
-from jlmpc.racing.lmpc import LocalLMPC, QPLayout, StepData, qp_layout
+from jlmpc.racing.lmpc import RACING_OSQP, LocalLMPC, QPLayout, StepData, StepSolution, qp_layout
 from jlmpc.racing.loop import RaceResult, race
 from jlmpc.racing.safe_set import LocalConvexSafeSet, local_convex_safe_set
 from jlmpc.racing.sysid import (
@@ -16,7 +16,7 @@ from jlmpc.racing.sysid import (
 )
 
 __all__ = [
-    "ATVModel", "LocalConvexSafeSet", "LocalLMPC", "QPLayout", "RaceResult", "RacingConfig",
+    "ATVModel", "LocalConvexSafeSet", "LocalLMPC", "QPLayout", "RACING_OSQP", "StepSolution", "RaceResult", "RacingConfig",
     "StepData", "atv_model", "epanechnikov", "kinematics", "kinematics_jacobian",
     "local_convex_safe_set", "local_linear_regression", "qp_layout", "race", "velocity_models",
 ]

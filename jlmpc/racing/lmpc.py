@@ -18,9 +18,11 @@ sum_k ||u_k - u_{k-1}||^2_dR (Section 9.4's input-rate cost; u_{-1} = last appli
 
 The sparsity pattern is fixed (built once, in numpy, with the structural zeros of A_k kept
 as explicit entries); each step one jitted function (sys-ID + ATV + safe set + QP numbers)
-returns the values of A in CSC order and q, l, u; OSQP is set up once and then only updated
-and warm-started. The same numbers solve on the JAX backend (`backend="jax"`), where the
-whole step (build + ADMM) is one jitted function.
+returns the values of A in CSC order and q, l, u. They are solved through the solver layer:
+on the host by `Fallback(OSQP(RACING_OSQP), Clarabel())` (the fixed-pattern path: OSQP is set
+up once, then only `Ax`, q, l, u are updated and warm-started; a step OSQP does not solve is
+re-solved by Clarabel), or on the JAX backend (`backend="jax"`), where the whole step
+(build + ADMM) is one jitted function.
 """
 
 from __future__ import annotations
@@ -33,14 +35,26 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-import osqp
 import scipy.sparse as sp
 
 from jlmpc.racing.atv import A_PATTERN, B_PATTERN, ATVModel, atv_model
 from jlmpc.racing.config import RacingConfig
 from jlmpc.racing.safe_set import LocalConvexSafeSet, local_convex_safe_set
 from jlmpc.racing.sysid import VelocityModels, kinematics_substepped_jacobian, velocity_models
-from jlmpc.solvers import Status
+from jlmpc.solvers import (
+    OSQP,
+    Clarabel,
+    Fallback,
+    JaxQPSettings,
+    OSQPSettings,
+    Status,
+    init,
+    qp_structure,
+    solve,
+    solve_qp,
+    update,
+    usable,
+)
 from rollouts.envs import track as trk
 
 N_STATE, N_INPUT = 6, 2
@@ -307,7 +321,7 @@ def build_step(config: RacingConfig, layout: QPLayout, track: trk.Track, d: Step
     return qp_numbers(config, layout, track, d, model), model
 
 
-class Solution(NamedTuple):
+class StepSolution(NamedTuple):
     """One step's result (numpy): status (a Status), X [N+1, n], U [N, 2], lam [M],
     sigma_lane [N], sigma_term [n], z_next [n] = S lambda (9.10), iterations, objective,
     time_build, time_solve [s]."""
@@ -326,59 +340,75 @@ class Solution(NamedTuple):
     sigma_ay: np.ndarray | None = None
 
 
-_OSQP_STATUS = {1: Status.SOLVED, 2: Status.SOLVED_INACCURATE, 3: Status.PRIMAL_INFEASIBLE,
-                4: Status.PRIMAL_INFEASIBLE, 5: Status.DUAL_INFEASIBLE, 6: Status.DUAL_INFEASIBLE,
-                7: Status.MAX_ITER, 8: Status.MAX_ITER, 9: Status.NUMERICAL_ERROR}
-
-OSQP_DEFAULTS = dict(eps_abs=1e-3, eps_rel=1e-3, max_iter=4000, polishing=True,
-                     warm_starting=True, adaptive_rho=True, verbose=False)
+#: OSQP as the racing LMPC runs it: OSQP's own defaults but max_iter 4000 and polishing on,
+#: no refinement re-solve (a step that OSQP does not solve goes to Clarabel instead)
+RACING_OSQP = OSQPSettings(eps_abs=1e-3, eps_rel=1e-3, eps_prim_inf=1e-4, eps_dual_inf=1e-4,
+                           max_iter=4000, polishing=True, polish_refine_iter=3,
+                           adaptive_rho=True, warm_starting=True, refine_eps=None)
 
 
 class LocalLMPC:
     """The local LMPC (9.8)-(9.11) on one track: a fixed QP structure, numbers rebuilt by one
-    jitted function per step, solved by OSQP (set up on the first step, then updated and
-    warm-started) or by the JAX ADMM (`backend="jax"`, build + solve in one jit).
+    jitted function per step, solved through the solver layer: `backend="osqp"` (default:
+    `Fallback(OSQP(RACING_OSQP), Clarabel())`, set up on the first step, then updated and
+    warm-started; `clarabel_fallback=False` for OSQP alone), "clarabel", a host solver object,
+    or "jax" (the JAX ADMM, build + solve in one jit).
 
-    `solve(data) -> Solution`. A status other than SOLVED/SOLVED_INACCURATE is returned as is
-    (NaN arrays); the racing loop handles it.
+    `solve(data) -> (StepSolution, StepModel)`. A status that is not `usable` is returned as
+    is (NaN arrays); the racing loop handles it. `fallbacks`: steps OSQP did not solve.
     """
 
-    def __init__(self, config: RacingConfig, track: trk.Track, backend: str = "osqp",
-                 osqp_settings: dict | None = None, jax_settings=None,
-                 clarabel_fallback: bool = True):
-        if backend not in ("osqp", "jax"):
-            raise ValueError(f"LocalLMPC: argument 'backend' must be 'osqp' or 'jax', "
-                             f"got {backend!r}")
+    def __init__(self, config: RacingConfig, track: trk.Track, backend="osqp",
+                 jax_settings: JaxQPSettings | None = None, clarabel_fallback: bool = True):
+        if isinstance(backend, str) and backend not in ("osqp", "clarabel", "jax"):
+            raise ValueError(f"LocalLMPC: argument 'backend' must be 'osqp', 'clarabel', 'jax' "
+                             f"or a host solver object, got {backend!r}")
         self.config, self.track, self.backend = config, track, backend
         self.layout = qp_layout(config)
-        self.osqp_settings = {**OSQP_DEFAULTS, **(osqp_settings or {})}
         self._build = jax.jit(functools.partial(build_step, config, self.layout))
-        self._solver = None
         self._last = None
-        self.retries = 0
-        self.fallback = clarabel_fallback
         if backend == "jax":
-            from jlmpc.solvers import JaxQPSettings
             self._jax_settings = jax_settings or JaxQPSettings(eps_abs=1e-5, eps_rel=1e-5)
             self._jax_solve = jax.jit(self._jax_step)
             self._warm = None
+            self.state = None
+            return
+        if backend == "osqp":
+            solver = Fallback(OSQP(RACING_OSQP), Clarabel()) if clarabel_fallback \
+                else OSQP(RACING_OSQP)
+        elif backend == "clarabel":
+            solver = Clarabel()
+        else:
+            solver = backend
+        # the fixed pattern (CSC, structural zeros of A_k kept); each step sends only values
+        self.state = init(solver, self.layout.P, self._csc(self.layout.const_vals[
+            self.layout.perm]))
+
+    @property
+    def fallbacks(self) -> int:
+        """Steps whose QP the first solver did not solve (re-solved by the second)."""
+        return int(getattr(getattr(self.state, "session", None), "fallbacks", 0))
+
+    def _csc(self, Ax) -> sp.csc_matrix:
+        lay = self.layout
+        return sp.csc_matrix((np.asarray(Ax, np.float64), lay.A_indices, lay.A_indptr),
+                             shape=(lay.nc, lay.nz))
 
     # --- JAX backend -------------------------------------------------------------------
     def _jax_step(self, track, d, x0, y0):
-        from jlmpc.solvers._jax_backend import solve_qp as jax_solve_qp
         lay = self.layout
         nums, model = build_step(self.config, lay, track, d)
         dtype = d.x.dtype
         A = jnp.zeros((lay.nc, lay.nz), dtype).at[lay.A_indices, lay.A_cols].set(nums.Ax)
         Pu = lay.P.toarray()
         P = jnp.asarray(Pu + np.triu(Pu, 1).T, dtype)
-        res = jax_solve_qp(P, nums.q, A, nums.l, nums.u, self._jax_settings, check=False,
-                           x0=x0, y0=y0, structure=self._structure())
+        res = solve_qp(P, nums.q, A, nums.l, nums.u, backend="jax",
+                       settings=self._jax_settings, check=False, x0=x0, y0=y0,
+                       structure=self._jax_structure)
         return res, model
 
     @functools.cached_property
     def _jax_structure(self):
-        from jlmpc.solvers._jax_backend import qp_structure
         lay = self.layout
         A = np.zeros((lay.nc, lay.nz))
         A[lay.A_indices, lay.A_cols] = 1.0
@@ -389,9 +419,6 @@ class LocalLMPC:
         hi = np.full(lay.nc, 1.0)
         lo[:eq] = hi[:eq] = 0.0
         return qp_structure(P, A, lo, hi)
-
-    def _structure(self):
-        return self._jax_structure
 
     def _shift(self, z):
         """A primal warm start: the previous plan's states and inputs one step on."""
@@ -404,24 +431,13 @@ class LocalLMPC:
         sa = np.concatenate([sa[1:], sa[-1:]]) if sa.size else sa
         return np.concatenate([X.ravel(), U.ravel(), lam, sl, st, sa])
 
-    def _clarabel(self, Ax, q, l, u):
-        """The same QP on Clarabel (dense conversion; only used when OSQP fails)."""
-        from jlmpc.solvers import INF, solve_qp
-        lay = self.layout
-        A = sp.csc_matrix((Ax, lay.A_indices, lay.A_indptr), shape=(lay.nc, lay.nz)).toarray()
-        Pu = lay.P.toarray()
-        big = osqp.constant("OSQP_INFTY")
-        l = np.where(l <= -big, -INF, l)
-        u = np.where(u >= big, INF, u)
-        return solve_qp(Pu + np.triu(Pu, 1).T, q, A, l, u, backend="clarabel", check=False)
-
     def reset_warm_start(self):
         """Forgets the previous solution (e.g. after a lap change shifted s by L)."""
         self._last = None
         self._warm = None
 
     # --- solve ---------------------------------------------------------------------------
-    def solve(self, d: StepData) -> tuple[Solution, StepModel]:
+    def solve(self, d: StepData) -> tuple[StepSolution, StepModel]:
         lay = self.layout
         t0 = time.perf_counter()
         if self.backend == "jax":
@@ -432,46 +448,30 @@ class LocalLMPC:
             status, iters, obj = int(res.status), int(res.iterations), float(res.obj)
             t1 = time.perf_counter()
             t_build, t_solve = 0.0, t1 - t0
-            if status in (Status.SOLVED, Status.SOLVED_INACCURATE):
+            if usable(status):
                 self._warm = (res.x, res.y)
         else:
             nums, model = self._build(self.track, d)
             Ax, q, l, u = (np.asarray(a, dtype=np.float64) for a in nums)
             t1 = time.perf_counter()
-            l = np.where(np.isinf(l), -osqp.constant("OSQP_INFTY"), l)
-            u = np.where(np.isinf(u), osqp.constant("OSQP_INFTY"), u)
-            if self._solver is None:
-                A = sp.csc_matrix((Ax, lay.A_indices, lay.A_indptr), shape=(lay.nc, lay.nz))
-                self._solver = osqp.OSQP()
-                self._solver.setup(lay.P, q, A, l, u, **self.osqp_settings)
-            else:
-                self._solver.update(Ax=Ax, q=q, l=l, u=u)
-                if self._last is not None:   # warm start from the previous plan, shifted
-                    self._solver.warm_start(x=self._shift(self._last[0]), y=self._last[1])
-            res = self._solver.solve(raise_error=False)
-            status = int(_OSQP_STATUS.get(int(res.info.status_val), Status.NUMERICAL_ERROR))
-            iters = int(res.info.iter)
-            z, obj = np.asarray(res.x), float(res.info.obj_val)
-            if status not in (Status.SOLVED, Status.SOLVED_INACCURATE) and self.fallback:
-                # ADMM stalls on some degenerate steps (seen: sliding at the limit); the
-                # interior-point reference solves those in ~10 iterations
-                self.retries += 1
-                r = self._clarabel(Ax, q, l, u)
-                status, iters = int(r.status), iters + int(r.iterations)
-                z, obj = np.asarray(r.x), float(r.obj)
-            if status in (Status.SOLVED, Status.SOLVED_INACCURATE):
+            self.state = update(self.state, A_data=Ax)
+            x0, y0 = (None, None) if self._last is None else (self._shift(self._last[0]),
+                                                               self._last[1])
+            res = solve(self.state, q, l, u, x0, y0)
+            status, iters = int(res.status), int(res.iterations)
+            z, obj = np.asarray(res.x), float(res.obj)
+            if usable(status):
                 self._last = (z.copy(), np.asarray(res.y).copy())
             t_build, t_solve = t1 - t0, time.perf_counter() - t1
-        if status not in (Status.SOLVED, Status.SOLVED_INACCURATE) or not np.all(np.isfinite(z)):
+        if not usable(status) or not np.all(np.isfinite(z)):
             nan = np.full(lay.nz, np.nan)
             X, U, lam, sl, st = lay.split(nan)
-            status = status if status not in (Status.SOLVED, Status.SOLVED_INACCURATE) \
-                else int(Status.NUMERICAL_ERROR)
-            return Solution(status, X, U, lam, sl, st, np.full(N_STATE, np.nan), iters,
-                            np.nan, t_build, t_solve), model
+            status = status if not usable(status) else int(Status.NUMERICAL_ERROR)
+            return StepSolution(status, X, U, lam, sl, st, np.full(N_STATE, np.nan), iters,
+                                np.nan, t_build, t_solve), model
         X, U, lam, sl, st = lay.split(z)
         succ = np.asarray(model.safe_set.successors)
         lam_c = np.clip(lam, 0.0, None) * np.asarray(model.safe_set.mask)
         z_next = succ.T @ (lam_c / max(lam_c.sum(), 1e-12))
-        return Solution(status, X, U, lam, sl, st, z_next, iters, obj, t_build, t_solve,
-                        z[lay.ay_slice].copy()), model
+        return StepSolution(status, X, U, lam, sl, st, z_next, iters, obj, t_build, t_solve,
+                            z[lay.ay_slice].copy()), model

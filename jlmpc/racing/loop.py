@@ -24,7 +24,7 @@ import numpy as np
 
 from jlmpc.racing.config import RacingConfig
 from jlmpc.racing.lmpc import LocalLMPC, StepData
-from jlmpc.solvers import Status
+from jlmpc.solvers import Status, usable
 from rollouts.envs import track as trk
 from rollouts.envs.path_follower import PathFollowerParams
 
@@ -205,7 +205,7 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
                          sid_x=sx, sid_u=su, sid_xn=sxn, sid_mask=mask)
             t_prep = time.perf_counter() - t_start
             sol, _ = ctrl.solve(d)
-            ok = sol.status in (Status.SOLVED, Status.SOLVED_INACCURATE)
+            ok = bool(usable(sol.status))
             if ok:
                 fallbacks = 0
                 u = np.clip(sol.U[0], [-config.steer_max, config.accel_min],

@@ -49,66 +49,107 @@ class _Backup:
     """The shifted scenario-tree policy of the last solved LP (Scokaert and Mayne): after a
     step with disturbance w, the inputs of the next depth interpolate the children with the
     weights of w over the vertices of W. Robustly feasible for the remaining depth of the
-    tree whenever that LP was feasible (its leaves lie in CS~)."""
+    tree whenever that LP was feasible (its leaves lie in CS~). Frozen: `next_input` returns
+    the input and the advanced tree."""
 
-    def __init__(self, Uz, N, V, Wv):
+    def __init__(self, Uz, N, V, Wv, depth=0, weights=None):
         self.Uz, self.N, self.V, self.Wv = Uz, N, V, Wv
-        self.depth, self.weights = 0, {0: 1.0}
+        self.depth, self.weights = depth, {0: 1.0} if weights is None else weights
 
     def next_input(self, w):
-        """The input after disturbance w, or None when the tree is used up."""
+        """(the input after disturbance w, the advanced tree), or (None, self) when the tree
+        is used up."""
         if self.depth + 1 >= self.N:
-            return None
+            return None, self
         lam = disturbance_weights(self.Wv, w)
-        self.weights = {p * self.V + v: wp * lam[v] for p, wp in self.weights.items()
-                        for v in range(self.V) if lam[v] > 0}
-        self.depth += 1
-        off = sum(self.V ** j for j in range(self.depth))
-        return sum(wt * self.Uz[off + node] for node, wt in self.weights.items())
+        weights = {p * self.V + v: wp * lam[v] for p, wp in self.weights.items()
+                   for v in range(self.V) if lam[v] > 0}
+        depth = self.depth + 1
+        off = sum(self.V ** j for j in range(depth))
+        u = sum(wt * self.Uz[off + node] for node, wt in weights.items())
+        return u, _Backup(self.Uz, self.N, self.V, self.Wv, depth, weights)
 
 
-def _chunk(args):
-    (A, B, P, q, Alp, l, u, H_O, h_O, m, x0s, ws, tol, N, Wv, backup) = args
-    from jlmpc.solvers import make_solver
+class Job(NamedTuple):
+    """One worker's share of the closed loops: the system (A, B), the LP (P, q, A_lp, l, u;
+    rows 0..n-1 fix x_0), the goal set O as H_O x <= h_O + tol, the input dimension m, the
+    initial states x0s [R, n] and disturbances ws [R, T, n], the horizon N and disturbance
+    vertices Wv [V, n] of the scenario tree, and whether to use the shifted-tree backup."""
 
-    solver = make_solver("clarabel")
-    R, T, n = ws.shape
-    V = len(Wv)
-    Nu = sum(V ** k for k in range(N))
+    A: np.ndarray
+    B: np.ndarray
+    P: np.ndarray
+    q: np.ndarray
+    A_lp: np.ndarray
+    l: np.ndarray
+    u: np.ndarray
+    H_O: np.ndarray
+    h_O: np.ndarray
+    m: int
+    x0s: np.ndarray
+    ws: np.ndarray
+    tol: float
+    N: int
+    Wv: np.ndarray
+    backup: bool
+
+
+class StepInfo(NamedTuple):
+    """Per closed-loop step: the LP's status, its optimum (NaN unless usable) and whether the
+    input came from the backup tree."""
+
+    status: int
+    obj: float
+    backup: bool
+
+
+def _chunk(job: Job):
+    """The closed loops of one job, one LP at a time on one Clarabel session (set up once;
+    per step only the x_0 rows change), each on `rollouts.host_rollout`."""
+    from jlmpc.ftocp import set_initial_state
+    from jlmpc.solvers import init, solve, usable
+    from rollouts.host import host_rollout
+
+    state = init("clarabel", job.P, job.A_lp)
+    R, T, n = job.ws.shape
+    V = len(job.Wv)
+    Nu = sum(V ** k for k in range(job.N))
     xs = np.full((R, T + 1, n), np.nan)
-    us = np.full((R, T, m), np.nan)
+    us = np.full((R, T, job.m), np.nan)
     st = np.full((R, T), int(Status.NOT_RUN), dtype=np.int32)
     obj = np.full((R, T), np.nan)
     done = np.zeros((R, T + 1), dtype=bool)
     used_backup = np.zeros((R, T), dtype=bool)
+
+    def in_goal(x):
+        return bool(np.all(job.H_O @ x <= job.h_O + job.tol))
+
+    def policy(tree, x, t, ws):
+        res = solve(state, job.q, *set_initial_state(job.l, job.u, x))
+        if usable(res.status):
+            z = np.asarray(res.x)
+            tree = _Backup(z[n:n + Nu * job.m].reshape(Nu, job.m), job.N, V, job.Wv) \
+                if job.backup else None
+            return z[n:n + job.m], tree, StepInfo(int(res.status), float(res.obj), False)
+        ut, tree = tree.next_input(ws[t - 1]) if tree is not None else (None, None)
+        return ut, tree, StepInfo(int(res.status), np.nan, ut is not None)
+
     for r in range(R):
-        x = x0s[r].copy()
-        xs[r, 0] = x
-        arrived = bool(np.all(H_O @ x <= h_O + tol))
-        done[r, 0] = arrived
-        tree = None
-        for t in range(T):
-            if arrived:
-                done[r, t + 1:] = True
-                break
-            l[:n], u[:n] = x, x
-            res = solver.solve(P, q, Alp, l, u)
-            st[r, t] = int(res.status)
-            if res.status == Status.SOLVED:
-                obj[r, t] = float(res.obj)
-                z = np.asarray(res.x)
-                ut = z[n:n + m]
-                tree = _Backup(z[n:n + Nu * m].reshape(Nu, m), N, V, Wv) if backup else None
-            else:
-                ut = tree.next_input(ws[r, t - 1]) if tree is not None else None
-                if ut is None:
-                    break
-                used_backup[r, t] = True
-            us[r, t] = ut
-            x = A @ x + B @ ut + ws[r, t]
-            xs[r, t + 1] = x
-            arrived = bool(np.all(H_O @ x <= h_O + tol))
-            done[r, t + 1] = arrived
+        ws = job.ws[r]
+        out = host_rollout(lambda x, u, t, ws=ws: job.A @ x + job.B @ u + ws[t],
+                           lambda tree, x, t, ws=ws: policy(tree, x, t, ws), job.x0s[r], T,
+                           in_goal, None, m=job.m)
+        L = out.length
+        xs[r, :L + 1] = out.x[:L + 1]
+        us[r, :L] = out.u[:L]
+        if L:
+            info = out.infos()
+            st[r, :L], obj[r, :L], used_backup[r, :L] = info.status, info.obj, info.backup
+        if out.stop == "policy":         # the LP at step L failed and there was no backup
+            st[r, L] = out.last_info.status
+        done[r, :L + 1] = False
+        if out.stop == "goal":
+            done[r, L:] = True
     return xs, us, st, done, obj, used_backup
 
 
@@ -150,8 +191,8 @@ def host_closed_loops(ctrl, lp, O, x0s, ws, workers: int | None = None,
     workers = workers or os.cpu_count() or 1
     workers = max(1, min(workers, R // 16 or 1))
     bounds = np.linspace(0, R, workers + 1).astype(int)
-    jobs = [(ctrl.A, ctrl.B, *[a.copy() for a in mats], H_O, h_O, ctrl.m,
-             x0s[a:b], ws[a:b], tol, ctrl.N, ctrl.W_vertices, backup)
+    jobs = [Job(ctrl.A, ctrl.B, *[a.copy() for a in mats], H_O, h_O, ctrl.m,
+                x0s[a:b], ws[a:b], tol, ctrl.N, ctrl.W_vertices, backup)
             for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
     if len(jobs) == 1:
         parts = [_chunk(jobs[0])]

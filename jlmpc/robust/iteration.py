@@ -1,30 +1,39 @@
-"""One iteration of the sample-based robust LMPC (Sections 6.4-6.5): R closed loops of the
-policy (6.14) under sampled disturbances, then the lifted points of CS~^j (6.19) and Q~^j
-(6.24) from their data.
+"""The sample-based robust LMPC (Sections 6.4-6.5): one iteration (`run_iteration`: R closed
+loops of the policy (6.14) under sampled disturbances, then the lifted points of CS~^j (6.19)
+and Q~^j (6.24) from their data) and the learning loop over iterations (`learn_robust`), with
+a linear first controller for iteration 0 (`robust_linear_gain`, `linear_iteration`).
 
-    problem = double_integrator_problem()             # experiments/_robust.py builds one
-    terminal = polyhedral_terminal(O)                 # CS~^0 = O, Q~^0 = 0
-    x0, _ = problem.ctrl.explore(problem.ctrl.lp(terminal), [-1, 0])        # (6.16)
-    out = run_iteration(problem, terminal, x0, ws)    # ws [R, T, n]
-    terminal = next_terminal([*history, out.lifted])
+    problem = robust_double_integrator()              # jlmpc.examples, (6.26)
+    out = learn_robust(problem, 10, key, lambda k: box_uniform(k, lo, hi, (R, T)),
+                       direction=[-1, 0])             # exploration (6.16), Section 6.6.3
+    out.iterations[-1].x0, out.terminal               # x0^j, CS~^j / Q~^j
 """
 
 from __future__ import annotations
 
+import time
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jlmpc.polytopes import from_vertices, lqr_gain, mrpi_outer, vertices
+from jlmpc.ftocp import with_initial_state
+from jlmpc.polytopes import (
+    from_vertices,
+    lqr_gain,
+    mrpi_outer,
+    robust_reachable_vertices,
+    vertices,
+)
 from jlmpc.robust.host_loops import host_closed_loops
 from jlmpc.robust.lmpc import RobustLMPC
-from jlmpc.robust.pwa import PolyhedralTerminal, distance_1norm_pieces, polyhedral_terminal
+from jlmpc.robust.pwa import distance_1norm_pieces
 from jlmpc.robust.sample_based import RolloutData, realised_cost_to_go, sample_based_sets
 from jlmpc.sets import Box, Polytope
-from jlmpc.solvers import Status
-from rollouts.stochastic import rollout_disturbed
+from jlmpc.solvers import Status, solve_qp, usable
+from jlmpc.terminals import PolyhedralTerminal, polyhedral_terminal
+from rollouts.stochastic import batch_rollouts, rollout_disturbed
 
 
 class RobustProblem(NamedTuple):
@@ -159,3 +168,128 @@ def realised_costs(problem: RobustProblem, res: IterationResult) -> np.ndarray:
     ok = (res.arrival >= 0) & ~res.failed
     return np.where(ok, ctg, np.nan)
 
+
+
+# ----------------------------------------------------------------------------- learning loop
+
+def robust_linear_gain(problem: RobustProblem, x0, horizon: int = 120,
+                       ladder=(1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0)):
+    """A robustly feasible first controller (iteration 0 of Section 6.6.4): the first LQR
+    gain (Q = I, R = r I, r on the ladder) whose exact robust tube from x0 (vertex
+    propagation, (6.5) for linear feedback) stays in X with inputs in U for `horizon` steps.
+    Returns (K [m, n], r); raises RuntimeError when no gain on the ladder qualifies."""
+    c = problem.ctrl
+    A, B = np.asarray(c.A), np.asarray(c.B)
+    W = from_vertices(c.W_vertices)
+    for r in ladder:
+        K = lqr_gain(A, B, np.eye(c.n), r * np.eye(c.m))
+        V = np.vstack(robust_reachable_vertices(A + B @ K, x0, W, horizon))
+        if bool(np.all(np.asarray(c.X.contains(jnp.asarray(V), 0.0)))) and bool(
+                np.all(np.asarray(c.U.contains(jnp.asarray(V @ K.T), 0.0)))):
+            return K, r
+    raise RuntimeError("robust_linear_gain: no LQR gain on the ladder is robustly feasible "
+                       "from x0")
+
+
+def linear_iteration(problem: RobustProblem, K, x0, ws):
+    """Iteration 0 from the linear controller u = K x: closed loops under ws [R, T, n] until
+    O, their realised costs (6.21) and the lifted points of CS~^0/Q~^0 (6.19), (6.24).
+    Returns ((points, values), J [R], arrival [R]); RuntimeError if a loop misses O."""
+    c = problem.ctrl
+    Kj, A, B = jnp.asarray(K), jnp.asarray(c.A), jnp.asarray(c.B)
+    r = batch_rollouts(lambda x, u: A @ x + B @ u, lambda x: (Kj @ x, ()), jnp.asarray(x0),
+                       jnp.asarray(ws), goal=problem.in_goal)
+    done = np.asarray(r.done)
+    arrival = np.where(done.any(1), np.argmax(done, 1), -1)
+    if np.any(arrival < 0):
+        raise RuntimeError(f"linear_iteration: {int((arrival < 0).sum())} roll-outs did not "
+                           f"reach O; give more steps")
+    valid = np.arange(done.shape[1])[None] <= arrival[:, None]
+    x = np.where(valid[..., None], np.asarray(r.x), 0.0)
+    data = RolloutData(jnp.asarray(x), r.u, jnp.asarray(valid))
+    J = np.asarray(realised_cost_to_go(problem.stage_cost, data))[:, 0]
+    pts, vals, _ = sample_based_sets(problem.stage_cost, data, problem.O_vertices)
+    return (pts, vals), J, arrival
+
+
+class RobustIteration(NamedTuple):
+    """One iteration of `learn_robust`: its index, the initial state x0 [n] and the status of
+    choosing it (the exploration LP (6.16), or the LP (6.12) at a given x0), the LMPC value
+    J^LMPC(x0) of (6.12) (NaN with exploration), the closed loops (None when x0 failed), the
+    terminal the iteration used and the one after it (CS~^j, Q~^j), its LP's rows and
+    variables, and seconds (x0, closed loops, sets)."""
+
+    iteration: int
+    x0: np.ndarray
+    x0_status: Status
+    lmpc_value: float
+    result: IterationResult | None
+    terminal: PolyhedralTerminal
+    updated: PolyhedralTerminal
+    lp_rows: int
+    lp_vars: int
+    seconds: tuple
+
+
+class RobustLearning(NamedTuple):
+    """What `learn_robust` returns: the per-iteration records, the lifted points of every
+    iteration (0 first, if given) and the final terminal CS~/Q~."""
+
+    iterations: list
+    lifted: list
+    terminal: PolyhedralTerminal
+
+
+def learn_robust(problem: RobustProblem, iterations: int, key, sample, *, x0=None,
+                 direction=None, margin: float = 0.0, lifted=None,
+                 executor: str = "host", backend: str = "clarabel",
+                 workers: int | None = None, callback=None) -> RobustLearning:
+    """The sample-based robust LMPC learning loop (Sections 6.4-6.5): at iteration j, the LP
+    (6.12) of CS~^{j-1}, Q~^{j-1}; x0 either fixed (`x0`: the LP's value there is recorded;
+    the loop stops where it is not usable) or the furthest feasible state along `direction`
+    (6.16), moved `margin` inside; R closed loops under ws = sample(k) [R, T, n], k from
+    `key` split once per iteration; CS~^j, Q~^j from all completed loops so far (6.19),
+    (6.24). lifted: iteration 0's points (default: CS~^0 = O, Q~^0 = 0). callback(record)
+    after each iteration (progress, partial results)."""
+    if (x0 is None) == (direction is None):
+        raise ValueError("learn_robust: give exactly one of 'x0' (fixed) and 'direction' "
+                         "(exploration (6.16))")
+    lifted = list(lifted or [])
+    terminal = next_terminal(lifted) if lifted else polyhedral_terminal(problem.O)
+    records = []
+    for j in range(1, iterations + 1):
+        t0 = time.perf_counter()
+        lp = problem.ctrl.lp(terminal)
+        nc, nz = int(lp.A.shape[0]), int(lp.A.shape[1])
+        value = np.nan
+        if direction is not None:
+            xj, status = problem.ctrl.explore(lp, direction, margin)
+            failed = not np.all(np.isfinite(xj))
+        else:
+            xj = np.asarray(x0, dtype=float)
+            feas = solve_qp(*with_initial_state(lp, jnp.asarray(xj)), backend="clarabel")
+            status, value = Status(int(feas.status)), float(feas.obj)
+            failed = not usable(feas.status)
+        if failed:
+            records.append(RobustIteration(j, xj, status, value, None, terminal, terminal, nc,
+                                           nz, (time.perf_counter() - t0, 0.0, 0.0)))
+            if callback is not None:
+                callback(records[-1])
+            break
+        key, k = jax.random.split(key)
+        ws = sample(k)
+        t1 = time.perf_counter()
+        res = run_iteration(problem, terminal, xj, ws, executor, backend, workers)
+        t2 = time.perf_counter()
+        used = terminal
+        if res.lifted is not None:
+            lifted.append(res.lifted)
+            terminal = next_terminal(lifted)
+        t3 = time.perf_counter()
+        records.append(RobustIteration(j, xj, status, value, res, used, terminal, nc, nz,
+                                       (t1 - t0, t2 - t1, t3 - t2)))
+        if callback is not None:
+            callback(records[-1])
+        if res.lifted is None:
+            break
+    return RobustLearning(records, lifted, terminal)

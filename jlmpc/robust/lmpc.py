@@ -30,25 +30,10 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
 
-from jlmpc.robust.pwa import MaxAffine, PolyhedralTerminal
+from jlmpc.ftocp import with_initial_state
 from jlmpc.sets import Box, Polytope
-from jlmpc.solvers import INF, Status, solve_qp
-
-
-class RobustLP(NamedTuple):
-    """The LP of (6.12) for one terminal (P [nz, nz] = 0, q [nz], A [nc, nz], l, u [nc]);
-    rows 0..n-1 fix x_0."""
-
-    P: jax.Array
-    q: jax.Array
-    A: jax.Array
-    l: jax.Array
-    u: jax.Array
-
-    def at(self, x):
-        """(P, q, A, l, u) with x_0 = x [n]."""
-        n = x.shape[-1]
-        return (self.P, self.q, self.A, self.l.at[:n].set(x), self.u.at[:n].set(x))
+from jlmpc.solvers import INF, QP, Status, solve_qp, usable
+from jlmpc.terminals import MaxAffine, PolyhedralTerminal
 
 
 class RobustInfo(NamedTuple):
@@ -147,8 +132,9 @@ class RobustLMPC:
             c.append(ck)
         return S, c
 
-    def lp(self, terminal: PolyhedralTerminal, dtype=jnp.float64) -> RobustLP:
-        """The LP (6.12) for CS~, Q~ = `terminal` (x_0 rows set to 0; use `.at(x)`)."""
+    def lp(self, terminal: PolyhedralTerminal, dtype=jnp.float64) -> QP:
+        """The LP (6.12) for CS~, Q~ = `terminal` as a canonical `QP` (P = 0; rows 0..n-1 fix
+        x_0, set to 0 here: `ftocp.with_initial_state(lp, x)`)."""
         n, m, N, V = self.n, self.m, self.N, self.V
         S, c = self._tree
         Nu, L = self.num_nodes, self.num_leaves
@@ -215,8 +201,8 @@ class RobustLMPC:
         q = np.zeros(nz)
         q[it] = 1.0
         cast = lambda a: jnp.asarray(a, dtype)  # noqa: E731
-        return RobustLP(cast(np.zeros((nz, nz))), cast(q), cast(A), cast(np.concatenate(lo)),
-                        cast(np.concatenate(hi)))
+        return QP(cast(np.zeros((nz, nz))), cast(q), cast(A), cast(np.concatenate(lo)),
+                  cast(np.concatenate(hi)))
 
     # --- using the LP ------------------------------------------------------------------
     def first_input(self, z):
@@ -227,19 +213,18 @@ class RobustLMPC:
         """All tree inputs [N_u, m] (node order: depth by depth, child = parent * V + v)."""
         return z[self.n:self.n + self.num_nodes * self.m].reshape(self.num_nodes, self.m)
 
-    def policy(self, lp: RobustLP, backend: str = "clarabel"):
+    def policy(self, lp: QP, backend="clarabel"):
         """x [n] -> (u [m], RobustInfo): the LMPC law (6.14), pure (jit/vmap/scan). u is NaN
-        when the LP is not solved (a state outside the domain (6.15))."""
+        when the LP's status is not `usable` (e.g. a state outside the domain (6.15))."""
 
         def pi(x):
-            res = solve_qp(*lp.at(x), backend=backend)
-            ok = res.status == int(Status.SOLVED)
-            u = jnp.where(ok, self.first_input(res.x), jnp.nan)
+            res = solve_qp(*with_initial_state(lp, x), backend=backend)
+            u = jnp.where(usable(res.status), self.first_input(res.x), jnp.nan)
             return u, RobustInfo(res.status, res.obj)
 
         return pi
 
-    def explore(self, lp: RobustLP, direction, margin: float = 0.0
+    def explore(self, lp: QP, direction, margin: float = 0.0
                 ) -> tuple[np.ndarray, Status]:
         """(6.16): x_0 = argmax a'x over the domain (6.15) with a_perp x = 0 (Clarabel), moved
         `margin` back along -a (the argmax lies on the boundary of the domain, where a later
@@ -260,7 +245,7 @@ class RobustLMPC:
         q = np.zeros_like(np.asarray(lp.q))
         q[:n] = -a
         res = solve_qp(np.asarray(lp.P), q, A, l, u, backend="clarabel")
-        if res.status != Status.SOLVED:
+        if not usable(res.status):
             return np.full(n, np.nan), Status(int(res.status))
         x0 = np.asarray(res.x[:n]) - margin * a / np.linalg.norm(a)
-        return x0, Status.SOLVED
+        return x0, Status(int(res.status))

@@ -22,9 +22,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from jlmpc.ftocp import TerminalHull
-from jlmpc.policies.lmpc import padded_hull
 from jlmpc.safe_sets import lower_hull_indices
 from jlmpc.solvers import INF, Status, solve_qp
+from jlmpc.terminals import padded_hull
 
 
 class RolloutData(NamedTuple):

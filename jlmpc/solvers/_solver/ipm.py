@@ -1,0 +1,428 @@
+"""A batched primal-dual interior-point method (Mehrotra predictor-corrector) in pure JAX.
+
+Solves the canonical QP of the bridge (`jlmpc.solvers._qp`)
+
+    minimise 1/2 z'Pz + q'z   subject to   l <= A z <= u,
+
+P symmetric PSD (an LP is P = 0). It jit-compiles with static settings (`IPMSettings`),
+vmaps over any of P, q, A, l, u, and runs in float32 or float64; gradients come from the
+implicit adjoint (`jlmpc.solvers._adjoint`). Solver object `IPM`; backend name
+`solve_qp(..., backend="jax-ipm")`; on the null space of the equality rows it is
+`EqualityEliminated(IPM(...))`.
+
+Formulation (static shapes, masks instead of indexing). Every row i has two one-sided slots:
+an upper one (a_i'z + s_u = u_i, s_u >= 0, multiplier lam_u >= 0) used where u_i is finite
+and l_i != u_i, and a lower one (-a_i'z + s_l = -l_i, lam_l >= 0) used where l_i is finite
+and l_i != u_i; a row with l_i = u_i (finite) is an equality a_i'z = u_i with a free
+multiplier y_e; a row with both bounds infinite (|bound| >= INF or +-inf) is masked out. The
+masks are computed from the values of l, u, so they may differ across a vmapped batch. The
+dual returned is y = lam_u - lam_l + y_e (OSQP's convention: P z + q + A'y = 0).
+
+Newton step: the slacks and multipliers of the inequalities are eliminated exactly, giving
+the dense normal equations (n x n)
+
+    (P + rho I + A' diag(lam_u/s_u + lam_l/s_l + [eq]/delta) A) dz = r,
+
+factorised once per iteration by Cholesky and used for the predictor, the corrector and a
+few steps of iterative refinement against the unregularised system (rho = delta = 0); the
+equality rows enter through the dual regularisation delta (a quasi-definite KKT system), so
+no equality-constrained solve is needed. With A shared across a vmapped batch (in_axes None)
+`A' (d * A)` becomes one large matrix product `[n, m] x [m, B n]` (see `_normal_matrix`),
+which is where almost all the work is (m n^2 per problem and iteration).
+
+Scaling: Ruiz equilibration of [[P, A'], [A, 0]] (`jlmpc.solvers._scaling.ruiz`, computed
+from P and A only, so a shared A keeps one shared scaling), then a per-problem cost scale
+1 / max(|q~|_inf, |P~|_max) (clipped to [1e-4, 1e4]).
+
+Termination (checked after every iteration on the unscaled iterate, infinity norms):
+  primal   max violation of l <= Az <= u    <= eps (1 + |Az|)
+  dual     |Pz + q + A'y|                    <= eps (1 + max(|Pz|, |q|, |A'y|))
+  gap      |p_obj - d_obj|                   <= eps (1 + min(|p_obj|, |d_obj|))
+with eps = 1e-8 (float64) / 1e-5 (float32) by default. Infeasibility (checked on the scaled
+problem, certificates as in OSQP):
+  PRIMAL_INFEASIBLE  the current multiplier y satisfies |A'y| <= eps_inf |y| and
+                     sum_i u_i max(y_i, 0) + l_i min(y_i, 0) < -eps_inf |y| (a Farkas
+                     certificate; in an infeasible-start IPM on an infeasible problem the
+                     multipliers grow along such a direction);
+  DUAL_INFEASIBLE    the last search direction d satisfies |P d| <= eps_inf |d|,
+                     q'd < -eps_inf |d| and A d in the recession cone of [l, u] (a ray of
+                     unboundedness).
+Both tests are sound up to eps_inf (a certificate that passes proves infeasibility to that
+tolerance) but not complete: a problem on which the iterates do not align with a certificate
+within max_iter ends with MAX_ITER. Non-finite iterates (e.g. a failed Cholesky) end with
+NUMERICAL_ERROR. When max_iter is reached with all three measures below eps_inaccurate the
+status is SOLVED_INACCURATE (x, y, obj returned, as every backend does for that status);
+otherwise x, y, obj are NaN unless the status is SOLVED or SOLVED_INACCURATE.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jlmpc.solvers._iterate import RUNNING, run
+from jlmpc.solvers._linalg import small_chol as _small_chol
+from jlmpc.solvers._linalg.precision import highest
+from jlmpc.solvers._qp import INF, clip_bounds, float_dtype
+from jlmpc.solvers._solution import Solution, Stats, Status
+from jlmpc.solvers._transforms.scaling import ruiz
+
+
+@dataclass(frozen=True)
+class IPMSettings:
+    """Static configuration of the interior-point method (hashable: a jit static argument).
+
+    Values left as None resolve by dtype (float64 / float32):
+      eps             1e-8 / 1e-5   relative primal, dual and gap tolerance (see module doc)
+      eps_inaccurate  1e-5 / 1e-3   at max_iter: below this, SOLVED_INACCURATE
+      eps_inf         1e-7 / 1e-5   infeasibility-certificate tolerance
+      reg_primal      1e-10 / 1e-7  rho = reg_primal + eps_machine max diag(P + A'WA)
+      reg_dual        1e-9 / 1e-4   delta of the equality rows (relative to the scaled rows)
+    max_iter: iterations (each one Cholesky factorisation); refine_iters: iterative
+    refinement steps per solve (removes the bias of rho and delta); step_fraction: fraction
+    of the step to the boundary; scaling_iters: Ruiz passes (0 = none).
+    """
+
+    max_iter: int = 50
+    eps: float | None = None
+    eps_inaccurate: float | None = None
+    eps_inf: float | None = None
+    reg_primal: float | None = None
+    reg_dual: float | None = None
+    refine_iters: int = 2
+    step_fraction: float = 0.99
+    scaling_iters: int = 10
+
+    def __post_init__(self):
+        if int(self.max_iter) < 1:
+            raise ValueError(f"IPMSettings: argument 'max_iter' must be >= 1, "
+                             f"got {self.max_iter!r}")
+        if int(self.refine_iters) < 0 or int(self.scaling_iters) < 0:
+            raise ValueError("IPMSettings: arguments 'refine_iters' and 'scaling_iters' must "
+                             "be >= 0")
+        if not 0.0 < float(self.step_fraction) < 1.0:
+            raise ValueError(f"IPMSettings: argument 'step_fraction' must be in (0, 1), "
+                             f"got {self.step_fraction!r}")
+        for name in ("eps", "eps_inaccurate", "eps_inf", "reg_primal", "reg_dual"):
+            v = getattr(self, name)
+            if v is not None and not float(v) > 0:
+                raise ValueError(f"IPMSettings: argument {name!r} must be > 0, got {v!r}")
+
+    def resolved(self, dtype) -> _Tol:
+        f64 = jnp.dtype(dtype) == jnp.float64
+
+        def pick(v, d64, d32):
+            return float(v) if v is not None else (d64 if f64 else d32)
+
+        return _Tol(pick(self.eps, 1e-8, 1e-5), pick(self.eps_inaccurate, 1e-5, 1e-3),
+                    pick(self.eps_inf, 1e-7, 1e-5), pick(self.reg_primal, 1e-10, 1e-7),
+                    pick(self.reg_dual, 1e-9, 1e-4))
+
+
+class _Tol(NamedTuple):
+    eps: float
+    eps_inaccurate: float
+    eps_inf: float
+    reg_primal: float
+    reg_dual: float
+
+
+class _Data(NamedTuple):
+    """One problem in the scaled space plus what is needed to unscale."""
+
+    P: object   # [n, n] original
+    q: object   # [n] original
+    A: object   # [m, n] original
+    l: object   # [m] original (clipped to +-INF)
+    u: object
+    Ph: object  # scaled
+    qh: object
+    Ah: object
+    lh: object  # scaled bounds (0 where infinite)
+    uh: object
+    mu: object  # [m] float masks: upper inequality, lower inequality, equality
+    ml: object
+    me: object
+    D: object   # z = D z~
+    E: object   # y = E y~ / cy
+    cy: object
+
+
+class _State(NamedTuple):
+    z: object
+    su: object
+    sl: object
+    lu: object
+    ll: object
+    ye: object
+    dz: object
+    k: object
+    status: object
+    res: object  # [3] primal, dual, gap (relative measures, unscaled)
+
+
+def _limit(v):
+    return jnp.where(v < 1e-4, 1.0, jnp.minimum(v, 1e4))
+
+
+def _prepare(P, q, A, l, u, scaling_iters) -> _Data:
+    dt = P.dtype
+    l, u = clip_bounds(l, dt), clip_bounds(u, dt)
+    fl, fu = l > -INF, u < INF
+    eq = fl & fu & (l == u)
+    mu = (fu & ~eq).astype(dt)
+    ml = (fl & ~eq).astype(dt)
+    me = eq.astype(dt)
+    Ph, Ah, sc = ruiz(P, A, scaling_iters)
+    D, E, c = sc
+    qh = c * D * q
+    cs = 1.0 / _limit(jnp.maximum(jnp.max(jnp.abs(qh), initial=0.0),
+                                  jnp.max(jnp.abs(Ph), initial=0.0)))
+    Ph, qh = cs * Ph, cs * qh
+    lh = jnp.where(fl, E * l, 0.0)
+    uh = jnp.where(fu, E * u, 0.0)
+    return _Data(P, q, A, l, u, Ph, qh, Ah, lh, uh, mu, ml, me, D, E, c * cs)
+
+
+def _normal_matrix(Ah, d):
+    """A~' diag(d) A~ [n, n]. Written as `A'(d * A)` so that under vmap with A~ unbatched and
+    d batched [B, m] it lowers to ONE matrix product [n, m] x [m, B n] (dot_general keeps the
+    batch axis of d as a free dimension), the shared-A fast path."""
+    return Ah.T @ (d[:, None] * Ah)
+
+
+def _unscale(dat: _Data, z, lu, ll, ye):
+    y = dat.mu * lu - dat.ml * ll + dat.me * ye
+    return dat.D * z, dat.E * y / dat.cy, dat.E * lu / dat.cy, dat.E * ll / dat.cy, \
+        dat.E * ye / dat.cy
+
+
+def _measures(dat: _Data, z, lu, ll, ye):
+    """Relative primal, dual and gap measures of the unscaled iterate (see module doc)."""
+    x, y, yu, yl, yeq = _unscale(dat, z, lu, ll, ye)
+    act = (dat.mu + dat.ml + dat.me) > 0
+    Ax = dat.A @ x
+    viol = jnp.maximum(dat.mu * jnp.maximum(Ax - dat.u, 0.0),
+                       dat.ml * jnp.maximum(dat.l - Ax, 0.0))
+    viol = jnp.maximum(viol, dat.me * jnp.abs(Ax - dat.u))
+    rp = jnp.max(viol, initial=0.0) / (1.0 + jnp.max(jnp.where(act, jnp.abs(Ax), 0.0),
+                                                      initial=0.0))
+    Px = dat.P @ x
+    Aty = dat.A.T @ y
+    rd = jnp.max(jnp.abs(Px + dat.q + Aty), initial=0.0) / (
+        1.0 + jnp.maximum(jnp.max(jnp.abs(Px), initial=0.0),
+                          jnp.maximum(jnp.max(jnp.abs(dat.q), initial=0.0),
+                                      jnp.max(jnp.abs(Aty), initial=0.0))))
+    xPx = x @ Px
+    pobj = 0.5 * xPx + dat.q @ x
+    uu = jnp.where(dat.mu + dat.me > 0, dat.u, 0.0)
+    ll_ = jnp.where(dat.ml > 0, dat.l, 0.0)
+    dobj = -0.5 * xPx - uu @ (dat.mu * yu + dat.me * yeq) + ll_ @ (dat.ml * yl)
+    gap = jnp.abs(pobj - dobj) / (1.0 + jnp.minimum(jnp.abs(pobj), jnp.abs(dobj)))
+    return jnp.stack([rp, rd, gap])
+
+
+def _certificates(dat: _Data, lu, ll, ye, dz, eps_inf):
+    """(primal infeasible, dual infeasible) from the scaled multipliers and last direction."""
+    y = dat.mu * lu - dat.ml * ll + dat.me * ye
+    ny = jnp.max(jnp.abs(y), initial=0.0)
+    Aty = dat.Ah.T @ y
+    supp = dat.uh @ jnp.where((dat.mu + dat.me) > 0, jnp.maximum(y, 0.0), 0.0) + \
+        dat.lh @ jnp.where((dat.ml + dat.me) > 0, jnp.minimum(y, 0.0), 0.0)
+    pinf = (ny > 0) & (jnp.max(jnp.abs(Aty), initial=0.0) <= eps_inf * ny) & \
+        (supp < -eps_inf * ny)
+    nd = jnp.max(jnp.abs(dz), initial=0.0)
+    Ad = dat.Ah @ dz
+    tol = eps_inf * nd
+    cone = jnp.all(jnp.where(dat.mu > 0, Ad <= tol, True) & jnp.where(dat.ml > 0, Ad >= -tol, True)
+                   & jnp.where(dat.me > 0, jnp.abs(Ad) <= tol, True))
+    dinf = (nd > 0) & (jnp.max(jnp.abs(dat.Ph @ dz), initial=0.0) <= tol) & \
+        (dat.qh @ dz < -tol) & cone
+    return pinf, dinf
+
+
+def _max_step(v, dv, mask):
+    ratio = jnp.where((mask > 0) & (dv < 0), -v / jnp.where(dv < 0, dv, -1.0), jnp.inf)
+    return jnp.min(ratio, initial=jnp.inf)
+
+
+def _initial_point(dat: _Data, tol: _Tol):
+    dt = dat.Ph.dtype
+    n = dat.Ph.shape[0]
+    act = dat.mu + dat.ml + dat.me
+    both = dat.mu * dat.ml
+    target = jnp.where(dat.me > 0, dat.uh,
+                       jnp.where(both > 0, 0.5 * (dat.lh + dat.uh),
+                                 jnp.where(dat.mu > 0, dat.uh, dat.lh)))
+    M = dat.Ph + _normal_matrix(dat.Ah, act)
+    reg = tol.reg_primal * (1.0 + jnp.max(jnp.diag(M), initial=0.0)) + 1e-6
+    M = M + reg * jnp.eye(n, dtype=dt)
+    L = _small_chol.factor(M)
+    z = _small_chol.solve(L, -dat.qh + dat.Ah.T @ (act * target))
+    Az = dat.Ah @ z
+    one = jnp.ones_like(Az)
+    su = jnp.where(dat.mu > 0, jnp.maximum(dat.uh - Az, 1.0), one)
+    sl = jnp.where(dat.ml > 0, jnp.maximum(Az - dat.lh, 1.0), one)
+    return z, su, sl, one, one, jnp.zeros_like(Az)
+
+
+def _iterate(dat: _Data, tol: _Tol, cfg: IPMSettings, st: _State) -> _State:
+    dt = dat.Ph.dtype
+    n = dat.Ph.shape[0]
+    mu_, ml_, me_ = dat.mu, dat.ml, dat.me
+    z, su, sl, lu, ll, ye = st.z, st.su, st.sl, st.lu, st.ll, st.ye
+    Ah, Ph = dat.Ah, dat.Ph
+    inv_delta = 1.0 / tol.reg_dual
+    Az = Ah @ z
+    y = mu_ * lu - ml_ * ll + me_ * ye
+    rd = Ph @ z + dat.qh + Ah.T @ y
+    ru = mu_ * (Az + su - dat.uh)
+    rl = ml_ * (-Az + sl + dat.lh)
+    re = me_ * (Az - dat.uh)
+    n_ineq = jnp.maximum(jnp.sum(mu_) + jnp.sum(ml_), 1.0)
+    mu = (mu_ @ (su * lu) + ml_ @ (sl * ll)) / n_ineq
+    wu = mu_ * lu / su
+    wl = ml_ * ll / sl
+    M = Ph + _normal_matrix(Ah, wu + wl + me_ * inv_delta)
+    # primal regularisation: absolute + proportional to the inequality part of the diagonal
+    # (not to the 1/delta of the equality rows, which would swamp it)
+    d_ineq = jnp.diag(Ph) + (Ah * Ah).T @ (wu + wl)
+    rho = tol.reg_primal + jnp.finfo(dt).eps * jnp.max(d_ineq, initial=0.0)
+    L = _small_chol.factor(M + rho * jnp.eye(n, dtype=dt))
+
+    def core(rd_, gu, gl, re_):
+        rhs = -rd_ - Ah.T @ (gu - gl + me_ * re_ * inv_delta)
+        dz = _small_chol.solve(L, rhs)
+        Adz = Ah @ dz
+        return dz, wu * Adz + gu, -wl * Adz + gl, me_ * (Adz + re_) * inv_delta
+
+    def newton(rcu, rcl):
+        gu = mu_ * (lu * ru - rcu) / su
+        gl = ml_ * (ll * rl - rcl) / sl
+        dz, dlu, dll, dye = core(rd, gu, gl, re)
+        for _ in range(cfg.refine_iters):  # against rho = delta = 0
+            Adz = Ah @ dz
+            e1 = -rd - (Ph @ dz + Ah.T @ (mu_ * dlu - ml_ * dll + me_ * dye))
+            e2 = -re - me_ * Adz
+            # the inequality rows are exact given dz: dl = w (+-A dz) + g
+            c_dz, c_lu, c_ll, c_ye = core(-e1, jnp.zeros_like(gu), jnp.zeros_like(gl), -e2)
+            dz, dlu, dll, dye = dz + c_dz, dlu + c_lu, dll + c_ll, dye + c_ye
+        Adz = Ah @ dz
+        dlu = wu * Adz + gu   # consistent with the refined dz
+        dll = -wl * Adz + gl
+        dsu = mu_ * (-ru - Adz)
+        dsl = ml_ * (-rl + Adz)
+        return dz, dsu, dsl, dlu, dll, dye
+
+    def step_len(dsu, dsl, dlu, dll):
+        a = jnp.minimum(jnp.minimum(_max_step(su, dsu, mu_), _max_step(sl, dsl, ml_)),
+                        jnp.minimum(_max_step(lu, dlu, mu_), _max_step(ll, dll, ml_)))
+        return a
+
+    # predictor (affine scaling)
+    dz_a, dsu_a, dsl_a, dlu_a, dll_a, _ = newton(mu_ * su * lu, ml_ * sl * ll)
+    a_aff = jnp.minimum(1.0, step_len(dsu_a, dsl_a, dlu_a, dll_a))
+    mu_aff = (mu_ @ ((su + a_aff * dsu_a) * (lu + a_aff * dlu_a))
+              + ml_ @ ((sl + a_aff * dsl_a) * (ll + a_aff * dll_a))) / n_ineq
+    sigma = jnp.clip((mu_aff / jnp.maximum(mu, jnp.finfo(dt).tiny)) ** 3, 0.0, 1.0)
+    # corrector (Mehrotra), same factor
+    # centring target, floored: past the attainable accuracy (float32) Mehrotra's sigma -> 0
+    # would drive s * lam to 0 and the weights lam / s to overflow
+    # floor: total gap >= 1e-2 eps (float64); s * lam >= 1e-3 eps each (float32, where the
+    # weights lam / s must stay well inside the float32 range for the Cholesky)
+    floor = 1e-2 * tol.eps / n_ineq if dt == jnp.float64 else 1e-3 * tol.eps
+    target = jnp.maximum(sigma * mu, floor)
+    rcu = mu_ * (su * lu + dsu_a * dlu_a - target)
+    rcl = ml_ * (sl * ll + dsl_a * dll_a - target)
+    dz, dsu, dsl, dlu, dll, dye = newton(rcu, rcl)
+    a = jnp.minimum(1.0, cfg.step_fraction * step_len(dsu, dsl, dlu, dll))
+    one = jnp.ones_like(su)
+    z = z + a * dz
+    su = jnp.where(mu_ > 0, su + a * dsu, one)
+    sl = jnp.where(ml_ > 0, sl + a * dsl, one)
+    lu = jnp.where(mu_ > 0, lu + a * dlu, one)
+    ll = jnp.where(ml_ > 0, ll + a * dll, one)
+    ye = me_ * (ye + a * dye)
+    return _check(dat, tol, _State(z, su, sl, lu, ll, ye, dz, st.k + 1, st.status, st.res))
+
+
+def _check(dat: _Data, tol: _Tol, st: _State) -> _State:
+    res = _measures(dat, st.z, st.lu, st.ll, st.ye)
+    pinf, dinf = _certificates(dat, st.lu, st.ll, st.ye, st.dz, tol.eps_inf)
+    finite = jnp.all(jnp.isfinite(st.z)) & jnp.all(jnp.isfinite(st.lu)) & \
+        jnp.all(jnp.isfinite(st.ll)) & jnp.all(jnp.isfinite(st.ye))
+    solved = jnp.all(res <= tol.eps)
+    status = jnp.where(~finite, int(Status.NUMERICAL_ERROR),
+                       jnp.where(solved, int(Status.SOLVED),
+                                 jnp.where(pinf, int(Status.PRIMAL_INFEASIBLE),
+                                           jnp.where(dinf, int(Status.DUAL_INFEASIBLE),
+                                                     RUNNING))))
+    return st._replace(status=status.astype(jnp.int32), res=jnp.where(finite, res, jnp.inf))
+
+
+@functools.partial(jax.tree_util.register_dataclass, data_fields=["P", "A"], meta_fields=[])
+@dataclass(frozen=True)
+class IPMState:
+    """What `IPM.init` keeps: the raw P [nz, nz], A [nc, nz] (scaling is computed from them
+    inside each solve; with P, A unbatched under `vmap` it is computed once)."""
+
+    P: object
+    A: object
+
+
+def active_masks(A, x, y, l, u):
+    """The active set at (x, y), unscaled, by the ADMM's rule (lower active where
+    A x - l < -y, upper where u - A x < y; equality rows by the sign of y)."""
+    Ax = A @ x
+    eqm = l == u
+    up = ((u - Ax) < y) | (eqm & (y >= 0))
+    lo = (((Ax - l) < -y) | (eqm & (y < 0))) & ~up
+    return lo, up
+
+
+@dataclass(frozen=True)
+class IPM:
+    """The JAX interior-point solver object; `settings` an `IPMSettings`. Warm starts are
+    ignored (an interior point starts from its own centred point)."""
+
+    settings: IPMSettings = field(default_factory=IPMSettings)
+
+    def init(self, P, A, L, U, Q, structure) -> IPMState:
+        dt = float_dtype(P, A)
+        return IPMState(jnp.asarray(P, dt), jnp.asarray(A, dt))
+
+    @highest
+    def solve(self, s: IPMState, q, l, u, x0=None, y0=None):
+        """One problem: q [nz], l, u [nc]; returns (Solution, active masks)."""
+        cfg = self.settings
+        P, A = s.P, s.A
+        dt = jnp.result_type(P, q, A, l, u)
+        if not jnp.issubdtype(dt, jnp.floating):
+            dt = jnp.result_type(float)
+        P, q, A = (jnp.asarray(a, dt) for a in (P, q, A))
+        l, u = jnp.asarray(l, dt), jnp.asarray(u, dt)
+        tol = cfg.resolved(dt)
+        dat = _prepare(P, q, A, l, u, cfg.scaling_iters)
+        z, su, sl, lu, ll, ye = _initial_point(dat, tol)
+        st = _State(z, su, sl, lu, ll, ye, jnp.zeros_like(z), jnp.int32(0), jnp.int32(RUNNING),
+                    jnp.full((3,), jnp.inf, dt))
+        st = run(functools.partial(_iterate, dat, tol, cfg), st, cfg.max_iter)
+        status = jnp.where(st.status != RUNNING, st.status,
+                           jnp.where(jnp.all(st.res <= tol.eps_inaccurate),
+                                     int(Status.SOLVED_INACCURATE), int(Status.MAX_ITER)))
+        x, y, *_ = _unscale(dat, st.z, st.lu, st.ll, st.ye)
+        ok = (status == int(Status.SOLVED)) | (status == int(Status.SOLVED_INACCURATE))
+        obj = 0.5 * x @ (P @ x) + q @ x
+        nan = jnp.asarray(jnp.nan, dt)
+        masks = active_masks(A, x, y, l, u)
+        stats = Stats(st.k.astype(jnp.int32), st.res[0], st.res[1], st.res[2])
+        return Solution(jnp.where(ok, x, nan), jnp.where(ok, y, nan), jnp.where(ok, obj, nan),
+                        status.astype(jnp.int32), stats), masks
+
+    def solve_batch(self, s: IPMState, Q, L, U, X0, Y0):
+        """vmap of `solve` (P, A shared: one matrix product per iteration for the batch)."""
+        return jax.vmap(self.solve, in_axes=(None, 0, 0, 0, 0, 0))(s, Q, L, U, X0, Y0)

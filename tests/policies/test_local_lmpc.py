@@ -1,0 +1,159 @@
+"""The local LMPC (4.21)-(4.23) on the minimum-time Dubins car (Section 4.6.2, the library's
+`jlmpc.examples`): one iteration, the exact cheapest-first search, the frozen controller
+state, the learning loop `learn_local`, and bad input."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from jlmpc.examples import DUBINS_GOAL as GOAL
+from jlmpc.examples import DUBINS_OBSTACLE, dubins_first_trajectory, dubins_task
+from jlmpc.memory import add_iteration, empty_memory
+from jlmpc.nlp import SQPSettings
+from jlmpc.nlp.dubins import dubins_step, ellipse_violation
+from jlmpc.policies.local_lmpc import (
+    LocalLMPC,
+    NonlinearTask,
+    learn_local,
+    run_local_iteration,
+    trajectory_violation,
+)
+
+OBS = np.asarray(DUBINS_OBSTACLE)
+
+
+def _task(**kw):
+    return dubins_task(**kw)
+
+
+def _slow_feasible(task, steps=39):
+    x, u = dubins_first_trajectory(steps)
+    assert trajectory_violation(task, x, u, np.zeros(3)) is None
+    return x, u
+
+
+def test_local_lmpc_iteration_improves_and_stays_feasible():
+    task = _task()
+    x0, u0 = _slow_feasible(task)
+    mem = add_iteration(empty_memory(3, 60, 3, 2), task.cost, x0, u0)
+    assert float(mem.iteration_cost()[0]) == 39.0
+    pol = LocalLMPC(task, N=6, K=10, num_iterations=2, settings=SQPSettings(max_iter=30),
+                    batch_size=4)
+    it = run_local_iteration(pol, mem, np.zeros(3), max_steps=80)
+    assert it.failure is None
+    L = len(it.u)
+    assert L < 39                                   # Theorem 8 (strict here: 39 -> ~20)
+    # Theorem 8's argument: the planned cost (4.21a) drops by at least one per step
+    assert np.all(np.diff(it.planned_cost) <= -1 + 1e-9)
+    assert it.planned_cost[-1] == 1.0
+    # closed loop feasible: (4.26b)-(4.26d), ends at x_F
+    for t in range(L):
+        np.testing.assert_allclose(it.x[t + 1], dubins_step(it.x[t], it.u[t]), atol=1e-12)
+        assert float(ellipse_violation(it.x[t + 1], OBS)[0]) <= 1e-7
+    assert np.all(np.abs(it.u[:, 0]) <= np.pi / 2 + 1e-9) and np.all(np.abs(it.u[:, 1]) <= 1 + 1e-9)
+    assert task.at_goal(it.x[-1])
+    # the stored iteration's cost is its duration
+    mem2 = add_iteration(mem, task.cost, it.x, it.u)
+    assert float(mem2.iteration_cost()[1]) == L
+
+
+@pytest.mark.slow  # ~25 s: two full closed-loop iterations
+def test_batch_size_does_not_change_the_exact_argmin():
+    """The cheapest-first search is exact: chunks of 1, 4 or all give the same first-step
+    cost (the step that only differs by which candidates were solved together)."""
+    task = _task()
+    x0, u0 = _slow_feasible(task)
+    mem = add_iteration(empty_memory(2, 60, 3, 2), task.cost, x0, u0)
+    costs = []
+    for bs in (1, 4, None):
+        pol = LocalLMPC(task, N=6, K=10, num_iterations=2, batch_size=bs)
+        state = pol.init(mem)
+        u, _, info = pol.step(state, np.zeros(3))
+        costs.append(info.cost)
+        cands = pol.candidates(state)
+        assert [c.cost for c in cands] == sorted(c.cost for c in cands)
+    assert costs[0] == costs[1] == costs[2]
+
+
+def test_bad_inputs_name_the_argument():
+    task = _task()
+    with pytest.raises(ValueError, match=r"argument 'memory' holds no iteration"):
+        LocalLMPC(task, 6, 10, 2).init(empty_memory(2, 10, 3, 2))
+    with pytest.raises(ValueError, match=r"argument 'batch_size' must be a positive int"):
+        LocalLMPC(task, 6, 10, 2, batch_size=0)
+    with pytest.raises(ValueError, match=r"goal .* is not an equilibrium"):
+        NonlinearTask(dynamics=dubins_step, n=3, m=2, goal=np.array([54.0, 0.0, 1.0]),
+                      u_lb=np.zeros(2), u_ub=np.ones(2))
+    with pytest.raises(ValueError, match=r"argument 'u_lb' must have shape \(2,\), got \(3,\)"):
+        NonlinearTask(dynamics=dubins_step, n=3, m=2, goal=GOAL, u_lb=np.zeros(3),
+                      u_ub=np.ones(2))
+
+
+def test_step_is_frozen_and_deterministic():
+    """The controller state is a value: stepping twice from the same state gives the same
+    input and next state, and leaves the first state as it was."""
+    task = _task()
+    x0, u0 = _slow_feasible(task)
+    mem = add_iteration(empty_memory(2, 60, 3, 2), task.cost, x0, u0)
+    pol = LocalLMPC(task, N=6, K=10, num_iterations=2, batch_size=4)
+    s0 = pol.init(mem)
+    z0 = s0.z.copy()
+    u1, s1, i1 = pol.step(s0, np.zeros(3))
+    u2, s2, i2 = pol.step(s0, np.zeros(3))
+    np.testing.assert_array_equal(u1, u2)
+    np.testing.assert_array_equal(s1.z, s2.z)
+    assert i1.cost == i2.cost and s1.last_cost == i1.cost
+    np.testing.assert_array_equal(s0.z, z0)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        pol.N = 3
+
+
+def test_learn_local_two_iterations_improve(tmp_path):
+    """The learning loop of Section 4.3 in the library: two iterations from the first
+    trajectory, each checked against the constraints and Theorem 8 by `learn_local`, and
+    re-checked here from the returned arrays."""
+    task = _task()
+    x0, u0 = _slow_feasible(task)
+    pol = LocalLMPC(task, N=6, K=10, num_iterations=2, settings=SQPSettings(max_iter=30),
+                    batch_size=4)
+    res = learn_local(pol, np.zeros(3), x0, u0, 2)
+    assert res.ok, (res.failures, res.theorem8_violations)
+    assert res.durations[0] == 39 and len(res.durations) == 3
+    assert all(b <= a for a, b in zip(res.durations, res.durations[1:]))
+    assert res.iteration_cost == [float(d) for d in res.durations]
+    assert int(res.memory.count) == 3
+    for x, u in res.trajectories[1:]:
+        for t in range(len(u)):
+            np.testing.assert_allclose(x[t + 1], dubins_step(x[t], u[t]), atol=1e-12)
+            assert float(ellipse_violation(x[t + 1], OBS)[0]) <= 1e-7
+        assert np.linalg.norm(x[-1] - GOAL) <= task.goal_tol
+    with pytest.raises(ValueError, match="first feasible trajectory"):
+        learn_local(pol, np.zeros(3), x0[:-1], u0[:-1], 1)
+
+
+def test_progress_tie_breaker_reaches_16_steps():
+    """`NonlinearTask(progress=1e-2)`: same exact search, but the applied plan of the chosen
+    candidate is the one advancing towards x_F earliest; 39 -> 17 -> 16 (Table 4.1's 16;
+    without it the loop stays at 17, docs/NLP.md)."""
+    base = _task()
+    task = _task(progress=1e-2)
+    x0, u0 = _slow_feasible(task)
+    mem = add_iteration(empty_memory(3, 60, 3, 2), task.cost, x0, u0)
+    pol = LocalLMPC(task, N=6, K=10, num_iterations=2, settings=SQPSettings(max_iter=30),
+                    batch_size=4)
+    durations = []
+    for _ in range(2):
+        it = run_local_iteration(pol, mem, np.zeros(3), max_steps=80)
+        assert it.failure is None
+        assert np.all(np.diff(it.planned_cost) <= -1 + 1e-9)       # Theorem 8
+        for t in range(len(it.u)):
+            np.testing.assert_allclose(it.x[t + 1], dubins_step(it.x[t], it.u[t]), atol=1e-12)
+            assert float(ellipse_violation(it.x[t + 1], OBS)[0]) <= 1e-7
+        assert task.at_goal(it.x[-1])
+        mem = add_iteration(mem, task.cost, it.x, it.u)
+        durations.append(len(it.u))
+    assert durations == [17, 16]
+    with pytest.raises(ValueError, match=r"argument 'progress' must be a number >= 0"):
+        NonlinearTask(dynamics=dubins_step, n=3, m=2, goal=GOAL, u_lb=base.u_lb,
+                      u_ub=base.u_ub, progress=-1.0)

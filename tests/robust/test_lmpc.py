@@ -1,0 +1,229 @@
+"""Robust LMPC (6.12)-(6.16): max-affine pieces against LPs, the scenario tree against explicit
+simulation of every disturbance-vertex sequence, the exploration rule, and closed loops."""
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.spatial import Delaunay
+
+from jlmpc.examples import robust_double_integrator as double_integrator_problem
+from jlmpc.ftocp import with_initial_state
+from jlmpc.polytopes import distance_1norm, from_vertices
+from jlmpc.qfunctions import barycentric_lp
+from jlmpc.robust.host_loops import host_closed_loops
+from jlmpc.robust.iteration import (
+    next_terminal,
+    realised_costs,
+    run_iteration,
+)
+from jlmpc.robust.pwa import distance_1norm_pieces
+from jlmpc.sets import box
+from jlmpc.solvers import Status, solve_qp
+from jlmpc.terminals import lower_envelope, polyhedral_terminal
+from rollouts.disturbances import box_uniform
+
+A = np.array([[1.0, 1.0], [0.0, 1.0]])
+B = np.array([[0.0], [1.0]])
+
+
+@pytest.fixture(scope="module")
+def prob():
+    return double_integrator_problem(N=2, mrpi_epsilon=1e-2)
+
+
+@pytest.mark.parametrize("P", [
+    from_vertices(np.array([[0.0, 0.0], [2.0, 0.5], [1.0, 2.0], [-0.5, 1.0]])),
+    box(-1.0, 2.0, dim=3),
+    box(-0.3, 0.7, dim=1),
+])
+def test_distance_pieces_equal_the_lp(P):
+    d = distance_1norm_pieces(P)
+    rng = np.random.default_rng(0)
+    for x in rng.uniform(-4, 4, (60, P.dim)):
+        assert float(d(jnp.asarray(x))) == pytest.approx(distance_1norm(x, P), abs=1e-8)
+    inside = np.asarray(P.as_polytope().h)  # noqa: F841  (the distance is 0 inside)
+    assert float(d(jnp.zeros(P.dim) + 0.1)) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_lower_envelope_equals_the_barycentric_lp():
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(-1, 1, (40, 2))
+    vals = np.sum(pts**2, axis=1) + rng.uniform(0, 0.3, 40)
+    env = lower_envelope(pts, vals)
+    tri = Delaunay(pts)
+    x = rng.uniform(-1, 1, (200, 2))
+    x = x[tri.find_simplex(x) >= 0][:40]
+    mask = jnp.ones(len(pts), bool)
+    for xi in x:
+        res = solve_qp(*barycentric_lp(jnp.asarray(pts), jnp.asarray(vals), mask,
+                                       jnp.asarray(xi)), backend="clarabel")
+        assert float(env(jnp.asarray(xi))) == pytest.approx(float(res.obj), abs=1e-7)
+
+
+def test_lower_envelope_of_affine_data_is_one_plane():
+    pts = np.random.default_rng(2).uniform(-1, 1, (10, 2))
+    env = lower_envelope(pts, pts @ np.array([2.0, -1.0]) + 3.0)
+    assert env.G.shape == (1, 2)
+    assert float(env(jnp.array([0.5, 0.5]))) == pytest.approx(3.5)
+
+
+def test_polyhedral_terminal_membership_matches_the_hull():
+    rng = np.random.default_rng(3)
+    pts = rng.normal(size=(50, 2))
+    term = polyhedral_terminal(points=pts, values=np.abs(pts).sum(1))
+    tri = Delaunay(pts)
+    x = rng.normal(size=(300, 2)) * 1.5
+    far = np.abs(tri.plane_distance(x)).min(axis=1) > 1e-6  # away from the boundary
+    got = np.asarray(term.contains(jnp.asarray(x)))
+    assert np.array_equal(got[far], (tri.find_simplex(x) >= 0)[far])
+
+
+def test_bad_arguments_are_clear_errors(prob):
+    with pytest.raises(ValueError, match="'points'"):
+        polyhedral_terminal(points=np.zeros((5, 1)), values=np.zeros(5))
+    with pytest.raises(ValueError, match="'direction'"):
+        prob.ctrl.explore(prob.ctrl.lp(polyhedral_terminal(prob.O)), [0.0, 0.0])
+    with pytest.raises(ValueError, match="'W_vertices'"):
+        type(prob.ctrl)(A, B, np.zeros((4, 3)), prob.ctrl.X, prob.ctrl.U, 2,
+                        prob.ctrl.cost_x, prob.ctrl.cost_u)
+
+
+def _scenarios(ctrl, z, x0):
+    """Every vertex sequence simulated explicitly with the tree's node inputs: (states along
+    each path [L, N+1, n], inputs [L, N, m], path cost [L])."""
+    Uz = np.asarray(ctrl.node_inputs(z))
+    Wv, V, N = ctrl.W_vertices, ctrl.V, ctrl.N
+    xs, us, idx = [], [], []
+    for seq in itertools.product(range(V), repeat=N):
+        x, node, path_x, path_u = np.asarray(x0, float), 0, [np.asarray(x0, float)], []
+        for k, v in enumerate(seq):
+            u = Uz[ctrl._offset(k) + node]
+            x = A @ x + B @ u + Wv[v]
+            node = node * V + v
+            path_x.append(x)
+            path_u.append(u)
+        xs.append(path_x)
+        us.append(path_u)
+        idx.append(node)
+    return np.array(xs), np.array(us), np.array(idx)
+
+
+def test_tree_lp_is_robust_and_its_value_is_the_worst_case(prob):
+    ctrl = prob.ctrl
+    term = polyhedral_terminal(prob.O)
+    lp = ctrl.lp(term)
+    x0 = jnp.array([-1.2, 0.3])
+    res = solve_qp(*with_initial_state(lp, x0), backend="clarabel")
+    assert res.status == Status.SOLVED
+    xs, us, _ = _scenarios(ctrl, np.asarray(res.x), x0)
+    assert np.all(np.abs(xs) <= 10 + 1e-7) and np.all(np.abs(us) <= 1 + 1e-7)
+    assert np.all(np.asarray(term.contains(jnp.asarray(xs[:, -1]), 1e-7)))
+    h = jax.vmap(jax.vmap(prob.stage_cost))(jnp.asarray(xs[:, :-1]), jnp.asarray(us))
+    path = np.asarray(h.sum(1) + term.value(jnp.asarray(xs[:, -1])))
+    assert float(res.obj) == pytest.approx(path.max(), rel=1e-7)
+
+
+def test_interpolated_tree_policy_is_robust_for_non_vertex_disturbances(prob):
+    """Vertex enumeration is exact: the causal policy interpolating the vertex inputs keeps
+    every disturbance sequence in W feasible with no larger cost."""
+    ctrl = prob.ctrl
+    term = polyhedral_terminal(prob.O)
+    x0 = jnp.array([-1.2, 0.3])
+    res = solve_qp(*with_initial_state(ctrl.lp(term), x0), backend="clarabel")
+    Uz = np.asarray(ctrl.node_inputs(res.x))
+    Wv = ctrl.W_vertices
+    rng = np.random.default_rng(4)
+    for _ in range(200):
+        w = rng.uniform(-0.1, 0.1, (ctrl.N, 2))
+        # barycentric weights of w_k over the box vertices (products of 1-D weights)
+        lam = [np.prod(np.where(Wv > 0, (wk + 0.1) / 0.2, (0.1 - wk) / 0.2), axis=1)
+               for wk in w]
+        x, cost, weights = np.asarray(x0, float), 0.0, {(): 1.0}
+        for k in range(ctrl.N):
+            u = sum(wt * Uz[ctrl._offset(k) + _node(p, ctrl.V)] for p, wt in weights.items())
+            assert abs(u[0]) <= 1 + 1e-7
+            cost += float(prob.stage_cost(jnp.asarray(x), jnp.asarray(u)))
+            x = A @ x + B @ u + w[k]
+            assert np.all(np.abs(x) <= 10 + 1e-7)
+            weights = {p + (v,): wt * lam[k][v] for p, wt in weights.items()
+                       for v in range(ctrl.V)}
+        assert bool(term.contains(jnp.asarray(x), 1e-7))
+        assert cost + float(term.value(jnp.asarray(x))) <= float(res.obj) + 1e-7
+
+
+def _node(path, V):
+    node = 0
+    for v in path:
+        node = node * V + v
+    return node
+
+
+def test_exploration_finds_the_boundary_of_the_domain(prob):
+    lp = prob.ctrl.lp(polyhedral_terminal(prob.O))
+    x0, status = prob.ctrl.explore(lp, [-1.0, 0.0])
+    assert status == Status.SOLVED and abs(x0[1]) < 1e-9 and x0[0] < -0.5
+    inside = solve_qp(*with_initial_state(lp, jnp.asarray(x0 * (1 - 1e-4))),
+                      backend="clarabel")
+    outside = solve_qp(*with_initial_state(lp, jnp.asarray(x0 * (1 + 1e-3))),
+                       backend="clarabel")
+    assert inside.status == Status.SOLVED
+    assert outside.status == Status.PRIMAL_INFEASIBLE
+
+
+def test_closed_loops_reach_O_safely_and_executors_agree(prob):
+    """Theorem 14 with CS~^0 = O (exact RPI): every loop stays feasible, in X and U, and
+    reaches O; the jitted vmapped scan (LPs through a host callback) equals the host loop."""
+    term = polyhedral_terminal(prob.O)
+    lp = prob.ctrl.lp(term)
+    x0, _ = prob.ctrl.explore(lp, [-1.0, 0.0], margin=1e-6)
+    ws = box_uniform(jax.random.PRNGKey(0), [-0.1, -0.1], [0.1, 0.1], (6, 15))
+    host = run_iteration(prob, term, x0, ws, executor="host", workers=1)
+    assert not host.failed.any() and np.all(host.arrival > 0)
+    fin = np.isfinite(host.x).all(-1)
+    assert np.all(np.abs(host.x[fin]) <= 10 + 1e-7)
+    jx = run_iteration(prob, term, x0, ws, executor="jax", backend="clarabel")
+    assert np.array_equal(jx.arrival, host.arrival)
+    # (6.12) fixes only the worst-case path: the LP is degenerate and the applied input is
+    # not unique, so two Clarabel runs (fresh set-up vs data updates) agree to ~1e-7, not 1e-10
+    for r in range(6):
+        a = host.arrival[r]
+        np.testing.assert_allclose(jx.x[r, :a + 1], host.x[r, :a + 1], atol=1e-6)
+    np.testing.assert_allclose(realised_costs(prob, jx), realised_costs(prob, host),
+                               rtol=1e-6)
+    # the next iteration's sets contain every stored state and O
+    nxt = next_terminal([host.lifted])
+    assert bool(jnp.all(nxt.contains(jnp.asarray(host.lifted[0]), 1e-9)))
+
+
+def test_host_loops_split_over_processes_equal_one_process(prob):
+    lp = prob.ctrl.lp(polyhedral_terminal(prob.O))
+    ws = box_uniform(jax.random.PRNGKey(1), [-0.1, -0.1], [0.1, 0.1], (32, 12))
+    x0 = np.array([-0.9, 0.2])
+    one = host_closed_loops(prob.ctrl, lp, prob.O, x0, ws, workers=1)
+    two = host_closed_loops(prob.ctrl, lp, prob.O, x0, ws, workers=2)
+    np.testing.assert_array_equal(one.status, two.status)
+    np.testing.assert_array_equal(np.nan_to_num(one.x), np.nan_to_num(two.x))
+
+
+def test_backup_tree_interpolates_the_vertex_inputs(prob):
+    """The shifted tree after a vertex disturbance applies exactly that child's input."""
+    from jlmpc.robust.host_loops import _Backup, disturbance_weights
+
+    ctrl = prob.ctrl
+    res = solve_qp(*with_initial_state(ctrl.lp(polyhedral_terminal(prob.O)),
+                                       jnp.array([-1.2, 0.3])), backend="clarabel")
+    Uz = np.asarray(ctrl.node_inputs(res.x))
+    for v, w in enumerate(ctrl.W_vertices):
+        lam = disturbance_weights(ctrl.W_vertices, w)
+        np.testing.assert_allclose(lam, np.eye(ctrl.V)[v], atol=1e-12)
+        tree = _Backup(Uz, ctrl.N, ctrl.V, ctrl.W_vertices)
+        u, shifted = tree.next_input(w)
+        np.testing.assert_allclose(u, Uz[1 + v], atol=1e-12)
+        assert shifted.next_input(w)[0] is None    # N = 2: one shift, then used up
+        assert tree.depth == 0                     # frozen: the original tree is unchanged
+    w = np.array([0.03, -0.05])
+    lam = disturbance_weights(ctrl.W_vertices, w)
+    np.testing.assert_allclose(lam @ ctrl.W_vertices, w, atol=1e-12)

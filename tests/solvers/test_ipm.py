@@ -1,0 +1,191 @@
+"""The JAX interior point (`backend="jax-ipm"`, `IPM`) against Clarabel (tight): random
+MPC-shaped LPs and QPs (float64 and float32), the chapter 6 robust LMPC LP, infeasible and
+unbounded problems, jit/vmap, no recompilation on new numbers; its unrolled small Cholesky
+against NumPy."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jlmpc.ftocp import with_initial_state
+from jlmpc.solvers import INF, IPMSettings, Status, solve_qp
+from jlmpc.solvers._linalg import small_chol
+from tests.helpers import compilations
+from tests.solvers.problems import clarabel, mpc_problem
+
+SOLVED = int(Status.SOLVED)
+
+
+@pytest.mark.parametrize("n", [1, 3, 8, 9])
+def test_small_cholesky_matches_numpy(n):
+    rng = np.random.default_rng(n)
+    G = rng.standard_normal((n, n))
+    M = G @ G.T + 0.1 * np.eye(n)
+    b = rng.standard_normal(n)
+    L = np.asarray(small_chol.factor(jnp.asarray(M)))
+    np.testing.assert_allclose(L, np.linalg.cholesky(M), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(small_chol.solve(jnp.asarray(L), jnp.asarray(b)),
+                               np.linalg.solve(M, b), rtol=1e-10, atol=1e-12)
+    batched = jax.vmap(small_chol.factor)(jnp.stack([jnp.asarray(M), 2 * jnp.asarray(M)]))
+    np.testing.assert_allclose(batched[1], np.sqrt(2) * L, rtol=1e-12, atol=1e-12)
+
+
+def rel(a, b):
+    return abs(float(a) - float(b)) / max(1.0, abs(float(b)))
+
+
+@pytest.mark.parametrize("lp", [True, False])
+def test_random_mpc_float64(lp):
+    rng = np.random.default_rng(1 + lp)
+    for _ in range(6):
+        P, q, A, l, u = mpc_problem(rng, lp=lp)
+        ref = clarabel(P, q, A, l, u)
+        assert ref.status == SOLVED
+        res = solve_qp(P, q, A, l, u, backend="jax-ipm")
+        assert int(res.status) == SOLVED
+        assert rel(res.obj, ref.obj) < 1e-7
+        x, y = np.asarray(res.x), np.asarray(res.y)
+        # KKT in OSQP's sign convention: P x + q + A'y = 0, y > 0 on active upper bounds
+        assert np.abs(P @ x + q + A.T @ y).max() < 1e-6
+        Ax = A @ x
+        assert (Ax <= u + 1e-6).all() and (Ax >= l - 1e-6).all()
+        ineq = l < u  # complementarity: y > 0 only at the upper bound, y < 0 at the lower
+        assert (np.where(ineq & (u < INF), np.maximum(y, 0) * (u - Ax), 0) <= 1e-6).all()
+        assert (np.where(ineq & (l > -INF), np.maximum(-y, 0) * (Ax - l), 0) <= 1e-6).all()
+        assert (y[ineq & (u >= INF)] <= 1e-8).all() and (y[ineq & (l <= -INF)] >= -1e-8).all()
+        if not lp:  # unique primal solution
+            assert np.abs(x - ref.x).max() < 1e-5
+
+
+@pytest.mark.parametrize("lp", [True, False])
+def test_random_mpc_float32(lp):
+    """float32: a SOLVED/SOLVED_INACCURATE answer is within 1e-3 of Clarabel; most (not all:
+    see docs/JAX_IPM.md) of these problems are solved."""
+    rng = np.random.default_rng(5 + lp)
+    solved = 0
+    for _ in range(4):
+        P, q, A, l, u = mpc_problem(rng, lp=lp)
+        ref = clarabel(P, q, A, l, u)
+        res = solve_qp(*(np.asarray(a, np.float32) for a in (P, q, A, l, u)),
+                       backend="jax-ipm")
+        assert res.x.dtype == jnp.float32
+        if int(res.status) in (SOLVED, int(Status.SOLVED_INACCURATE)):
+            solved += 1
+            assert rel(res.obj, ref.obj) < 1e-3
+        else:
+            assert int(res.status) != int(Status.PRIMAL_INFEASIBLE)
+    assert solved >= 3
+
+
+@pytest.fixture(scope="module")
+def robust_lp():
+    from jlmpc.examples import robust_double_integrator
+    from jlmpc.terminals import polyhedral_terminal
+
+    prob = robust_double_integrator(mrpi_epsilon=1e-2)
+    return prob.ctrl.lp(polyhedral_terminal(prob.O))
+
+
+def test_robust_lmpc_lp(robust_lp):
+    qp = [np.asarray(a) for a in with_initial_state(robust_lp, jnp.array([-1.5, 0.0]))]
+    ref = clarabel(*qp)
+    assert ref.status == SOLVED
+    res = solve_qp(*qp, backend="jax-ipm")
+    assert int(res.status) == SOLVED
+    assert rel(res.obj, ref.obj) < 1e-7
+    assert int(res.iterations) <= 30
+    P, q, A, l, u = qp
+    assert np.abs(q + A.T @ np.asarray(res.y)).max() < 1e-6
+    res32 = solve_qp(*(a.astype(np.float32) for a in qp), backend="jax-ipm")
+    assert int(res32.status) in (SOLVED, int(Status.SOLVED_INACCURATE))
+    assert rel(res32.obj, ref.obj) < 1e-3
+
+
+def test_robust_lp_vmap_shared_A(robust_lp):
+    """A vmap over initial states (A shared) equals a loop of single solves and Clarabel."""
+    X = np.array([[-1.5, 0.0], [-1.0, 0.3], [0.5, -0.2], [2.0, -0.5]])
+    ipm = jax.jit(lambda *a: solve_qp(*a, backend="jax-ipm", check=False))
+    f = jax.jit(jax.vmap(lambda x: ipm(*with_initial_state(robust_lp, x))))
+    res = f(jnp.asarray(X))
+    for b, x in enumerate(X):
+        one = ipm(*with_initial_state(robust_lp, jnp.asarray(x)))
+        ref = clarabel(*[np.asarray(a) for a in with_initial_state(robust_lp, jnp.asarray(x))])
+        assert int(res.status[b]) == int(one.status) == SOLVED == ref.status
+        assert rel(res.obj[b], one.obj) < 1e-10
+        assert rel(res.obj[b], ref.obj) < 1e-7
+
+
+def test_infeasible_lp_agrees_with_clarabel():
+    rng = np.random.default_rng(3)
+    # moving right at 3 per step with |u| <= 0.3 and |x| <= 5 from x1 = 4.5: infeasible
+    P, q, A, l, u = mpc_problem(rng, lp=True, x0=[4.5, 3.0], xmax=5.0, umax=0.3)
+    ref = clarabel(P, q, A, l, u)
+    assert ref.status == int(Status.PRIMAL_INFEASIBLE)
+    res = solve_qp(P, q, A, l, u, backend="jax-ipm")
+    assert int(res.status) == int(Status.PRIMAL_INFEASIBLE)
+    assert np.isnan(np.asarray(res.x)).all() and np.isnan(float(res.obj))
+    # a plainly contradictory pair of rows, QP
+    res = solve_qp(np.eye(2), np.zeros(2), np.array([[1.0, 1.0], [1.0, 1.0]]),
+                   np.array([2.0, -INF]), np.array([INF, 1.0]), backend="jax-ipm")
+    assert int(res.status) == int(Status.PRIMAL_INFEASIBLE)
+
+
+def test_unbounded_lp():
+    A = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, -1.0]])
+    l = np.array([0.0, -INF, -1.0])
+    u = np.array([INF, 3.0, INF])
+    res = solve_qp(np.zeros((2, 2)), np.array([-1.0, 0.0]), A, l, u, backend="jax-ipm")
+    assert clarabel(np.zeros((2, 2)), np.array([-1.0, 0.0]), A, l, u).status == \
+        int(Status.DUAL_INFEASIBLE)
+    assert int(res.status) == int(Status.DUAL_INFEASIBLE)
+
+
+def test_free_rows_and_batched_eager():
+    rng = np.random.default_rng(7)
+    P, q, A, l, u = mpc_problem(rng)
+    # rows with both bounds infinite are dropped (+-inf and +-INF both mean infinite)
+    A2 = np.vstack([A, rng.standard_normal((2, A.shape[1]))])
+    l2 = np.concatenate([l, [-np.inf, -INF]])
+    u2 = np.concatenate([u, [np.inf, INF]])
+    r1 = solve_qp(P, q, A, l, u, backend="jax-ipm")
+    r2 = solve_qp(P, q, A2, l2, u2, backend="jax-ipm")
+    assert rel(r1.obj, r2.obj) < 1e-9
+    assert np.abs(np.asarray(r2.y)[-2:]).max() == 0.0
+    # a leading batch axis on q, l, u (P, A shared) is vmapped
+    Q = np.stack([q, -q, 0.5 * q])
+    L, U = np.tile(l, (3, 1)), np.tile(u, (3, 1))
+    rb = solve_qp(P, Q, A, L, U, backend="jax-ipm")
+    assert rb.x.shape == (3, A.shape[1]) and rb.status.shape == (3,)
+    for b in range(3):
+        ref = clarabel(P, Q[b], A, L[b], U[b])
+        assert int(rb.status[b]) == SOLVED and rel(rb.obj[b], ref.obj) < 1e-7
+
+
+def test_under_jit_via_bridge_and_no_recompilation():
+    rng = np.random.default_rng(11)
+    P, q, A, l, u = mpc_problem(rng, lp=True)
+    f = jax.jit(lambda q, l, u: solve_qp(P, q, A, l, u, backend="jax-ipm"))
+    r = f(q, l, u)
+    assert int(r.status) == SOLVED
+    solve_qp(P, q, A, l, u, backend="jax-ipm")
+    for _ in range(2):  # new numbers, same shapes: no new compilation
+        P2, q2, A2, l2, u2 = mpc_problem(rng, lp=True)
+        assert compilations(solve_qp, P2, q2, A2, l2, u2, backend="jax-ipm") == 0
+        r2 = solve_qp(P2, q2, A2, l2, u2, backend="jax-ipm")
+        ref = clarabel(P2, q2, A2, l2, u2)
+        assert int(r2.status) == SOLVED and rel(r2.obj, ref.obj) < 1e-7
+
+
+def test_settings_validation():
+    with pytest.raises(ValueError, match="max_iter"):
+        IPMSettings(max_iter=0)
+    with pytest.raises(ValueError, match="IPMSettings"):
+        solve_qp(np.eye(1), np.zeros(1), np.eye(1), np.zeros(1), np.ones(1),
+                 backend="jax-ipm", settings=object())
+    r = solve_qp(np.eye(1), np.ones(1), np.eye(1), np.zeros(1), np.ones(1),
+                 backend="jax-ipm", settings=IPMSettings(max_iter=1))
+    assert int(r.status) in (int(Status.MAX_ITER), int(Status.SOLVED),
+                             int(Status.SOLVED_INACCURATE))
