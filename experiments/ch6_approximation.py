@@ -14,7 +14,7 @@ from experiments._output import save_figure
 from jlmpc.examples import double_integrator
 from jlmpc.polytopes import from_vertices
 from jlmpc.robust.host_loops import host_closed_loops
-from jlmpc.robust.iteration import next_terminal, run_iteration
+from jlmpc.robust.iteration import next_terminal, run_robust_iteration
 from jlmpc.robust.sample_based import RolloutData, sample_based_sets
 from jlmpc.terminals import polyhedral_terminal
 from rollouts.disturbances import box_uniform
@@ -77,7 +77,7 @@ def run(args) -> dict:
     k_data, k_mc = jax.random.split(jax.random.PRNGKey(args.seed))
     box = ([-_robust.W_BOUND] * 2, [_robust.W_BOUND] * 2)
     ws = box_uniform(k_data, *box, (Rs[-1], args.T))
-    res = run_iteration(prob, polyhedral_terminal(prob.O), x0, ws, args.executor,
+    res = run_robust_iteration(prob, polyhedral_terminal(prob.O), x0, ws, args.executor,
                         args.backend, args.workers)
     terminals, lifted = {}, {}
     for R in Rs:

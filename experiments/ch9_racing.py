@@ -184,7 +184,7 @@ def _figures(out, name, runs, track, dt, n_path):
 
 
 def run_track(args, name: str) -> dict:
-    from jlmpc.racing import LocalLMPC, RacingConfig, race
+    from jlmpc.racing import RacingConfig, RacingLMPC, race
     from rollouts.envs import track as trk
 
     track = trk.get_track(TRACK_NAMES[name])
@@ -197,7 +197,7 @@ def run_track(args, name: str) -> dict:
         t0 = time.perf_counter()
         f(np.zeros(6), np.zeros(2))        # compile outside the timed loop
         compile_s = time.perf_counter() - t0
-        ctrl = LocalLMPC(cfg, track, backend=args.backend)
+        ctrl = RacingLMPC(cfg, track, backend=args.backend)
         t0 = time.perf_counter()
         res = race(f, track, cfg, n_path_laps=args.path_laps, n_lmpc_laps=laps,
                    seed=args.seed, controller=ctrl,

@@ -1,9 +1,10 @@
 """Fully jitted, batched closed loops with the JAX QP backend (issue 3, item 4).
 
 The policy is a pure function x [n] -> (u [m], info) that solves the FTOCP with a JAX solver
-from a state (`jlmpc.solvers.init`: scaling, factor, rho) computed ONCE (P and A of the FTOCP do not depend on the state: only the
-initial-state rows of l, u do), so under `vmap` over initial states every closed loop of the
-batch shares the scaled KKT matrices and the explicit x-update (see docs/JAX_QP.md). The
+from a state (`jlmpc.solvers.init`: scaling, factor, rho) computed ONCE (P and A of the
+FTOCP do not depend on the state: only the initial-state rows of l, u do), so under `vmap`
+over initial states every closed loop of the batch shares the scaled KKT matrices and the
+explicit x-update (see docs/JAX_QP.md). The
 closed loop itself is `rollouts.rollout` (one `lax.scan` with a done mask); `rollouts` does
 not import `jlmpc`, the policy closure is built here.
 

@@ -21,6 +21,7 @@ from jlmpc.costs import QuadraticCost
 from jlmpc.memory import Memory, add_iteration, empty_memory
 from jlmpc.policies import ConvexLMPC, MixedIntegerLMPC
 from jlmpc.sets import Box, Polytope
+from jlmpc.shapes import Arr, Float
 from jlmpc.solvers import Status
 from jlmpc.systems import LinearSystem
 from jlmpc.terminals import terminal_hull
@@ -60,8 +61,8 @@ class LinearProblem:
 class Trajectory(NamedTuple):
     """One closed loop (4.3): states x [L, n] (x_0 .. x_{L-1}), inputs u [L-1, m]."""
 
-    x: np.ndarray
-    u: np.ndarray
+    x: Float[Arr, "L1 n"]
+    u: Float[Arr, "L m"]
 
 
 def reached(problem: LinearProblem, x, goal_tol: float) -> bool:
@@ -166,6 +167,8 @@ def run_closed_loop(solve, problem: LinearProblem, x_start, goal_tol: float, max
         return traj, None, (
             f"the FTOCP at t = {r.length}, x = {r.x[r.length]} returned status "
             f"{Status(r.last_info.status).name}")
+    if r.length == 0:                      # x_start is already at the goal
+        return traj, (np.zeros(0), np.zeros(0), np.zeros(0, int)), None
     st = r.infos()
     return traj, (st.solve_time, r.step_time[: r.length], st.iterations), None
 

@@ -16,17 +16,18 @@ import jax.numpy as jnp
 import numpy as np
 
 from jlmpc._checks import check_finite, check_shape
+from jlmpc.shapes import Arr, Float, Int
 
 
 class Memory(NamedTuple):
     """x [J, T, n], u [J, T, m], cost_to_go [J, T], length [J] (valid states per slot; 0 for
     an empty slot), count [] (iterations stored). J and T are the capacities."""
 
-    x: jax.Array
-    u: jax.Array
-    cost_to_go: jax.Array
-    length: jax.Array
-    count: jax.Array
+    x: Float[Arr, "J T n"]
+    u: Float[Arr, "J T m"]
+    cost_to_go: Float[Arr, "J T"]
+    length: Int[Arr, " J"]
+    count: Int[Arr, ""]
 
     @property
     def capacity(self) -> tuple[int, int]:

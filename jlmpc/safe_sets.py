@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jlmpc.memory import Memory, require_nonempty
+from jlmpc.shapes import Arr, Bool, Float, Int
 
 
 def in_sampled_safe_set(memory: Memory, x, tol: float = 1e-9):
@@ -31,11 +32,11 @@ class LocalSafeSet(NamedTuple):
     """(4.9): points [I, K, n], their cost-to-go [I, K], mask [I, K], and where they are stored
     (iteration [I], time [I, K]), for the I = j - l + 1 iterations used."""
 
-    points: jax.Array
-    values: jax.Array
-    mask: jax.Array
-    iteration: jax.Array
-    time: jax.Array
+    points: Float[Arr, "I K n"]
+    values: Float[Arr, "I K"]
+    mask: Bool[Arr, "I K"]
+    iteration: Int[Arr, " I"]
+    time: Int[Arr, "I K"]
 
 
 def local_safe_set(memory: Memory, x, K: int, num_iterations: int, ord: int | float = 2,

@@ -19,11 +19,11 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
-from jlmpc._typing import Arr, Bool, Float
 from jlmpc.memory import Memory, require_nonempty
 from jlmpc.polytopes import as_h
 from jlmpc.safe_sets import lower_hull_indices
 from jlmpc.sets import Box, Polytope
+from jlmpc.shapes import Arr, Bool, Float
 
 __all__ = ["MaxAffine", "NoTerminal", "PolyhedralTerminal", "Terminal", "TerminalEpigraph",
            "TerminalHull", "TerminalPoint", "TerminalSet", "lower_envelope", "padded_hull",

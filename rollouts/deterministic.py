@@ -12,15 +12,16 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float
 
 
 class Rollout(NamedTuple):
     """x [T+1, n] states, u [T, m] inputs, done [T+1] (goal reached at or before t),
     info: whatever the policy returned per step, stacked [T, ...]."""
 
-    x: jax.Array
-    u: jax.Array
-    done: jax.Array
+    x: Float[Array, "*batch T1 n"]
+    u: Float[Array, "*batch T m"]
+    done: Bool[Array, "*batch T1"]
     info: Any
 
 

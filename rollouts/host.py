@@ -21,6 +21,7 @@ from typing import Any, NamedTuple
 
 import jax
 import numpy as np
+from jaxtyping import Float
 
 
 class HostRollout(NamedTuple):
@@ -30,10 +31,10 @@ class HostRollout(NamedTuple):
     step `length`; its info is `last_info`) or "max_steps". state: the policy state at the
     end."""
 
-    x: np.ndarray
-    u: np.ndarray
+    x: Float[np.ndarray, "S1 n"]
+    u: Float[np.ndarray, "S m"]
     info: Any
-    step_time: np.ndarray
+    step_time: Float[np.ndarray, " S"]
     length: int
     stop: str
     state: Any

@@ -10,14 +10,15 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, Bool, Float
 
 
 class StochasticRollout(NamedTuple):
     """x [T+1, n], u [T, m], done [T+1] (goal set reached at or before t), info [T, ...]."""
 
-    x: jax.Array
-    u: jax.Array
-    done: jax.Array
+    x: Float[Array, "*batch T1 n"]
+    u: Float[Array, "*batch T m"]
+    done: Bool[Array, "*batch T1"]
     info: Any
 
 

@@ -4,14 +4,14 @@ import numpy as np
 import pytest
 
 from jlmpc.costs import quadratic_cost
+from jlmpc.examples import clqr_problem
 from jlmpc.learning import LinearProblem, Trajectory, check_trajectory, learn
 from jlmpc.sets import box
 from jlmpc.solvers import ClarabelSettings
 from jlmpc.systems import linear_system
 
-DI = linear_system(np.array([[1.0, 1.0], [0.0, 1.0]]), np.array([[0.0], [1.0]]))
-PROB = LinearProblem(DI, quadratic_cost(np.eye(2), np.eye(1)), box(-15.0, 15.0, dim=2),
-                     box(-5.0, 5.0, dim=1))
+PROB = clqr_problem()                  # (4.25)
+DI = PROB.system
 X0 = np.array([-3.0, 1.0])
 
 

@@ -33,7 +33,7 @@ from experiments import _robust  # noqa: E402
 from experiments._output import write_json  # noqa: E402
 from experiments.bench._machine import machine  # noqa: E402
 from jlmpc.robust.host_loops import host_closed_loops  # noqa: E402
-from jlmpc.robust.iteration import next_terminal, run_iteration  # noqa: E402
+from jlmpc.robust.iteration import next_terminal, run_robust_iteration  # noqa: E402
 from jlmpc.robust.sample_based import sample_based_sets  # noqa: E402
 from jlmpc.solvers import Status, init, solve  # noqa: E402
 from jlmpc.terminals import polyhedral_terminal  # noqa: E402
@@ -85,7 +85,7 @@ def main(argv=None):
     for _ in range(1, args.iteration):
         x0, _ = prob.ctrl.explore(prob.ctrl.lp(terminal), a, 1e-6)
         key, k = jax.random.split(key)
-        res = run_iteration(prob, terminal, x0, box_uniform(k, *box, (args.R, args.T)),
+        res = run_robust_iteration(prob, terminal, x0, box_uniform(k, *box, (args.R, args.T)),
                             workers=args.workers)
         lifted.append(res.lifted)
         terminal = next_terminal(lifted)
@@ -97,7 +97,7 @@ def main(argv=None):
     t0 = time.perf_counter()
     hl = host_closed_loops(prob.ctrl, lp, prob.O, x0, ws, args.workers)
     t1 = time.perf_counter()
-    res = run_iteration(prob, terminal, x0, ws, workers=args.workers)   # loops + sets
+    res = run_robust_iteration(prob, terminal, x0, ws, workers=args.workers)   # loops + sets
     t2 = time.perf_counter()
     steps = int(np.isfinite(hl.u).all(-1).sum())
     # the set rebuild alone (compiled by the call above)
@@ -127,7 +127,7 @@ def main(argv=None):
         r = runner(lp, x0s, ws)
         jax.block_until_ready(r.x)
         t7 = time.perf_counter()
-        jres = run_iteration(prob, terminal, x0, ws, "jax", args.jax_backend)
+        jres = run_robust_iteration(prob, terminal, x0, ws, "jax", args.jax_backend)
         t8 = time.perf_counter()
         both = (jres.arrival >= 0) & (res.arrival >= 0)
         same = both & (jres.arrival == res.arrival)

@@ -40,7 +40,7 @@ def main(argv=None) -> dict:
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
 
-    from jlmpc.racing import LocalLMPC, RacingConfig, race
+    from jlmpc.racing import RacingConfig, RacingLMPC, race
     from jlmpc.racing.atv import atv_model
     from jlmpc.racing.sysid import velocity_models
     from jlmpc.solvers import usable
@@ -52,7 +52,7 @@ def main(argv=None) -> dict:
     bp = bic.BicycleParams()
     f = jax.jit(lambda x, u: bic.step(bp, track, x, u))
     rec = []
-    ctrl = LocalLMPC(cfg, track)
+    ctrl = RacingLMPC(cfg, track)
     orig = ctrl.solve
 
     def recording(d):
@@ -82,7 +82,7 @@ def main(argv=None) -> dict:
     for backend in args.backends:
         t_build, t_solve, status, iters = [], [], [], []
         if backend == "jax":
-            c = LocalLMPC(cfg, track, backend="jax")
+            c = RacingLMPC(cfg, track, backend="jax")
             t0 = time.perf_counter()
             c.solve(rec[0])
             first = time.perf_counter() - t0
@@ -94,7 +94,7 @@ def main(argv=None) -> dict:
             entry = {"build_and_solve": timing_stats(t_solve), "compile_s": first,
                      "note": "build + ADMM fused in one jit: no split"}
         else:   # the host solvers through the solver layer (OSQP alone: no fallback)
-            c = LocalLMPC(cfg, track, backend=backend, clarabel_fallback=False)
+            c = RacingLMPC(cfg, track, backend=backend, clarabel_fallback=False)
             c.solve(rec[0])
             for d in rec:
                 sol, _ = c.solve(d)

@@ -1,22 +1,32 @@
 """Racing LMPC (Chapter 9): local convex safe set and Q-function in s (9.5)-(9.7), system
 identification (9.12)-(9.14), the affine time-varying model (9.15)-(9.17), the local LMPC
-QP (9.8)-(9.11) and the racing loop (Section 9.4). See docs/RACING.md."""
+QP (9.8)-(9.11) through the solver layer and the racing loop (Section 9.4). See
+docs/RACING.md.
+"""
 
-from jlmpc.racing.atv import ATVModel, atv_model
-from jlmpc.racing.config import RacingConfig
-from jlmpc.racing.lmpc import RACING_OSQP, LocalLMPC, QPLayout, StepData, StepSolution, qp_layout
-from jlmpc.racing.loop import RaceResult, race
-from jlmpc.racing.safe_set import LocalConvexSafeSet, local_convex_safe_set
-from jlmpc.racing.sysid import (
-                                epanechnikov,
-                                kinematics,
-                                kinematics_jacobian,
-                                local_linear_regression,
-                                velocity_models,
-)
+from jlmpc.racing.atv import ATVModel as ATVModel
+from jlmpc.racing.atv import atv_model as atv_model
+from jlmpc.racing.config import RacingConfig as RacingConfig
+from jlmpc.racing.lmpc import RACING_OSQP as RACING_OSQP
+from jlmpc.racing.lmpc import QPLayout as QPLayout
+from jlmpc.racing.lmpc import RacingLMPC as RacingLMPC
+from jlmpc.racing.lmpc import StepData as StepData
+from jlmpc.racing.lmpc import StepSolution as StepSolution
+from jlmpc.racing.lmpc import qp_layout as qp_layout
+from jlmpc.racing.loop import RaceResult as RaceResult
+from jlmpc.racing.loop import crossing_times as crossing_times
+from jlmpc.racing.loop import race as race
+from jlmpc.racing.safe_set import LocalConvexSafeSet as LocalConvexSafeSet
+from jlmpc.racing.safe_set import local_convex_safe_set as local_convex_safe_set
+from jlmpc.racing.sysid import epanechnikov as epanechnikov
+from jlmpc.racing.sysid import kinematics as kinematics
+from jlmpc.racing.sysid import kinematics_jacobian as kinematics_jacobian
+from jlmpc.racing.sysid import local_linear_regression as local_linear_regression
+from jlmpc.racing.sysid import velocity_models as velocity_models
 
 __all__ = [
-    "ATVModel", "LocalConvexSafeSet", "LocalLMPC", "QPLayout", "RACING_OSQP", "StepSolution", "RaceResult", "RacingConfig",
-    "StepData", "atv_model", "epanechnikov", "kinematics", "kinematics_jacobian",
-    "local_convex_safe_set", "local_linear_regression", "qp_layout", "race", "velocity_models",
+    "ATVModel", "LocalConvexSafeSet", "QPLayout", "RACING_OSQP", "RaceResult", "RacingConfig",
+    "RacingLMPC", "StepData", "StepSolution", "atv_model", "crossing_times", "epanechnikov",
+    "kinematics", "kinematics_jacobian", "local_convex_safe_set", "local_linear_regression",
+    "qp_layout", "race", "velocity_models",
 ]

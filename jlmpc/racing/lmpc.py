@@ -347,7 +347,7 @@ RACING_OSQP = OSQPSettings(eps_abs=1e-3, eps_rel=1e-3, eps_prim_inf=1e-4, eps_du
                            adaptive_rho=True, warm_starting=True, refine_eps=None)
 
 
-class LocalLMPC:
+class RacingLMPC:
     """The local LMPC (9.8)-(9.11) on one track: a fixed QP structure, numbers rebuilt by one
     jitted function per step, solved through the solver layer: `backend="osqp"` (default:
     `Fallback(OSQP(RACING_OSQP), Clarabel())`, set up on the first step, then updated and
@@ -361,7 +361,7 @@ class LocalLMPC:
     def __init__(self, config: RacingConfig, track: trk.Track, backend="osqp",
                  jax_settings: JaxQPSettings | None = None, clarabel_fallback: bool = True):
         if isinstance(backend, str) and backend not in ("osqp", "clarabel", "jax"):
-            raise ValueError(f"LocalLMPC: argument 'backend' must be 'osqp', 'clarabel', 'jax' "
+            raise ValueError(f"RacingLMPC: argument 'backend' must be 'osqp', 'clarabel', 'jax' "
                              f"or a host solver object, got {backend!r}")
         self.config, self.track, self.backend = config, track, backend
         self.layout = qp_layout(config)

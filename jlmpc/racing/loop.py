@@ -23,7 +23,7 @@ from typing import NamedTuple
 import numpy as np
 
 from jlmpc.racing.config import RacingConfig
-from jlmpc.racing.lmpc import LocalLMPC, StepData
+from jlmpc.racing.lmpc import RacingLMPC, StepData
 from jlmpc.solvers import Status, usable
 from rollouts.envs import track as trk
 from rollouts.envs.path_follower import PathFollowerParams
@@ -96,7 +96,7 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
          n_path_laps: int = 2, n_lmpc_laps: int = 30, x0=None, backend: str = "osqp",
          path_params: PathFollowerParams = PathFollowerParams(), dither=(0.05, 0.1),
          seed: int = 0, t_cap: int = 256, w_cap: int = 640, max_fallbacks: int | None = None,
-         max_lap_steps: int = 600, controller: LocalLMPC | None = None,
+         max_lap_steps: int = 600, controller: RacingLMPC | None = None,
          progress: Callable | None = None) -> RaceResult:
     """Runs `n_path_laps` path-following laps, then `n_lmpc_laps` LMPC laps.
 
@@ -104,7 +104,7 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
     to the track); dither: std of the (delta, a) excitation added to the path follower (the
     public code's PID adds noise for identification), clipped at 2 std; t_cap: states stored
     per iteration (lap + continuation); w_cap: transitions in the regression window;
-    controller: an existing LocalLMPC to reuse (its compiled build); progress(lap, time).
+    controller: an existing RacingLMPC to reuse (its compiled build); progress(lap, time).
     """
     if not isinstance(n_path_laps, int) or n_path_laps < config.num_iterations:
         raise ValueError(f"race: argument 'n_path_laps' must be an int >= num_iterations "
@@ -169,7 +169,7 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
                              f"{lap_starts[j + 1] - lap_starts[j]}-step path-following lap")
 
     # --- LMPC laps --------------------------------------------------------------------------
-    ctrl = controller or LocalLMPC(config, track, backend=backend)
+    ctrl = controller or RacingLMPC(config, track, backend=backend)
     I = config.num_iterations
     j0 = n_path_laps
     st, _, ln = _iteration(hist, lap_starts, j0 - 1, L, t_cap)

@@ -94,7 +94,7 @@ class Job(NamedTuple):
     backup: bool
 
 
-class StepInfo(NamedTuple):
+class _Step(NamedTuple):
     """Per closed-loop step: the LP's status, its optimum (NaN unless usable) and whether the
     input came from the backup tree."""
 
@@ -130,9 +130,9 @@ def _chunk(job: Job):
             z = np.asarray(res.x)
             tree = _Backup(z[n:n + Nu * job.m].reshape(Nu, job.m), job.N, V, job.Wv) \
                 if job.backup else None
-            return z[n:n + job.m], tree, StepInfo(int(res.status), float(res.obj), False)
+            return z[n:n + job.m], tree, _Step(int(res.status), float(res.obj), False)
         ut, tree = tree.next_input(ws[t - 1]) if tree is not None else (None, None)
-        return ut, tree, StepInfo(int(res.status), np.nan, ut is not None)
+        return ut, tree, _Step(int(res.status), np.nan, ut is not None)
 
     for r in range(R):
         ws = job.ws[r]

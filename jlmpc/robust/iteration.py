@@ -1,4 +1,4 @@
-"""The sample-based robust LMPC (Sections 6.4-6.5): one iteration (`run_iteration`: R closed
+"""The sample-based robust LMPC (Sections 6.4-6.5): one iteration (`run_robust_iteration`: R closed
 loops of the policy (6.14) under sampled disturbances, then the lifted points of CS~^j (6.19)
 and Q~^j (6.24) from their data) and the learning loop over iterations (`learn_robust`), with
 a linear first controller for iteration 0 (`robust_linear_gain`, `linear_iteration`).
@@ -74,7 +74,7 @@ def robust_problem(A, B, W: Box | Polytope, X: Box | Polytope, U: Box | Polytope
     return RobustProblem(ctrl, O, VO)
 
 
-class IterationResult(NamedTuple):
+class RobustIterationResult(NamedTuple):
     """x [R, T+1, n], u [R, T, m]; status [R, T] of every LP; arrival [R] (first t with
     x_t in O, -1 if never); failed [R] (a step before arrival with no input: its LP not
     SOLVED and no backup); backup [R, T] (input from the shifted tree, see host_loops);
@@ -116,9 +116,9 @@ def closed_loops(problem: RobustProblem, terminal: PolyhedralTerminal, x0, ws,
     return closed_loop_runner(problem, backend)(problem.ctrl.lp(terminal), x0s, ws)
 
 
-def run_iteration(problem: RobustProblem, terminal: PolyhedralTerminal, x0, ws,
+def run_robust_iteration(problem: RobustProblem, terminal: PolyhedralTerminal, x0, ws,
                   executor: str = "host", backend: str = "clarabel", workers: int | None = None,
-                  hyperplane_backend: str = "clarabel") -> IterationResult:
+                  hyperplane_backend: str = "clarabel") -> RobustIterationResult:
     """Closed loops, then the sample-based sets from the completed ones (Section 6.5).
 
     executor "host": `host_closed_loops` (Clarabel, CPU processes, stops at arrival);
@@ -133,7 +133,7 @@ def run_iteration(problem: RobustProblem, terminal: PolyhedralTerminal, x0, ws,
         status, done = np.asarray(r.info.status), np.asarray(r.done)
         backup = np.zeros(status.shape, bool)
     else:
-        raise ValueError(f"run_iteration: argument 'executor' must be 'host' or 'jax', got "
+        raise ValueError(f"run_robust_iteration: argument 'executor' must be 'host' or 'jax', got "
                          f"{executor!r}")
     R, T1 = done.shape
     arrival = np.where(done.any(axis=1), np.argmax(done, axis=1), -1)
@@ -150,7 +150,7 @@ def run_iteration(problem: RobustProblem, terminal: PolyhedralTerminal, x0, ws,
         pts, vals, _ = sample_based_sets(problem.stage_cost, data, problem.O_vertices,
                                          hyperplane_backend)
         lifted = (pts, vals)
-    return IterationResult(x, u, status, arrival, failed, backup, data, lifted)
+    return RobustIterationResult(x, u, status, arrival, failed, backup, data, lifted)
 
 
 def next_terminal(lifted: list[tuple[np.ndarray, np.ndarray]]) -> PolyhedralTerminal:
@@ -161,7 +161,7 @@ def next_terminal(lifted: list[tuple[np.ndarray, np.ndarray]]) -> PolyhedralTerm
     return polyhedral_terminal(points=P, values=V, pad=False)
 
 
-def realised_costs(problem: RobustProblem, res: IterationResult) -> np.ndarray:
+def realised_costs(problem: RobustProblem, res: RobustIterationResult) -> np.ndarray:
     """[R]: the realised iteration cost J~_{0->T}(x_0(w_i)) (6.21) of each completed loop
     (NaN where it failed or did not arrive)."""
     ctg = np.asarray(realised_cost_to_go(problem.stage_cost, res.data))[:, 0]
@@ -212,7 +212,7 @@ def linear_iteration(problem: RobustProblem, K, x0, ws):
     return (pts, vals), J, arrival
 
 
-class RobustIteration(NamedTuple):
+class RobustRecord(NamedTuple):
     """One iteration of `learn_robust`: its index, the initial state x0 [n] and the status of
     choosing it (the exploration LP (6.16), or the LP (6.12) at a given x0), the LMPC value
     J^LMPC(x0) of (6.12) (NaN with exploration), the closed loops (None when x0 failed), the
@@ -223,7 +223,7 @@ class RobustIteration(NamedTuple):
     x0: np.ndarray
     x0_status: Status
     lmpc_value: float
-    result: IterationResult | None
+    result: RobustIterationResult | None
     terminal: PolyhedralTerminal
     updated: PolyhedralTerminal
     lp_rows: int
@@ -271,7 +271,7 @@ def learn_robust(problem: RobustProblem, iterations: int, key, sample, *, x0=Non
             status, value = Status(int(feas.status)), float(feas.obj)
             failed = not usable(feas.status)
         if failed:
-            records.append(RobustIteration(j, xj, status, value, None, terminal, terminal, nc,
+            records.append(RobustRecord(j, xj, status, value, None, terminal, terminal, nc,
                                            nz, (time.perf_counter() - t0, 0.0, 0.0)))
             if callback is not None:
                 callback(records[-1])
@@ -279,14 +279,14 @@ def learn_robust(problem: RobustProblem, iterations: int, key, sample, *, x0=Non
         key, k = jax.random.split(key)
         ws = sample(k)
         t1 = time.perf_counter()
-        res = run_iteration(problem, terminal, xj, ws, executor, backend, workers)
+        res = run_robust_iteration(problem, terminal, xj, ws, executor, backend, workers)
         t2 = time.perf_counter()
         used = terminal
         if res.lifted is not None:
             lifted.append(res.lifted)
             terminal = next_terminal(lifted)
         t3 = time.perf_counter()
-        records.append(RobustIteration(j, xj, status, value, res, used, terminal, nc, nz,
+        records.append(RobustRecord(j, xj, status, value, res, used, terminal, nc, nz,
                                        (t1 - t0, t2 - t1, t3 - t2)))
         if callback is not None:
             callback(records[-1])

@@ -22,6 +22,7 @@ same LP with x_0 free on the line {a_perp x = 0} and objective max a'x_0.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -88,7 +89,6 @@ class RobustLMPC:
         object.__setattr__(self, "A", A.astype(float))
         object.__setattr__(self, "B", B.astype(float))
         object.__setattr__(self, "W_vertices", Wv)
-        object.__setattr__(self, "_tree", self._condense())
 
     # --- sizes -------------------------------------------------------------------------
     @property
@@ -116,7 +116,8 @@ class RobustLMPC:
         return sum(self.V ** j for j in range(k))
 
     # --- the condensed tree --------------------------------------------------------------
-    def _condense(self):
+    @functools.cached_property
+    def tree(self):
         """S[k] [V^k, n, n + N_u m], c[k] [V^k, n]: x_(k, i) = S[k][i] [x0; u] + c[k][i]."""
         n, m, V, N = self.n, self.m, self.V, self.N
         nu = self.num_nodes * m
@@ -136,7 +137,7 @@ class RobustLMPC:
         """The LP (6.12) for CS~, Q~ = `terminal` as a canonical `QP` (P = 0; rows 0..n-1 fix
         x_0, set to 0 here: `ftocp.with_initial_state(lp, x)`)."""
         n, m, N, V = self.n, self.m, self.N, self.V
-        S, c = self._tree
+        S, c = self.tree
         Nu, L = self.num_nodes, self.num_leaves
         nz = n + Nu * m + 2 * Nu + L + 1
         iu, icx, icu, iq, it = n, n + Nu * m, n + Nu * m + Nu, n + Nu * m + 2 * Nu, nz - 1

@@ -23,6 +23,7 @@ import numpy as np
 
 from jlmpc.ftocp import TerminalHull
 from jlmpc.safe_sets import lower_hull_indices
+from jlmpc.shapes import Arr, Bool, Float
 from jlmpc.solvers import INF, Status, solve_qp
 from jlmpc.terminals import padded_hull
 
@@ -31,9 +32,9 @@ class RolloutData(NamedTuple):
     """R roll-outs of one iteration: x [R, T+1, n], u [R, T, m], and `valid` [R, T+1]: the
     states up to and including the arrival in O (t <= T^j(w_i)), as in (6.17)."""
 
-    x: jax.Array
-    u: jax.Array
-    valid: jax.Array
+    x: Float[Arr, "R T1 n"]
+    u: Float[Arr, "R T m"]
+    valid: Bool[Arr, "R T1"]
 
 
 def realised_cost_to_go(stage_cost: Callable, data: RolloutData):

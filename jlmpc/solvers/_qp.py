@@ -15,7 +15,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from jlmpc._typing import Arr, Float
+from jlmpc.shapes import Arr, Float
 
 #: Bounds at or beyond this magnitude are treated as infinite by every solver.
 INF = 1e20

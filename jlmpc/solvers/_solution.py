@@ -17,7 +17,7 @@ from typing import NamedTuple
 import numpy as np
 from jaxtyping import ArrayLike
 
-from jlmpc._typing import Arr, Float, Int
+from jlmpc.shapes import Arr, Float, Int
 
 _MESSAGES: dict[tuple[type, int], str] = {}
 

@@ -33,7 +33,6 @@ import scipy.sparse as sp
 
 from jlmpc.solvers._adjoint import ImplicitKKT
 from jlmpc.solvers._qp import (
-    ROW_EQ,
     check_qp_values,
     float_dtype,
     parse_batch,

@@ -25,12 +25,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from jlmpc.nlp import OCP, Guess, SQPResult, SQPSettings, make_bounds, solve_ocp
-from jlmpc.timevarying.problem import MinTimeProblem, rollout
+from jlmpc.timevarying.problem import MinTimeProblem, open_loop
 
 
 @partial(jax.jit, static_argnums=0)
 def _rollout(f, x0, u):
-    return rollout(f, x0, u)
+    return open_loop(f, x0, u)
 
 
 def bucket(K: int) -> int:

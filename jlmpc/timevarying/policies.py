@@ -11,14 +11,13 @@
   variables, solved by the toolkit's SQP `jlmpc.nlp.solve_ocp`, QPs through the solver
   bridge), over the time-varying convex safe set (5.7)/(5.22) pruned to the lower convex
   envelope of the lifted points (exact: Qbar (5.11)/(5.24) and CS are unchanged).
-* `run_iteration` / `learn_tv`: closed loops from x_S to the goal; a failure (no feasible
+* `run_tv_iteration` / `learn_tv`: closed loops from x_S to the goal; a failure (no feasible
   candidate, or more steps than T^{j-1,*}, which Theorems 11-13 exclude) stops the loop with
   its cause and keeps what was stored.
 """
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 from functools import lru_cache, partial
 from typing import NamedTuple
@@ -32,9 +31,10 @@ from jlmpc.nlp import OCP, Guess, NLPStatus, SQPSettings, make_bounds, solve_ocp
 from jlmpc.safe_sets import lower_hull_indices
 from jlmpc.timevarying.goal import in_goal, indicator_cost
 from jlmpc.timevarying.hull import solve_hull
-from jlmpc.timevarying.problem import MinTimeProblem, check_trajectory, rollout
-from jlmpc.timevarying.reach import _residual, solve_reach
+from jlmpc.timevarying.problem import MinTimeProblem, open_loop, trajectory_violation
+from jlmpc.timevarying.reach import residual, solve_reach
 from jlmpc.timevarying.safe_set import TVSafeSet, best_time, compact, segment_inputs, tv_safe_set
+from rollouts.host import host_rollout
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,9 +114,9 @@ def progress_ocp(problem: MinTimeProblem, N: int) -> OCP:
 def _certificate(problem: MinTimeProblem, N: int, x0, lo, hi, arrival, u):
     """The LM's feasibility certificate (`reach.py`) of the plan u [N, m]: (terminal error,
     state-constraint violation) of its rollout from x0, and the rollout."""
-    r = _residual(u.reshape(-1), x0, lo, hi, arrival, problem, N)
+    r = residual(u.reshape(-1), x0, lo, hi, arrival, problem, N)
     return (jnp.max(jnp.abs(r[:problem.n])), jnp.max(r[problem.n:], initial=0.0),
-            rollout(problem.f, x0, u))
+            open_loop(problem.f, x0, u))
 
 
 def refine_plan(policy: TVLMPC, x, u, lo, hi, arrival):
@@ -220,7 +220,16 @@ def relaxed_step(policy: TVLMPC, ss: TVSafeSet, x, u_guess) -> Plan:
                 f"{len(keep)} of {len(vals)} points")
 
 
-class IterationResult(NamedTuple):
+class StepRecord(NamedTuple):
+    """What one closed-loop step records of its `Plan`."""
+
+    cost: float
+    kind: str
+    problems: int
+    detail: str
+
+
+class TVIterationResult(NamedTuple):
     x: np.ndarray           # [L, n] closed-loop states (x_S ... goal)
     u: np.ndarray           # [L-1, m]
     step_time: np.ndarray   # [L-1] seconds per closed-loop step (policy evaluation)
@@ -235,8 +244,10 @@ class IterationResult(NamedTuple):
         return len(self.x) - 1
 
 
-def run_iteration(policy: TVLMPC, memory: Memory, max_steps: int | None = None) -> IterationResult:
-    """One closed loop (5.14)/(5.17) from x_S with the safe set of the stored iterations."""
+def run_tv_iteration(policy: TVLMPC, memory: Memory,
+                     max_steps: int | None = None) -> TVIterationResult:
+    """One closed loop (5.14)/(5.17) from x_S with the safe set of the stored iterations, on
+    `rollouts.host_rollout` (the controller state: the warm start of the inputs)."""
     pb, N = policy.problem, policy.N
     t_star = int(best_time(memory))
     J = memory.capacity[0]
@@ -248,43 +259,41 @@ def run_iteration(policy: TVLMPC, memory: Memory, max_steps: int | None = None) 
     L = int(memory.length[best])
     k = min(N, L - 1)
     u_guess[:k] = np.asarray(memory.u[best, :k])
-    x = np.asarray(pb.x_start, float)
-    xs, us, times, costs, kinds, nprob = [x], [], [], [], [], []
-    ok, message = True, "reached the goal"
-    t = 0
-    while not bool(in_goal(pb.goal, jnp.asarray(x))):
-        if t >= max_steps:
-            ok, message = False, (f"not in the goal after {t} steps (T* = {t_star}: Theorems "
-                                  f"11-13 say T^j <= T*)")
-            break
-        t0 = time.perf_counter()
+
+    def step(u_guess, x, t):
         ss = tv_safe_set(memory, t + N, policy.P, n_its, pb.goal)
         if policy.relaxed:
             plan = relaxed_step(policy, ss, x, u_guess)
         else:
             seg = segment_inputs(memory, ss, N) if policy.segment_warm_start else None
             plan = mixed_integer_step(policy, ss, x, u_guess, seg)
-        times.append(time.perf_counter() - t0)
+        info = StepRecord(plan.cost, plan.kind, plan.problems, plan.detail)
         if not plan.feasible:
-            ok, message = False, f"step {t}, state {np.round(x, 6).tolist()}: {plan.detail}"
-            times.pop()
-            break
-        u0 = plan.u[0]
-        x = pb.step_np(x, u0)
-        xs.append(x)
-        us.append(u0)
-        costs.append(plan.cost)
-        kinds.append(plan.kind)
-        nprob.append(plan.problems)
-        u_guess = plan.next_guess
-        t += 1
-    return IterationResult(np.array(xs), np.array(us).reshape(-1, pb.m), np.array(times),
-                           np.array(costs), kinds, np.array(nprob), ok, message)
+            return None, u_guess, info
+        return plan.u[0], plan.next_guess, info
+
+    r = host_rollout(lambda x, u, t: pb.step_np(x, u), step, np.asarray(pb.x_start, float),
+                     max_steps, lambda x: bool(in_goal(pb.goal, jnp.asarray(x))), u_guess,
+                     m=pb.m)
+    ok, message = True, "reached the goal"
+    if r.stop == "max_steps":
+        ok, message = False, (f"not in the goal after {r.length} steps (T* = {t_star}: "
+                              f"Theorems 11-13 say T^j <= T*)")
+    elif r.stop == "policy":
+        ok, message = False, (f"step {r.length}, state {np.round(r.x[r.length], 6).tolist()}: "
+                              f"{r.last_info.detail}")
+    x, u = r.trajectory()
+    plans = [] if r.length == 0 else r.infos()
+    costs = np.zeros(0) if r.length == 0 else np.asarray(plans.cost, float)
+    kinds = [] if r.length == 0 else list(plans.kind)
+    nprob = np.zeros(0, int) if r.length == 0 else np.asarray(plans.problems)
+    return TVIterationResult(x, u.reshape(-1, pb.m), r.step_time[: r.length], costs, kinds,
+                           nprob, ok, message)
 
 
 class LearnResult(NamedTuple):
     memory: Memory
-    iterations: list        # IterationResult per iteration 1..
+    iterations: list        # TVIterationResult per iteration 1..
     steps: list             # T^j for j = 0 (first trajectory) .. last completed
     monotone: bool          # T^j <= min_{k<j} T^k for all j (Theorems 11-13)
     failures: list          # messages: solver failures and monotonicity violations
@@ -295,7 +304,7 @@ def learn_tv(policy: TVLMPC, first_x, first_u, iterations: int,
     """Iterations 1..`iterations` of the time-varying LMPC from a first feasible trajectory
     (Assumption 3: checked first). Stops at the first failed iteration, keeping the rest."""
     pb = policy.problem
-    why = check_trajectory(pb, first_x, first_u)
+    why = trajectory_violation(pb, first_x, first_u)
     if why is not None:
         raise ValueError(f"learn_tv: the first trajectory violates Assumption 3: {why}")
     L0 = len(first_x)
@@ -304,7 +313,7 @@ def learn_tv(policy: TVLMPC, first_x, first_u, iterations: int,
     memory = add_iteration(memory, h, first_x, first_u)
     steps, results, failures = [L0 - 1], [], []
     for j in range(1, iterations + 1):
-        r = run_iteration(policy, memory)
+        r = run_tv_iteration(policy, memory)
         results.append(r)
         if callback is not None:
             callback(j, r)

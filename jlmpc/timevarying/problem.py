@@ -40,7 +40,7 @@ class MinTimeProblem:
         return np.asarray(self.f(jnp.asarray(x), jnp.asarray(u)))
 
 
-def rollout(f: Callable, x0, u):
+def open_loop(f: Callable, x0, u):
     """States [N+1, n] of x_{k+1} = f(x_k, u_k) from x0 under inputs u [N, m]."""
 
     def step(x, uk):
@@ -60,7 +60,7 @@ def state_violation(problem: MinTimeProblem, x):
     return v
 
 
-def check_trajectory(problem: MinTimeProblem, x, u, tol: float = 1e-8) -> str | None:
+def trajectory_violation(problem: MinTimeProblem, x, u, tol: float = 1e-8) -> str | None:
     """Assumption 3 for a stored trajectory: starts at x_S, obeys (5.1) and (5.2), ends in
     the goal. Returns None if it holds, else the reason."""
     x, u = np.asarray(x, np.float64), np.asarray(u, np.float64)

@@ -30,7 +30,7 @@ import jax.numpy as jnp
 
 from jlmpc.nlp.status import NLPStatus
 from jlmpc.timevarying.lm import box_lm
-from jlmpc.timevarying.problem import MinTimeProblem, rollout, state_violation
+from jlmpc.timevarying.problem import MinTimeProblem, open_loop, state_violation
 
 
 class ReachResult(NamedTuple):
@@ -41,9 +41,9 @@ class ReachResult(NamedTuple):
     status: jax.Array       # [B] int32 NLPStatus codes: CONVERGED, INFEASIBLE, MAX_ITER
 
 
-def _residual(p, x0, lo, hi, arrival, problem: MinTimeProblem, N: int):
+def residual(p, x0, lo, hi, arrival, problem: MinTimeProblem, N: int):
     u = p.reshape(N, problem.m)
-    xs = rollout(problem.f, x0, u)
+    xs = open_loop(problem.f, x0, u)
     xa = xs[arrival]
     r_term = xa - jnp.clip(xa, lo, hi)
     k = jnp.arange(N + 1)
@@ -66,11 +66,11 @@ def solve_reach(problem: MinTimeProblem, N: int, x0, lo, hi, arrival, u_guess,
     g = jnp.broadcast_to(u_guess, (B, N, problem.m)).reshape(B, -1)
 
     def one(p0, lo_b, hi_b, a_b):
-        p, r = box_lm(_residual, p0, p_lo, p_hi, (x0, lo_b, hi_b, a_b, problem, N), iters)
+        p, r = box_lm(residual, p0, p_lo, p_hi, (x0, lo_b, hi_b, a_b, problem, N), iters)
         n = problem.n
         term = jnp.max(jnp.abs(r[:n]))
         viol = jnp.max(r[n:], initial=0.0)
-        grad = jax.jacfwd(_residual)(p, x0, lo_b, hi_b, a_b, problem, N).T @ r
+        grad = jax.jacfwd(residual)(p, x0, lo_b, hi_b, a_b, problem, N).T @ r
         eps = 1e-12 * (1.0 + jnp.abs(p))
         out = ((p <= p_lo + eps) & (grad > 0)) | ((p >= p_hi - eps) & (grad < 0))
         pgrad = jnp.max(jnp.abs(jnp.where(out, 0.0, grad)))

@@ -9,17 +9,17 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from jlmpc.costs import quadratic_cost
+from jlmpc.examples import clqr_problem
 from jlmpc.ftocp import TerminalHull, TerminalSet, build_ftocp
 from jlmpc.learning import LinearProblem, learn, run_closed_loop
 from jlmpc.policies import MPC, ConvexLMPC, MixedIntegerLMPC
-from jlmpc.terminals import terminal_hull
 from jlmpc.sets import box
 from jlmpc.solvers import Status, solve_qp
 from jlmpc.systems import linear_system
+from jlmpc.terminals import terminal_hull
 
-DI = linear_system(np.array([[1.0, 1.0], [0.0, 1.0]]), np.array([[0.0], [1.0]]))
-CLQR = LinearProblem(DI, quadratic_cost(np.eye(2), np.eye(1)), box(-15.0, 15.0, dim=2),
-                     box(-5.0, 5.0, dim=1))
+CLQR = clqr_problem()                  # (4.25)
+DI = CLQR.system
 
 
 def first_feasible(problem, x0, N=10, q_scale=0.01, backend="clarabel", goal_tol=1e-8):

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from jlmpc.racing import (
-    LocalLMPC,
     RacingConfig,
+    RacingLMPC,
     atv_model,
     kinematics,
     kinematics_jacobian,
@@ -152,11 +152,63 @@ def test_atv_first_order_taylor_remainder():
     np.testing.assert_allclose(J, fd, atol=1e-8)
 
 
-def test_layout_pattern_is_fixed():
+def _step_data(cfg, seed):
+    """A synthetic but consistent StepData (random linearisation points, stored laps and
+    regression window) for the QP builder."""
+    rng = np.random.default_rng(seed)
+    N, W = cfg.horizon, 200
+    x_lin = np.c_[rng.uniform(1, 3, (N, 1)), rng.normal(0, .1, (N, 1)),
+                  rng.uniform(-2, 2, (N, 1)), rng.normal(0, .1, (N, 1)),
+                  np.linspace(1, 4, N)[:, None], rng.normal(0, .1, (N, 1))]
+    sx = np.c_[rng.uniform(1, 3, (W, 3)), np.zeros((W, 1)), rng.uniform(0, 13, (W, 1)),
+               np.zeros((W, 1))]
+    ss = rng.normal(0, 0.1, (2, 64, 6))
+    ss[:, :, 4] = np.linspace(0, 8, 64)
+    from jlmpc.racing.lmpc import StepData
+    return StepData(x=jnp.asarray(x_lin[0]), x_lin=jnp.asarray(x_lin),
+                    z=jnp.asarray(x_lin[-1] + 0.1), u_prev=jnp.asarray(rng.normal(size=2)),
+                    ss_states=jnp.asarray(ss), ss_ctg=jnp.asarray(rng.uniform(1, 9, (2, 64))),
+                    ss_len=jnp.asarray([64, 50], jnp.int32), sid_x=jnp.asarray(sx),
+                    sid_u=jnp.asarray(rng.normal(size=(W, 2))),
+                    sid_xn=jnp.asarray(sx + rng.normal(0, 0.01, sx.shape)),
+                    sid_mask=jnp.ones(W, bool))
+
+
+def test_fixed_pattern_carries_each_steps_model():
+    """The QP of every step lives on ONE CSC pattern (built once; the solver session only
+    receives new values): for two different steps, the matrix assembled from the pattern and
+    that step's values reproduces the step's own model row by row (the dynamics
+    x_{k+1} - A_k x_k - B_k u_k = C_k (9.15), the softened terminal constraint
+    x_N - D lambda - sigma = 0 (9.8c), sum lambda = 1), at random decision vectors; and the
+    values differ between the steps while the pattern is the same."""
+    import scipy.sparse as sp
+
+    from jlmpc.racing.lmpc import build_step
     cfg = RacingConfig()
     lay = qp_layout(cfg)
-    assert lay.nz == 13 * 6 + 24 + 40 + 12 + 6
     assert lay.A_indptr[-1] == lay.A_indices.size == lay.perm.size
+    build = jax.jit(functools.partial(build_step, cfg, lay))
+    track = trk.oval()
+    N, n = cfg.horizon, 6
+    values = []
+    for seed in (1, 2):
+        nums, model = build(track, _step_data(cfg, seed))
+        values.append(np.asarray(nums.Ax))
+        A = sp.csc_matrix((np.asarray(nums.Ax), lay.A_indices, lay.A_indptr),
+                          shape=(lay.nc, lay.nz))
+        Ak, Bk, Ck = (np.asarray(a) for a in model.atv)
+        D = np.asarray(model.safe_set.points)                 # [M, n]
+        z = np.random.default_rng(seed).normal(size=lay.nz)
+        X, U, lam, _, sig = lay.split(z)
+        r = A @ z
+        dyn = np.stack([X[k + 1] - Ak[k] @ X[k] - Bk[k] @ U[k] for k in range(N)])
+        np.testing.assert_allclose(r[n:n + N * n].reshape(N, n), dyn, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(nums.l)[n:n + N * n], Ck.reshape(-1),
+                                   atol=1e-12)
+        term = r[n + N * n:n + N * n + n]
+        np.testing.assert_allclose(term, X[N] - D.T @ lam - sig, atol=1e-12)
+        np.testing.assert_allclose(r[n + N * n + n], lam.sum(), atol=1e-12)
+    assert not np.allclose(values[0], values[1])
     with pytest.raises(ValueError, match="horizon"):
         RacingConfig(horizon=0)
 
@@ -188,7 +240,7 @@ def test_race_validates_arguments():
     with pytest.raises(ValueError, match="n_path_laps"):
         race(plant, track, RacingConfig(), n_path_laps=1)
     with pytest.raises(ValueError, match="backend"):
-        LocalLMPC(RacingConfig(), track, backend="cvx")
+        RacingLMPC(RacingConfig(), track, backend="cvx")
 
 
 def test_substepped_kinematics_across_curvature_jump_match_plant():

@@ -1,5 +1,5 @@
 """The Chapter 6 learning loop in the library (`learn_robust`, `robust_linear_gain`,
-`linear_iteration`, `run_iteration`) on the double integrator (6.26), small R: every property
+`linear_iteration`, `run_robust_iteration`) on the double integrator (6.26), small R: every property
 is recomputed here from the returned arrays (states in X, inputs in U, arrival in O, the
 domain growing under exploration, the LMPC value non-increasing, nested sample-based safe
 sets, sampled states inside outer bounds of the reachable sets)."""
@@ -20,7 +20,7 @@ from jlmpc.robust.iteration import (
     next_terminal,
     realised_costs,
     robust_linear_gain,
-    run_iteration,
+    run_robust_iteration,
 )
 from jlmpc.robust.sample_based import RolloutData, sample_based_sets
 from jlmpc.solvers import Status
@@ -104,7 +104,7 @@ def test_sample_based_sets_are_nested_and_inside_the_reachable_sets(prob):
     lp = prob.ctrl.lp(polyhedral_terminal(prob.O))
     x0, _ = prob.ctrl.explore(lp, [-1.0, 0.0], 1e-6)
     ws = _sampler(20, 20)(jax.random.PRNGKey(3))
-    res = run_iteration(prob, polyhedral_terminal(prob.O), x0, ws, workers=1)
+    res = run_robust_iteration(prob, polyhedral_terminal(prob.O), x0, ws, workers=1)
     data = res.data
 
     def subset(R):

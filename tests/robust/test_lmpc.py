@@ -17,7 +17,7 @@ from jlmpc.robust.host_loops import host_closed_loops
 from jlmpc.robust.iteration import (
     next_terminal,
     realised_costs,
-    run_iteration,
+    run_robust_iteration,
 )
 from jlmpc.robust.pwa import distance_1norm_pieces
 from jlmpc.sets import box
@@ -180,11 +180,11 @@ def test_closed_loops_reach_O_safely_and_executors_agree(prob):
     lp = prob.ctrl.lp(term)
     x0, _ = prob.ctrl.explore(lp, [-1.0, 0.0], margin=1e-6)
     ws = box_uniform(jax.random.PRNGKey(0), [-0.1, -0.1], [0.1, 0.1], (6, 15))
-    host = run_iteration(prob, term, x0, ws, executor="host", workers=1)
+    host = run_robust_iteration(prob, term, x0, ws, executor="host", workers=1)
     assert not host.failed.any() and np.all(host.arrival > 0)
     fin = np.isfinite(host.x).all(-1)
     assert np.all(np.abs(host.x[fin]) <= 10 + 1e-7)
-    jx = run_iteration(prob, term, x0, ws, executor="jax", backend="clarabel")
+    jx = run_robust_iteration(prob, term, x0, ws, executor="jax", backend="clarabel")
     assert np.array_equal(jx.arrival, host.arrival)
     # (6.12) fixes only the worst-case path: the LP is degenerate and the applied input is
     # not unique, so two Clarabel runs (fresh set-up vs data updates) agree to ~1e-7, not 1e-10

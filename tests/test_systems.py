@@ -1,12 +1,9 @@
-"""Core types: systems (linearisation by jacfwd), sets, costs."""
+"""Linear and nonlinear systems (4.1): linearisation, pytrees, disturbances."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
-from jlmpc.costs import quadratic_cost
-from jlmpc.sets import box, polytope
 from jlmpc.systems import NonlinearSystem, linear_system
 
 
@@ -53,32 +50,3 @@ def test_linear_system_step_with_disturbance():
     np.testing.assert_allclose(s.step(x, u, w), [3.1, 2.4])
     A, B, c = s.linearize(x, u)
     assert (A == s.A).all() and (c == 0).all()
-
-
-def test_box_and_polytope_agree():
-    b = box([-1.0, -2.0], [1.0, 3.0])
-    p = b.as_polytope()
-    pts = jnp.asarray(np.random.default_rng(0).uniform(-4, 4, size=(200, 2)))
-    np.testing.assert_array_equal(b.contains(pts), p.contains(pts))
-    # infinite bounds drop their rows in H-form
-    half = box([-1.0, -np.inf], [1.0, np.inf])
-    assert half.as_polytope().H.shape == (2, 2)
-    tri = polytope(np.array([[-1.0, 0.0], [0.0, -1.0], [1.0, 1.0]]), np.array([0.0, 0.0, 1.0]))
-    assert bool(tri.contains(jnp.array([0.2, 0.2])))
-    assert not bool(tri.contains(jnp.array([1.0, 1.0])))
-    with pytest.raises(ValueError, match="'h' must have shape"):
-        polytope(np.eye(2), np.ones(3))
-    with pytest.raises(ValueError, match="finite"):
-        polytope(np.eye(2), np.array([1.0, np.inf]))
-    with pytest.raises(ValueError, match="'upper' must have shape"):
-        box([0.0, 0.0], [1.0])
-
-
-def test_quadratic_cost_value_and_checks():
-    c = quadratic_cost(np.diag([1.0, 2.0]), 3.0, x_ref=[1.0, 0.0])
-    assert float(c(jnp.array([2.0, 1.0]), jnp.array([1.0]))) == pytest.approx(1 + 2 + 3)
-    assert float(c.terminal(jnp.array([1.0, 0.0]))) == 0.0
-    with pytest.raises(ValueError, match="'x_ref' must have shape"):
-        quadratic_cost(np.eye(2), 1.0, x_ref=[0.0])
-    with pytest.raises(ValueError, match="symmetric"):
-        quadratic_cost(np.array([[1.0, 1.0], [0.0, 1.0]]), 1.0)
