@@ -12,21 +12,9 @@ from jlmpc.memory import add_iteration, empty_memory
 from jlmpc.qfunctions import convex_q, local_q, sampled_q
 from jlmpc.safe_sets import in_sampled_safe_set, local_safe_set, lower_hull_indices
 from jlmpc.terminals import terminal_hull
+from tests.helpers import random_memory
 
 COST = quadratic_cost(np.eye(2), np.eye(1))
-
-
-def random_memory(seed=0, iterations=3, steps=12):
-    rng = np.random.default_rng(seed)
-    mem = empty_memory(iterations + 1, steps, 2, 1)
-    trajs = []
-    for _ in range(iterations):
-        L = int(rng.integers(4, steps + 1))
-        x = rng.normal(size=(L, 2)) * 3
-        u = rng.normal(size=(L - 1, 1))
-        mem = add_iteration(mem, COST, x, u)
-        trajs.append((x, u))
-    return mem, trajs
 
 
 def brute_cost_to_go(x, u):

@@ -127,15 +127,22 @@ def dual_infeasible(pr: Problem, dx, eps, st):
             & jnp.all(ok_u & ok_l, axis=0))
 
 
-def admm_step(pr: Problem, fac: KKTFactor, rho_v, sigma, alpha, x, z, y, st):
-    rhs = sigma * x - pr.q + at_mul(pr.m, rho_v * z - y, st)
-    xt = kkt_solve(pr.m, fac, rhs, st)
+def relax_project(pr: Problem, xt, rho_v, alpha, x, z, y, st):
+    """The rest of an ADMM iteration after the x-update x~: relaxation by alpha, z the
+    projection on [l, u], the dual step (OSQP's algorithm; rho_v broadcast against z)."""
     zt = a_mul(pr.m, xt, st)
     xn = alpha * xt + (1.0 - alpha) * x
     zr = alpha * zt + (1.0 - alpha) * z
     zn = jnp.clip(zr + y / rho_v, pr.l, pr.u)
     yn = y + rho_v * (zr - zn)
     return xn, zn, yn
+
+
+def admm_step(pr: Problem, fac: KKTFactor, rho_v, sigma, alpha, x, z, y, st):
+    """One iteration with the x-update by the KKT factor (the adaptive rule)."""
+    rhs = sigma * x - pr.q + at_mul(pr.m, rho_v * z - y, st)
+    xt = kkt_solve(pr.m, fac, rhs, st)
+    return relax_project(pr, xt, rho_v, alpha, x, z, y, st)
 
 
 def check_status(pr: Problem, x_prev, y_prev, x, z, y, last, tol: Tolerances, st):

@@ -31,7 +31,6 @@ from jlmpc.solvers._solver import admm_core as core
 from jlmpc.solvers._solver.admm_structure import (
     Mats,
     QPStructure,
-    a_mul,
     at_mul,
     col,
     kkt_factor,
@@ -128,12 +127,7 @@ def admm_step(pr: core.Problem, op: SharedOp, rho_v, sigma, alpha, st: QPStructu
         x, z, y = c
         rv = col(rho_v, z)
         xt = op_apply(op, pr.m, x, rv * z - y, pr.q, sigma, st, form)
-        zt = a_mul(pr.m, xt, st)
-        xn = alpha * xt + (1.0 - alpha) * x
-        zr = alpha * zt + (1.0 - alpha) * z
-        zn = jnp.clip(zr + y / rv, pr.l, pr.u)
-        yn = y + rv * (zr - zn)
-        return xn, zn, yn
+        return core.relax_project(pr, xt, rv, alpha, x, z, y, st)
 
     return step
 
