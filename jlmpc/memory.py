@@ -36,7 +36,7 @@ class Memory(NamedTuple):
     @property
     def mask(self) -> jax.Array:
         """[J, T] bool: which entries hold stored states."""
-        return jnp.arange(self.x.shape[1])[None, :] < self.length[:, None]
+        return jnp.arange(self.x.shape[1])[None, :] < self.length[:, None].astype(int)
 
     def iteration_cost(self) -> jax.Array:
         """[J]: J^j_{0->inf}(x_S), the cost-to-go of each stored iteration's first state."""
@@ -68,7 +68,7 @@ def cost_to_go(stage_cost: Callable, x, u, length):
     """(4.10): J_t = sum_{k >= t} h(x_k, u_k) over the valid part (t < length) of one
     trajectory; x [T, n], u [T, m] with u[length-1] the rest input. Invalid entries are inf."""
     T = x.shape[0]
-    valid = jnp.arange(T) < length
+    valid = jnp.arange(T) < jnp.asarray(length).astype(int)
     h = jax.vmap(stage_cost)(x, u)
     h = jnp.where(valid, h, 0.0)
     ctg = jnp.cumsum(h[::-1])[::-1]

@@ -21,13 +21,13 @@ def sampled_q(memory: Memory, x, tol: float = 1e-9):
     """(4.11): min J^i_t over stored x^i_t with |x^i_t - x|_inf <= tol; +inf if none."""
     require_nonempty(memory, "sampled_q")
     pts, vals, mask = memory.flat()
-    close = (jnp.max(jnp.abs(pts - x), axis=-1) <= tol) & mask
+    close = (jnp.max(jnp.abs(pts - x[None]), axis=-1) <= tol) & mask
     return jnp.min(jnp.where(close, vals, jnp.inf))
 
 
 def local_q(local: LocalSafeSet, x, tol: float = 1e-9):
     """(4.15): min cost-to-go over the local safe set's points equal to x; +inf if none."""
-    close = (jnp.max(jnp.abs(local.points - x), axis=-1) <= tol) & local.mask
+    close = (jnp.max(jnp.abs(local.points - x[None, None]), axis=-1) <= tol) & local.mask
     return jnp.min(jnp.where(close, local.values, jnp.inf))
 
 

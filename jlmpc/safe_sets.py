@@ -24,7 +24,7 @@ def in_sampled_safe_set(memory: Memory, x, tol: float = 1e-9):
     """(4.6): True if x [n] equals a stored state (max-norm distance <= tol)."""
     require_nonempty(memory, "in_sampled_safe_set")
     pts, _, mask = memory.flat()
-    close = jnp.max(jnp.abs(pts - x), axis=-1) <= tol
+    close = jnp.max(jnp.abs(pts - x[None]), axis=-1) <= tol
     return jnp.any(close & mask)
 
 
@@ -60,13 +60,13 @@ def local_safe_set(memory: Memory, x, K: int, num_iterations: int, ord: int | fl
 @partial(jax.jit, static_argnames=("K", "num_iterations", "ord"))
 def _local_safe_set(memory, x, K, num_iterations, ord, weight) -> LocalSafeSet:
     J = memory.capacity[0]
-    its = memory.count - num_iterations + jnp.arange(num_iterations)  # may be < 0: masked
+    its = memory.count.astype(int) - num_iterations + jnp.arange(num_iterations)  # <0: masked
     valid_it = its >= 0
     its_c = jnp.clip(its, 0, J - 1)
     X = memory.x[its_c]                      # [I, T, n]
-    diff = X - x
+    diff = X - x[None, None]
     if weight is not None:
-        diff = diff * weight
+        diff = diff * jnp.broadcast_to(weight, diff.shape)
     d = jnp.linalg.norm(diff, ord=ord, axis=-1)  # [I, T]
     valid = memory.mask[its_c] & valid_it[:, None]
     d = jnp.where(valid, d, jnp.inf)

@@ -22,7 +22,8 @@ class Polytope(NamedTuple):
 
     def contains(self, x, tol: float = 1e-9):
         """x [..., n] -> bool [...]."""
-        return jnp.all(jnp.asarray(x) @ self.H.T <= self.h + tol, axis=-1)
+        r = jnp.asarray(x) @ self.H.T
+        return jnp.all(r <= jnp.broadcast_to(self.h + tol, r.shape), axis=-1)
 
     def as_polytope(self) -> Polytope:
         return self
@@ -43,8 +44,8 @@ class Box(NamedTuple):
         return self.lower.shape[-1]
 
     def contains(self, x, tol: float = 1e-9):
-        x = jnp.asarray(x)
-        return jnp.all((x >= self.lower - tol) & (x <= self.upper + tol), axis=-1)
+        x, lo, hi = jnp.broadcast_arrays(jnp.asarray(x), self.lower - tol, self.upper + tol)
+        return jnp.all((x >= lo) & (x <= hi), axis=-1)
 
     def as_polytope(self) -> Polytope:
         n = self.dim

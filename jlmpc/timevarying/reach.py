@@ -47,7 +47,7 @@ def residual(p, x0, lo, hi, arrival, problem: MinTimeProblem, N: int):
     xa = xs[arrival]
     r_term = xa - jnp.clip(xa, lo, hi)
     k = jnp.arange(N + 1)
-    before = (k >= 1) & (k < arrival)
+    before = (k >= 1) & (k < jnp.asarray(arrival).astype(int))
     viol = jax.vmap(lambda x: state_violation(problem, x))(xs)
     r_path = jnp.where(before[:, None], viol, 0.0).reshape(-1)
     return jnp.concatenate([r_term, r_path])

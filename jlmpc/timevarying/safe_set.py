@@ -60,7 +60,7 @@ def shift_delta(length, t, t_star):
 def best_time(memory: Memory):
     """T^{j,*} = min over stored iterations of T^i (steps to the goal)."""
     J = memory.capacity[0]
-    stored = jnp.arange(J) < memory.count
+    stored = jnp.arange(J) < memory.count.astype(int)
     return jnp.min(jnp.where(stored, memory.length - 1, jnp.iinfo(jnp.int32).max))
 
 
@@ -91,12 +91,12 @@ def tv_safe_set(memory: Memory, t, P: int | None = None, num_iterations: int | N
 def _tv_safe_set(memory, t, P, num_iterations, verts) -> TVSafeSet:
     J, T = memory.capacity
     n, m = memory.x.shape[-1], memory.u.shape[-1]
-    its = memory.count - num_iterations + jnp.arange(num_iterations)   # [I], may be < 0
+    its = memory.count.astype(int) - num_iterations + jnp.arange(num_iterations)   # [I], < 0 ok
     valid_it = its >= 0
     its_c = jnp.clip(its, 0, J - 1)
-    length = memory.length[its_c]                                       # [I]
+    length = memory.length[its_c].astype(int)                           # [I]
     last = length - 1                                                   # T^i
-    delta = shift_delta(length, t, best_time(memory))                   # [I]
+    delta = shift_delta(length, t.astype(int), best_time(memory).astype(int))   # [I]
     k = delta[:, None] + jnp.arange(P)[None, :]                         # [I, P]
     in_traj = k <= last[:, None]
     first_slot = jnp.arange(P)[None, :] == 0
@@ -124,7 +124,7 @@ def _tv_safe_set(memory, t, P, num_iterations, verts) -> TVSafeSet:
 def tv_sampled_q(ss: TVSafeSet, x, tol: float = 1e-9):
     """(5.9)/(5.23): min cost-to-go over the safe-set states equal to x (max-norm <= tol);
     +inf if x is not in the (sampled) safe set."""
-    close = (jnp.max(jnp.abs(ss.points - x), axis=-1) <= tol) & ss.mask
+    close = (jnp.max(jnp.abs(ss.points - x[None]), axis=-1) <= tol) & ss.mask
     return jnp.min(jnp.where(close, ss.values, jnp.inf))
 
 
