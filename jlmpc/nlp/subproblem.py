@@ -47,7 +47,7 @@ def _convexify(H, reg):
     lam, V = jnp.linalg.eigh(H)
     scale = jnp.maximum(1.0, jnp.max(jnp.abs(lam)))
     lam = jnp.maximum(jnp.abs(lam), reg * scale)
-    return (V * lam) @ V.T
+    return (V * lam[None, :]) @ V.T
 
 
 def _clip_inf(v):

@@ -120,8 +120,8 @@ def dual_infeasible(pr: Problem, dx, eps, st):
     pdx = _inf_norm(p_mul(pr.m, dx, st) / D)
     adx = a_mul(pr.m, dx, st) / col(pr.E, pr.l)
     tol = eps * ndx
-    ok_u = jnp.where(ufin, adx <= tol, True)
-    ok_l = jnp.where(lfin, adx >= -tol, True)
+    ok_u = jnp.where(ufin, adx <= tol[None], True)
+    ok_l = jnp.where(lfin, adx >= -tol[None], True)
     tiny = jnp.finfo(dx.dtype).tiny ** 0.5
     return ((ndx > tiny) & (qdx < -pr.c * tol) & (pdx < pr.c * tol)
             & jnp.all(ok_u & ok_l, axis=0))

@@ -199,7 +199,8 @@ def calibrate_rho(pr_fn, kind, m: Mats, Qc, Lc, Uc, cfg, tol, st: QPStructure,
 
         done, k = jax.vmap(one)(Qc, Lc, Uc)
         # undecided problems first, then the worst iteration count among the decided
-        return (jnp.sum(~done) * (cap + 1) + jnp.max(jnp.where(done, k, 0))).astype(jnp.int32)
+        worst = jnp.max(jnp.where(done, k, 0)).astype(int)
+        return (jnp.sum(~done) * (cap + 1) + worst).astype(jnp.int32)
 
     iters = lax.map(trial, ladder)
     return ladder[jnp.argmin(iters)], iters

@@ -58,6 +58,6 @@ def ruiz(P, A, iters: int) -> tuple[object, object, Scaling]:
         # nonzero columns of P~ becomes 1 (columns of LP variables, zero, are ignored)
         col = jnp.max(jnp.abs(P), axis=0, initial=0.0)
         cnt = jnp.maximum(jnp.sum(col > 0), 1)
-        c = 1.0 / _limit(jnp.sum(col) / cnt)
+        c = 1.0 / _limit(jnp.sum(col) / cnt.astype(col.dtype))
         P = c * P
     return P, A, Scaling(D.astype(dt), E.astype(dt), c.astype(dt))
