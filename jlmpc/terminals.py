@@ -83,7 +83,8 @@ class MaxAffine(NamedTuple):
 
     def __call__(self, x):
         """f at x [..., n] -> [...]."""
-        return jnp.max(jnp.einsum("pn,...n->...p", self.G, x) - self.g, axis=-1)
+        r = jnp.einsum("pn,...n->...p", self.G, x)
+        return jnp.max(r - jnp.broadcast_to(self.g, r.shape), axis=-1)
 
     @classmethod
     def unique(cls, G, g, decimals: int = 10) -> MaxAffine:
@@ -138,12 +139,14 @@ class PolyhedralTerminal(NamedTuple):
 
     def contains(self, x, tol: float = 1e-9):
         """x [..., n] in the set (within tol)."""
-        r = jnp.einsum("fn,...n->...f", self.H, x) - self.h
+        r = jnp.einsum("fn,...n->...f", self.H, x)
+        r = r - jnp.broadcast_to(self.h, r.shape)
         return jnp.all(jnp.where(self.h_mask, r <= tol, True), axis=-1)
 
     def value(self, x):
         """The terminal cost at x [..., n] (meaningful inside the set)."""
-        r = jnp.einsum("pn,...n->...p", self.G, x) - self.g
+        r = jnp.einsum("pn,...n->...p", self.G, x)
+        r = r - jnp.broadcast_to(self.g, r.shape)
         return jnp.max(jnp.where(self.g_mask, r, -jnp.inf), axis=-1)
 
 

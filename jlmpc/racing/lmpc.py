@@ -309,7 +309,7 @@ def qp_numbers(config: RacingConfig, layout: QPLayout, track: trk.Track, d: Step
         q = q.at[layout.ay_slice].set(config.lateral_accel_slack_linear)
     tr = np.asarray(config.trust_region_weight, float)
     if np.any(tr > 0):          # -2 W x_bar_k for k = 1..N-1 (the linearisation points)
-        qx = (-2.0 * jnp.asarray(tr, dtype) * d.x_lin[1:, :3])
+        qx = ((-2.0 * jnp.asarray(tr, dtype))[None, :] * d.x_lin[1:, :3])
         qx = jnp.concatenate([qx, jnp.zeros((N - 1, N_STATE - 3), dtype)], axis=1)
         q = q.at[N_STATE:N_STATE * N].add(qx.reshape(-1))
     return QPNumbers(Ax, q, l, u)

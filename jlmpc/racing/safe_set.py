@@ -48,10 +48,10 @@ def local_convex_safe_set(x, states, cost_to_go, length, K: int, weight) -> Loca
         raise ValueError(f"local_convex_safe_set: argument 'K' must be an int in [1, {T}], "
                          f"got {K!r}")
     w = jnp.asarray(weight, states.dtype)
-    diff = states - x
-    d = jnp.sum((diff * w) ** 2, axis=-1) + 1e-9 * jnp.sum(diff ** 2, axis=-1)  # [I, T]
+    diff = states - x[None, None]
+    d = jnp.sum((diff * w[None, None]) ** 2, axis=-1) + 1e-9 * jnp.sum(diff ** 2, axis=-1)  # [I, T]
     t = jnp.arange(T)
-    valid = t[None, :] < (jnp.asarray(length)[:, None] - 1)
+    valid = t[None, :] < (jnp.asarray(length)[:, None] - 1).astype(int)
     d = jnp.where(valid, d, jnp.inf)
     _, idx = jax.lax.top_k(-d, K)                                   # [I, K]
     idx = jnp.sort(idx, axis=-1)  # time order: consecutive steps' sets overlap column-wise,

@@ -138,7 +138,8 @@ def velocity_models(x_bar, x_data, u_data, x_next, mask, num_neighbours: int, ba
     w_np = np.asarray(weight, dtype=float)
     cols = np.nonzero(w_np)[0]                      # static: only weighted coordinates
     q = jnp.asarray(w_np[cols], x_data.dtype)
-    d2 = jnp.sum(((x_bar[:, None, cols] - x_data[None, :, cols]) * q) ** 2, axis=-1)  # [B, W]
+    d2 = jnp.sum(((x_bar[:, None, cols] - x_data[None, :, cols]) * q[None, None]) ** 2,
+                 axis=-1)                                                    # [B, W]
     d2 = jnp.where(mask[None], d2, jnp.inf)
     tau = kth_smallest(d2, num_neighbours)                                  # [B]
     near = (d2 <= tau[:, None]) & mask[None]
@@ -154,7 +155,7 @@ def velocity_models(x_bar, x_data, u_data, x_next, mask, num_neighbours: int, ba
                          (phi_d[:, :, None] * x_next[:, None, 1:3]).reshape(W_, 10)], axis=-1)
     S = kern @ F
     B = x_bar.shape[0]
-    eye = ridge * jnp.eye(5, dtype=x_data.dtype)
+    eye = ridge * jnp.eye(5, dtype=x_data.dtype)[None]
     g_vx = spd_solve(S[:, :25].reshape(B, 5, 5) + eye, S[:, 25:30].reshape(B, 5, 1))
     g_lat = spd_solve(S[:, 30:55].reshape(B, 5, 5) + eye, S[:, 55:65].reshape(B, 5, 2))
     gamma = jnp.concatenate([jnp.swapaxes(g_vx, -1, -2), jnp.swapaxes(g_lat, -1, -2)], axis=1)

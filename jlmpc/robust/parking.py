@@ -220,7 +220,8 @@ def cell_statistics(ro: Rollouts):
     sums [S1, 2] of realised costs-to-go and counts [S1, 2] of visits (b = 0 occupied,
     b = 1 free)."""
     b = ro.avail.astype(jnp.int32)
-    onehot = jax.nn.one_hot(b, 2, dtype=ro.h.dtype) * ro.visited[..., None]   # [R, S1, 2]
+    visited = ro.visited[..., None].astype(ro.h.dtype)
+    onehot = jax.nn.one_hot(b, 2, dtype=ro.h.dtype) * visited               # [R, S1, 2]
     ctg = jnp.where(ro.visited, ro.ctg, 0.0)
     return (onehot * ctg[..., None]).sum(0), onehot.sum(0)
 
@@ -261,7 +262,8 @@ def pooled_q(masks, sums, counts, current: int | None = None):
     P = eq.shape[0]
     earlier = jnp.tril(jnp.ones((P, P), bool), k=-1)                  # j < k
     has = counts > 0
-    dup = jnp.einsum("kjsb,jsb->ksb", eq * earlier[:, :, None, None], has.astype(eq.dtype)) > 0
+    dup = jnp.einsum("kjsb,jsb->ksb", eq * earlier[:, :, None, None].astype(eq.dtype),
+                     has.astype(eq.dtype)) > 0
     return Q, has & ~dup
 
 
