@@ -30,7 +30,7 @@ def box_vertices(lower, upper):
     """The 2^n vertices [2^n, n] of a box (the disturbance vertices of (6.12))."""
     lo, hi = _check_box(lower, upper)
     corners = np.array(list(itertools.product([0, 1], repeat=lo.size)), dtype=float)
-    return lo + corners * (hi - lo)
+    return lo[None, :] + jnp.asarray(corners, lo.dtype) * (hi - lo)[None, :]
 
 
 def vertex_sampler(key, V, shape=()):
@@ -69,5 +69,7 @@ def truncated_gaussian(key, lower, upper, std, shape=()):
     std = jnp.broadcast_to(jnp.asarray(std, lo.dtype), lo.shape)
     if np.any(np.asarray(std) <= 0):
         raise ValueError("argument 'std' must be positive")
-    z = jax.random.truncated_normal(key, lo / std, hi / std, (*shape, lo.size), lo.dtype)
-    return z * std
+    full = (*shape, lo.size)
+    z = jax.random.truncated_normal(key, jnp.broadcast_to(lo / std, full),
+                                    jnp.broadcast_to(hi / std, full), full, lo.dtype)
+    return z * jnp.broadcast_to(std, full)

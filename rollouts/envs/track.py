@@ -206,14 +206,14 @@ def lap_times(track: Track, s_unwrapped, dt: float, n_laps: int):
     reaches k L for k = 1..n_laps (linear interpolation), then their differences = the lap
     times (n_laps,); NaN for laps not completed. Time 0 is the first sample."""
     s = jnp.asarray(s_unwrapped)
-    targets = track.length * jnp.arange(1, n_laps + 1)
+    targets = [track.length * k for k in range(1, n_laps + 1)]
 
     def crossing(target):
         above = s >= target
         j = jnp.argmax(above)
         j0 = jnp.maximum(j - 1, 0)
         frac = jnp.where(j > 0, (target - s[j0]) / jnp.maximum(s[j] - s[j0], 1e-12), 0.0)
-        return jnp.where(jnp.any(above), (j0 + frac) * dt, jnp.nan)
+        return jnp.where(jnp.any(above), (j0.astype(frac.dtype) + frac) * dt, jnp.nan)
 
     times = jnp.stack([crossing(tg) for tg in targets])
     return jnp.diff(jnp.concatenate([jnp.zeros(1, times.dtype), times]))

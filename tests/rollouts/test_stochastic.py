@@ -40,7 +40,7 @@ def test_samplers_respect_their_sets_and_keys():
     key = jax.random.PRNGKey(0)
     w = box_uniform(key, [-0.1, -0.2], [0.1, 0.2], (4000,))
     assert w.shape == (4000, 2)
-    assert bool(jnp.all(jnp.abs(w) <= jnp.array([0.1, 0.2])))
+    assert bool(jnp.all(jnp.abs(w) <= jnp.array([0.1, 0.2])[None, :]))
     np.testing.assert_allclose(np.asarray(w).mean(0), 0.0, atol=0.01)
     np.testing.assert_array_equal(w, box_uniform(key, [-0.1, -0.2], [0.1, 0.2], (4000,)))
     assert not np.array_equal(w, box_uniform(jax.random.PRNGKey(1), [-0.1, -0.2], [0.1, 0.2],
