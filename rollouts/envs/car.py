@@ -17,6 +17,7 @@ u and the `Track` pytree are traced.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 from pathlib import Path
@@ -196,9 +197,25 @@ def simulate_period(car: Car, data: mjx.Data, ctrl) -> mjx.Data:
     data = data.replace(ctrl=ctrl.astype(data.ctrl.dtype))
 
     def sub(d, _):
-        return mjx.step(car.mjx_model, d), None
+        return _mjx_step(car.mjx_model, d), None
 
     return jax.lax.scan(sub, data, None, length=car.n_substeps)[0]
+
+
+@contextlib.contextmanager
+def mjx_promotion():
+    """JAX's standard dtype and rank promotion around calls into MJX (and Brax's MJX
+    pipeline): MJX itself promotes implicitly (mujoco-mjx 3.17: `1e-6 * (n == 0.0)` in
+    math.py, a [3, 3] x [3] product in smooth.py), so a caller running with strict promotion
+    (as this project's test suite does) would fail inside the third-party code. Our own code
+    around it is strict-clean."""
+    with jax.numpy_dtype_promotion("standard"), jax.numpy_rank_promotion("allow"):
+        yield
+
+
+def _mjx_step(model, data):
+    with mjx_promotion():
+        return mjx.step(model, data)
 
 
 def template_data(car: Car) -> mjx.Data:

@@ -43,14 +43,16 @@ class RacingEnv(PipelineEnv):
         f = jnp.zeros(()).dtype
         x0 = jnp.zeros(6, f)
         q, qd = carm.qpos_qvel(self.car, self.track, x0, jnp.zeros((), f))
-        ps = self.pipeline_init(q, qd)
+        with carm.mjx_promotion():       # Brax's MJX pipeline promotes implicitly
+            ps = self.pipeline_init(q, qd)
         obs = carm.thesis_state(self.track, ps.qpos, ps.qvel, jnp.zeros((), f))
         info = {"s_total": jnp.zeros((), f), "lap": jnp.zeros((), jnp.int32)}
         return State(ps, obs, jnp.zeros((), f), jnp.zeros((), f), {}, info)
 
     def step(self, state: State, action: jax.Array) -> State:
         u = carm.clip_input(action.astype(state.obs.dtype))
-        ps = self.pipeline_step(state.pipeline_state, carm.controls(self.car, u))
+        with carm.mjx_promotion():
+            ps = self.pipeline_step(state.pipeline_state, carm.controls(self.car, u))
         x = carm.thesis_state(self.track, ps.qpos, ps.qvel, state.info["s_total"])
         s_total = x[4]
         obs = x.at[4].set(jnp.mod(s_total, self.track.length))
