@@ -99,7 +99,7 @@ def _policy_from_qp(qp, lay: Layout, settings, calibration_states, backend="jax"
         # ch4-clqr closed-loop costs by 1e-9 while costing 40% of the time
         ipm = IPM(settings or IPMSettings(refine_iters=0))
         solver = EqualityEliminated(ipm) if structure.eq_full_rank else ipm
-        state = init(solver, P, A, ln, un, structure=structure)
+        state = init(solver, P, A, structure=structure)  # no calibration: nothing to tune
         return QPPolicy(state, q, l, u, lay), state
     Lc, Uc = set_initial_state(l, u, Xc)
     state = init("jax", P, A, Lc, Uc, q, settings=settings or JaxQPSettings(),

@@ -68,7 +68,8 @@ _OSQP_INF = float(osqp.constant("OSQP_INFTY"))
 def _clip_bounds(v: np.ndarray) -> np.ndarray:
     """Bounds beyond +-INF become OSQP's own infinity (it treats anything smaller as finite)."""
     v = np.asarray(v, dtype=np.float64)
-    return np.where(np.abs(v) >= INF, np.sign(v) * _OSQP_INF, v)
+    big = np.abs(v) >= INF
+    return np.where(big, np.sign(v) * _OSQP_INF, v) if big.any() else v
 
 
 def _upper_csc(P) -> sp.csc_matrix:
@@ -88,12 +89,9 @@ def _pattern(M: sp.csc_matrix) -> tuple:
 
 
 def _symmetric(P):
-    """P as used for the objective: dense [nz, nz], or a full symmetric sparse matrix when P
-    came as the upper triangle in CSC (OSQP's input form)."""
-    if sp.issparse(P):
-        Pu = sp.triu(P, format="csr")
-        return Pu + sp.triu(Pu, 1, format="csr").T
-    return np.asarray(P, dtype=np.float64)
+    """P as used for the objective: dense [nz, nz] (the objective computed here), or the
+    sparse P itself (then OSQP's own objective value is used)."""
+    return P if sp.issparse(P) else np.asarray(P, dtype=np.float64)
 
 
 class OSQPSession:
@@ -156,7 +154,9 @@ class OSQPSession:
             if P is not self._P_in or self._P_obj is None:
                 self._P_obj = _symmetric(P)
             self._P_in, self._A_in = P, A_in
-        if x0 is not None or y0 is not None:
+        if x0 is not None and y0 is not None:
+            self._solver.warm_start(x=np.asarray(x0, np.float64), y=np.asarray(y0, np.float64))
+        elif x0 is not None or y0 is not None:
             self._solver.warm_start(**{k: np.asarray(v, np.float64)
                                        for k, v in (("x", x0), ("y", y0)) if v is not None})
         elif not warm_start:
@@ -179,6 +179,8 @@ class OSQPSession:
             x = np.full(q.shape, np.nan)
             y = np.full(l.shape, np.nan)
             obj = np.nan
+        elif sp.issparse(self._P_obj):       # OSQP's own objective (the same formula)
+            obj = float(res.info.obj_val)
         else:
             obj = float(0.5 * x @ (self._P_obj @ x) + q @ x)
         stats = Stats(iters, float(res.info.prim_res), float(res.info.dual_res),
