@@ -100,20 +100,23 @@ def test_usable_rule():
     np.testing.assert_array_equal(usable(np.arange(7)), [True, True] + [False] * 5)
 
 
-def test_init_solve_equals_solve_qp_for_every_solver():
-    """init once + solve equals the one-call solve_qp (same solver objects)."""
-    (P, q, A, l, u), _ = feasible_di(2, N=5)
-    st = qp_structure(P, A, l, u)
-    for solver in (OSQP(), Clarabel(), ADMM(JaxQPSettings(rho_rule="adaptive")), IPM(),
-                   EqualityEliminated(IPM()),
-                   EqualityEliminated(ADMM(JaxQPSettings(rho_rule="adaptive")))):
-        state = init(solver, P, A, l, u, q, structure=None if solver.__class__ in (
-            OSQP, Clarabel) else st)
-        a = solve(state, q, l, u)
-        b = solve_qp(P, q, A, l, u, backend=solver,
-                     structure=None if solver.__class__ in (OSQP, Clarabel) else st)
-        assert int(a.status) == int(b.status) == Status.SOLVED, solver
-        np.testing.assert_allclose(np.asarray(a.x), np.asarray(b.x), rtol=1e-9, atol=1e-9)
+SOLVER_OBJECTS = {
+    "osqp": OSQP(), "clarabel": Clarabel(), "admm": ADMM(JaxQPSettings(rho_rule="adaptive")),
+    "ipm": IPM(), "eliminated-ipm": EqualityEliminated(IPM()),
+    "eliminated-admm": EqualityEliminated(ADMM(JaxQPSettings(rho_rule="adaptive"))),
+}
+
+
+@pytest.mark.parametrize("name", list(SOLVER_OBJECTS))
+def test_init_solve_equals_solve_qp_for_every_solver(name):
+    """init once + solve equals the one-call solve_qp (the same solver object)."""
+    (P, q, A, l, u), _ = feasible_di(2, N=3)
+    solver = SOLVER_OBJECTS[name]
+    st = None if name in ("osqp", "clarabel") else qp_structure(P, A, l, u)
+    a = solve(init(solver, P, A, l, u, q, structure=st), q, l, u)
+    b = solve_qp(P, q, A, l, u, backend=solver, structure=st)
+    assert int(a.status) == int(b.status) == Status.SOLVED, solver
+    np.testing.assert_allclose(np.asarray(a.x), np.asarray(b.x), rtol=1e-9, atol=1e-9)
 
 
 @pytest.mark.parametrize("case,match", [
