@@ -8,6 +8,11 @@ both alike. Reported per workload: the best time of each side and new/old.
         /tmp/oldpkg/jlmpc_old && grep -rl jlmpc /tmp/oldpkg/jlmpc_old | xargs sed -i -E \\
         's/\\bjlmpc\\./jlmpc_old./g; s/from jlmpc import/from jlmpc_old import/g'
     PYTHONPATH=/tmp/oldpkg:. python experiments/bench/renovation_ab.py [--reps 7] [--out F]
+    # low-noise variant (one core, single-threaded XLA and BLAS), as recorded in
+    # docs/BENCHMARKS.md:
+    OPENBLAS_NUM_THREADS=1 XLA_FLAGS="--xla_cpu_multi_thread_eigen=false \
+        intra_op_parallelism_threads=1" PYTHONPATH=/tmp/oldpkg:. taskset -c 1 \
+        python experiments/bench/renovation_ab.py
 
 Workloads: `qp_batch` (the double-integrator MPC QP, N = 10, ADMM f64/f32, solve only with
 the set-up reused and with the set-up inside the jitted call, B = 100, 1000, 10000),
@@ -235,7 +240,11 @@ def main(argv=None):
                     ("closed_loop", closed_loop_batch), ("racing", racing_step)):
         if key in args.only:
             fn(out, args.reps, args.rounds)
+    import os
+
+    env = {k: os.environ.get(k) for k in ("XLA_FLAGS", "OPENBLAS_NUM_THREADS")}
     write_json(Path(args.out), {"benchmark": "renovation_ab", "machine": machine(),
+                                "environment": env, "affinity": sorted(os.sched_getaffinity(0)),
                                 "reps": args.reps, "rounds": args.rounds, "results": out})
     print(f"wrote {args.out}")
 
