@@ -68,8 +68,7 @@ _OSQP_INF = float(osqp.constant("OSQP_INFTY"))
 def _clip_bounds(v: np.ndarray) -> np.ndarray:
     """Bounds beyond +-INF become OSQP's own infinity (it treats anything smaller as finite)."""
     v = np.asarray(v, dtype=np.float64)
-    big = np.abs(v) >= INF
-    return np.where(big, np.sign(v) * _OSQP_INF, v) if big.any() else v
+    return np.where(np.abs(v) >= INF, np.copysign(_OSQP_INF, v), v)  # NaN stays NaN
 
 
 def _upper_csc(P) -> sp.csc_matrix:
