@@ -64,47 +64,50 @@ def ab(name, old, new, reps, rounds, out, scale=1.0, unit="s"):
 
 def qp_batch(out, reps, rounds):
     import jlmpc_old.solvers._jax_backend as jb
-    from jlmpc.solvers import JaxQPSettings, init, qp_structure, solve_batch
 
     from experiments.bench.qp_batch import bounds_for, initial_states, mpc_qp
+    from jlmpc.solvers import JaxQPSettings, init, qp_structure, solve_batch
 
     P, q, A, l, u = mpc_qp()
     X0 = initial_states(10000)
     L_all, U_all = bounds_for(l, u, X0)
-    for dtype, eps in ((np.float64, 1e-7), (np.float32, 1e-4)):
+    def case(dtype, eps, B):
         so = jb.JaxQPSettings(eps_abs=eps, eps_rel=eps, polish=False)
         sn = JaxQPSettings(eps_abs=eps, eps_rel=eps, polish=False)
         Pj, qj, Aj = (np.asarray(a, dtype) for a in (P, q, A))
         st_o = jb.qp_structure(P, A, L_all[0], U_all[0])
         st_n = qp_structure(P, A, L_all[0], U_all[0])
+        Lj, Uj = jnp.asarray(L_all[:B], dtype), jnp.asarray(U_all[:B], dtype)
+        k = min(8, B)
+
+        def setup_old(L, U):
+            return jb.factorize(Pj, Aj, L[:k], U[:k], so, st_o, q=qj)
+
+        def setup_new(L, U):
+            return init("jax", Pj, Aj, L[:k], U[:k], qj, settings=sn, structure=st_n)
+
+        whole_o = jax.jit(lambda L, U: jb.solve_batch(setup_old(L, U), qj, L, U))
+        whole_n = jax.jit(lambda L, U: solve_batch(setup_new(L, U), qj, L, U))
+        fo, fn = jax.jit(setup_old)(Lj, Uj), jax.jit(setup_new)(Lj, Uj)
+        only_o = jax.jit(lambda f, L, U: jb.solve_batch(f, qj, L, U))
+        only_n = jax.jit(lambda f, L, U: solve_batch(f, qj, L, U))
+        name = np.dtype(dtype).name
+        r = max(1, reps if B <= 1000 else reps // 2)
+        ab(f"qp_batch {name} B={B} solve only (us/QP)", lambda: only_o(fo, Lj, Uj),
+           lambda: only_n(fn, Lj, Uj), r, rounds, out, 1e6 / B, "us")
+        ab(f"qp_batch {name} B={B} with set-up (us/QP)", lambda: whole_o(Lj, Uj),
+           lambda: whole_n(Lj, Uj), r, rounds, out, 1e6 / B, "us")
+
+    for dtype, eps in ((np.float64, 1e-7), (np.float32, 1e-4)):
         for B in (100, 1000, 10000):
-            Lj, Uj = jnp.asarray(L_all[:B], dtype), jnp.asarray(U_all[:B], dtype)
-            k = min(8, B)
-
-            def setup_old(L, U):
-                return jb.factorize(Pj, Aj, L[:k], U[:k], so, st_o, q=qj)
-
-            def setup_new(L, U):
-                return init("jax", Pj, Aj, L[:k], U[:k], qj, settings=sn, structure=st_n)
-
-            whole_o = jax.jit(lambda L, U: jb.solve_batch(setup_old(L, U), qj, L, U))
-            whole_n = jax.jit(lambda L, U: solve_batch(setup_new(L, U), qj, L, U))
-            fo, fn = jax.jit(setup_old)(Lj, Uj), jax.jit(setup_new)(Lj, Uj)
-            only_o = jax.jit(lambda f, L, U: jb.solve_batch(f, qj, L, U))
-            only_n = jax.jit(lambda f, L, U: solve_batch(f, qj, L, U))
-            name = np.dtype(dtype).name
-            r = max(1, reps if B <= 1000 else reps // 2)
-            ab(f"qp_batch {name} B={B} solve only (us/QP)", lambda: only_o(fo, Lj, Uj),
-               lambda: only_n(fn, Lj, Uj), r, rounds, out, 1e6 / B, "us")
-            ab(f"qp_batch {name} B={B} with set-up (us/QP)", lambda: whole_o(Lj, Uj),
-               lambda: whole_n(Lj, Uj), r, rounds, out, 1e6 / B, "us")
+            case(dtype, eps, B)
 
 
 def host_solvers(out, reps, rounds):
     import jlmpc_old.solvers as old
-    from jlmpc.solvers import ClarabelSettings, OSQPSettings, init, solve
 
     from experiments.bench.qp_batch import bounds_for, initial_states, mpc_qp
+    from jlmpc.solvers import ClarabelSettings, OSQPSettings, init, solve
 
     P, q, A, l, u = mpc_qp()
     L, U = bounds_for(l, u, initial_states(300))
@@ -131,6 +134,7 @@ def host_solvers(out, reps, rounds):
 def closed_loop_batch(out, reps, rounds):
     import jlmpc_old.closed_loop as clo
     import jlmpc_old.policies as po
+
     from jlmpc import closed_loop as cln
     from jlmpc.examples import CLQR_START, clqr_first_trajectory, clqr_problem
     from jlmpc.learning import learn
@@ -180,6 +184,7 @@ def closed_loop_batch(out, reps, rounds):
 
 def racing_step(out, reps, rounds):
     import jlmpc_old.racing as ro
+
     from jlmpc.racing import RacingConfig, RacingLMPC, race
     from rollouts.envs import bicycle as bic
     from rollouts.envs import track as trk
