@@ -47,6 +47,11 @@ def _parser_for(name: str, module) -> argparse.ArgumentParser:
                         help="output folder (default: results/<name>)")
     parser.add_argument("--float32", action="store_true",
                         help="run in float32 (default: float64, as the thesis comparisons need)")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue from the last checkpoint in <out>/checkpoint (same "
+                             "arguments); results equal an uninterrupted run's")
+    parser.add_argument("--quiet", action="store_true",
+                        help="no progress bars (they are off anyway when not on a terminal)")
     module.add_arguments(parser)
     return parser
 
