@@ -39,31 +39,45 @@ def to_jsonable(value: Any) -> Any:
 
 
 def write_json(path: Path, payload: dict) -> None:
-    """Writes JSON atomically (temporary file then rename), so a crash never leaves half a file."""
+    """Writes JSON atomically (temporary file then rename; mode 0644), so a crash never leaves
+    half a file."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(to_jsonable(payload), f, indent=2)
-        f.write("\n")
-    os.replace(tmp, path)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(to_jsonable(payload), f, indent=2)
+            f.write("\n")
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600; results are for everyone to read
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def format_comparison(rows: list[dict]) -> str:
-    """A fixed-width table of `quantity | ours | thesis | note` rows."""
+    """A fixed-width table of `quantity | ours | thesis | verdict | criterion | note` rows
+    (`experiments/_compare.py`); a missing value prints as `-`."""
     def fmt(v):
+        if v is None:
+            return "-"
         if isinstance(v, float):
             return f"{v:.6g}"
         if isinstance(v, (list, tuple)):
             return "[" + ", ".join(fmt(x) for x in v) + "]"
         return str(v)
 
-    table = [("quantity", "ours", "thesis", "note")]
-    table += [(r["quantity"], fmt(r.get("ours")), fmt(r.get("thesis")), r.get("note", ""))
-              for r in rows]
-    widths = [min(60, max(len(row[i]) for row in table)) for i in range(3)]
+    head = ("quantity", "ours", "thesis", "verdict", "criterion", "note")
+    table = [head] + [tuple(fmt(r.get(k)) if k != "note" else r.get("note") or ""
+                            for k in head) for r in rows]
+    widths = [min(cap, max(len(row[i]) for row in table))
+              for i, cap in enumerate((60, 40, 40, 16, 40))]
+
+    def cell(text, w):
+        return text if len(text) <= w else text[:w - 3] + "..."
+
     lines = []
     for k, row in enumerate(table):
-        cells = [row[i].ljust(widths[i]) for i in range(3)] + [row[3]]
+        cells = [cell(row[i], widths[i]).ljust(widths[i]) for i in range(5)] + [row[5]]
         lines.append("  ".join(cells).rstrip())
         if k == 0:
             lines.append("  ".join("-" * w for w in widths) + "  ----")

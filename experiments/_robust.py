@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from experiments._args import nonneg_int, positive_float, positive_int
 from jlmpc.examples import ROBUST_U_BOUND as U_BOUND
 from jlmpc.examples import ROBUST_W_BOUND as W_BOUND
 from jlmpc.examples import ROBUST_X_BOUND as X_BOUND
@@ -17,15 +18,16 @@ N = 3  # the thesis' horizon for (6.26)
 
 
 def add_common_arguments(parser, R: int, iterations: int | None = None):
-    parser.add_argument("--R", type=int, default=R, help="roll-outs per iteration")
+    parser.add_argument("--R", type=positive_int, default=R, help="roll-outs per iteration")
     if iterations is not None:
-        parser.add_argument("--iterations", type=int, default=iterations)
-    parser.add_argument("--T", type=int, default=40, help="closed-loop steps (upper bound)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--N", type=int, default=N, help="horizon of (6.12)")
-    parser.add_argument("--mrpi-epsilon", type=float, default=1e-3,
+        parser.add_argument("--iterations", type=positive_int, default=iterations)
+    parser.add_argument("--T", type=positive_int, default=40,
+                        help="closed-loop steps (upper bound)")
+    parser.add_argument("--seed", type=nonneg_int, default=0)
+    parser.add_argument("--N", type=positive_int, default=N, help="horizon of (6.12)")
+    parser.add_argument("--mrpi-epsilon", type=positive_float, default=1e-3,
                         help="outer approximation error of the mRPI set O (Rakovic et al.)")
-    parser.add_argument("--workers", type=int, default=None,
+    parser.add_argument("--workers", type=positive_int, default=None,
                         help="CPU processes for the closed loops (default: all)")
     parser.add_argument("--executor", choices=["host", "jax"], default="host",
                         help="host: Clarabel per LP in CPU processes; jax: one jitted vmapped "

@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from experiments._args import positive_float, positive_int
 from experiments._output import save_figure
 from rollouts.envs import bicycle as bic
 from rollouts.envs import car as carm
@@ -23,8 +24,10 @@ G = 9.81
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="fewer cornering speeds")
-    parser.add_argument("--laps", type=int, default=2, help="path-following laps per track")
-    parser.add_argument("--v-ref", type=float, default=1.2, help="path-following speed [m/s]")
+    parser.add_argument("--laps", type=positive_int, default=2,
+                        help="path-following laps per track")
+    parser.add_argument("--v-ref", type=positive_float, default=1.2,
+                        help="path-following speed [m/s]")
 
 
 def _closed_loop(step, track, params, n):

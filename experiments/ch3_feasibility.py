@@ -7,6 +7,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
+from experiments._args import finite_float, positive_float, positive_int
 from experiments._output import save_figure
 from jlmpc.costs import quadratic_cost
 from jlmpc.examples import double_integrator
@@ -27,14 +28,14 @@ THESIS = {
 
 
 def add_arguments(parser):
-    parser.add_argument("--x0", type=float, nargs=2, default=[-15.0, 14.0],
+    parser.add_argument("--x0", type=finite_float, nargs=2, default=[-15.0, 14.0],
                         help="initial state (the thesis does not state it)")
-    parser.add_argument("--horizons", type=int, nargs="+", default=[2, 3, 4],
+    parser.add_argument("--horizons", type=positive_int, nargs="+", default=[2, 3, 4],
                         help="horizons N of (3.2) to run (N inputs, states x_0..x_N)")
-    parser.add_argument("--grid-step", type=float, default=2.5,
+    parser.add_argument("--grid-step", type=positive_float, default=2.5,
                         help="spacing of the grid of initial states for the feasibility scan")
-    parser.add_argument("--max-steps", type=int, default=100)
-    parser.add_argument("--goal-tol", type=float, default=1e-8)
+    parser.add_argument("--max-steps", type=positive_int, default=100)
+    parser.add_argument("--goal-tol", type=positive_float, default=1e-8)
 
 
 def problem() -> LinearProblem:

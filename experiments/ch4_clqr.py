@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 
+from experiments._args import positive_float, positive_int
 from experiments._output import save_figure
 from jlmpc.examples import clqr_first_trajectory, clqr_optimum, clqr_problem
 from jlmpc.learning import learn
@@ -25,17 +26,17 @@ THESIS = {
 
 
 def add_arguments(parser):
-    parser.add_argument("--N", type=int, default=3, help="LMPC horizon (thesis: 3)")
-    parser.add_argument("--iterations", type=int, default=20)
+    parser.add_argument("--N", type=positive_int, default=3, help="LMPC horizon (thesis: 3)")
+    parser.add_argument("--iterations", type=positive_int, default=20)
     parser.add_argument("--backend", default="clarabel", choices=["clarabel", "osqp"],
                         help="QP backend of the learning loop (see docs/ARCHITECTURE.md)")
-    parser.add_argument("--goal-tol", type=float, default=1e-8,
+    parser.add_argument("--goal-tol", type=positive_float, default=1e-8,
                         help="task complete when |x|^2 <= goal-tol (thesis: 1e-8)")
-    parser.add_argument("--first-N", type=int, default=10,
+    parser.add_argument("--first-N", type=positive_int, default=10,
                         help="horizon of the MPC that makes the first feasible trajectory")
-    parser.add_argument("--first-q-scale", type=float, default=0.01,
+    parser.add_argument("--first-q-scale", type=positive_float, default=0.01,
                         help="that MPC's state weight is first-q-scale * Q (suboptimal)")
-    parser.add_argument("--optimal-N", type=int, default=100,
+    parser.add_argument("--optimal-N", type=positive_int, default=100,
                         help="horizon of the long QP that computes the CLQR optimum")
 
 

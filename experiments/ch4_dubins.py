@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 
+from experiments._args import nonneg_float, positive_float, positive_int
 from experiments._output import save_figure
 from jlmpc.examples import dubins_first_trajectory, dubins_task
 from jlmpc.nlp import SQPSettings
@@ -33,28 +34,30 @@ THESIS = {
 
 
 def add_arguments(parser):
-    parser.add_argument("--iterations", type=int, default=10, help="LMPC iterations (thesis: 10)")
+    parser.add_argument("--iterations", type=positive_int, default=10,
+                        help="LMPC iterations (thesis: 10)")
     parser.add_argument("--quick", action="store_true",
                         help="3 iterations (well under a minute after compilation)")
-    parser.add_argument("--N", type=int, default=6, help="horizon (thesis: 6)")
-    parser.add_argument("--K", type=int, default=10, help="nearest neighbours per iteration")
-    parser.add_argument("--num-iterations", type=int, default=2,
+    parser.add_argument("--N", type=positive_int, default=6, help="horizon (thesis: 6)")
+    parser.add_argument("--K", type=positive_int, default=10,
+                        help="nearest neighbours per iteration")
+    parser.add_argument("--num-iterations", type=positive_int, default=2,
                         help="iterations used by the local safe set (thesis: 2)")
-    parser.add_argument("--first-steps", type=int, default=39,
+    parser.add_argument("--first-steps", type=positive_int, default=39,
                         help="length of the hand-made first feasible trajectory (thesis: 39)")
-    parser.add_argument("--batch-size", type=int, default=4,
+    parser.add_argument("--batch-size", type=positive_int, default=4,
                         help="terminal candidates solved per batched SQP (0: all at once)")
     parser.add_argument("--backend", default="clarabel", choices=["clarabel", "osqp"],
                         help="QP backend of the SQP")
-    parser.add_argument("--reg", type=float, default=0.0,
+    parser.add_argument("--reg", type=nonneg_float, default=0.0,
                         help="reg * |u|^2 added to each FTOCP (thesis: none)")
-    parser.add_argument("--progress", type=float, default=0.0,
+    parser.add_argument("--progress", type=nonneg_float, default=0.0,
                         help="progress * sum_k |x_k - x_F|^2 added to each FTOCP: a tie-breaker "
                              "among the equal-cost feasible plans (thesis: none; 1e-2 reaches "
                              "the thesis' 16 steps, see docs/NLP.md)")
-    parser.add_argument("--norm", type=float, default=2,
+    parser.add_argument("--norm", type=positive_float, default=2,
                         help="norm of the nearest-neighbour search (4.9) (thesis: 2)")
-    parser.add_argument("--goal-tol", type=float, default=1e-6,
+    parser.add_argument("--goal-tol", type=positive_float, default=1e-6,
                         help="x is at x_F when |x - x_F|_2 <= goal-tol")
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from experiments._args import positive_float, positive_int
 from experiments._ch5 import common_rows, plot_step_time, plot_steps, run_configs, summary
 from experiments._output import save_figure
 from jlmpc.examples import min_time_double_integrator as double_integrator
@@ -25,9 +26,9 @@ CONFIGS = [(12, 1), (25, 3), (50, 4), (200, 10)]
 
 def add_arguments(parser):
     parser.add_argument("--quick", action="store_true", help="2 configurations, 8 iterations")
-    parser.add_argument("--iterations", type=int, default=10)
-    parser.add_argument("--v-max", type=float, default=4.0)
-    parser.add_argument("--dt", type=float, default=0.5)
+    parser.add_argument("--iterations", type=positive_int, default=10)
+    parser.add_argument("--v-max", type=positive_float, default=4.0)
+    parser.add_argument("--dt", type=positive_float, default=0.5)
 
 
 def _plots(runs, first, out):

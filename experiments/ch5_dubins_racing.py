@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from experiments._args import positive_int
 from experiments._ch5 import common_rows, plot_step_time, plot_steps, run_configs, summary
 from experiments._output import save_figure
 from jlmpc.examples import RACING_R, dubins_racing, racing_first_trajectory
@@ -22,8 +23,8 @@ CHECK_ITERATIONS = (3, 5, 10)
 def add_arguments(parser):
     parser.add_argument("--quick", action="store_true",
                         help="2 configurations, 10^4 samples per Assumption 6 check")
-    parser.add_argument("--iterations", type=int, default=10)
-    parser.add_argument("--samples", type=int, default=100_000)
+    parser.add_argument("--iterations", type=positive_int, default=10)
+    parser.add_argument("--samples", type=positive_int, default=100_000)
 
 
 def to_xy(x, R=RACING_R):

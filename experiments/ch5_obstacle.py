@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from experiments._args import nonneg_float, positive_int
 from experiments._ch5 import common_rows, plot_step_time, plot_steps, run_configs, summary
 from experiments._output import save_figure
 from jlmpc.examples import dubins_obstacle
@@ -19,8 +20,8 @@ CONFIGS = [(8, 1), (10, 2), (40, 3)]
 
 def add_arguments(parser):
     parser.add_argument("--quick", action="store_true", help="2 configurations, 5 iterations")
-    parser.add_argument("--iterations", type=int, default=8)
-    parser.add_argument("--progress", type=float, default=0.0,
+    parser.add_argument("--iterations", type=positive_int, default=8)
+    parser.add_argument("--progress", type=nonneg_float, default=0.0,
                         help="progress * sum_k |x_k - x_F|^2: a tie-breaker among the chosen "
                              "candidate's feasible plans (re-solved by the SQP after the exact "
                              "argmin; kept only if it passes the LM certificate); default 0 = "

@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments import _robust
+from experiments._args import nonneg_float, positive_int
 from experiments._output import save_figure
 from jlmpc.examples import double_integrator
 from jlmpc.polytopes import from_vertices
@@ -28,11 +29,11 @@ THESIS = {"R": [100, 1000], "eps": [0.036, 0.003], "gamma": [0.101, 0.043],
 
 def add_arguments(parser):
     _robust.add_common_arguments(parser, R=1000)
-    parser.add_argument("--Rs", type=int, nargs="+", default=[100, 1000],
+    parser.add_argument("--Rs", type=positive_int, nargs="+", default=[100, 1000],
                         help="roll-out counts compared (nested: the first R of one stream)")
-    parser.add_argument("--monte-carlo", type=int, default=1000,
+    parser.add_argument("--monte-carlo", type=positive_int, default=1000,
                         help="fresh closed loops for the eps / gamma estimates")
-    parser.add_argument("--explore-margin", type=float, default=1e-6)
+    parser.add_argument("--explore-margin", type=nonneg_float, default=1e-6)
 
 
 def _subset(data: RolloutData, R: int) -> RolloutData:

@@ -9,6 +9,7 @@ import jax
 import numpy as np
 
 from experiments import _robust
+from experiments._args import nonneg_float
 from experiments._output import save_figure, write_json
 from jlmpc.robust.iteration import learn_robust, realised_costs
 from jlmpc.solvers import Status
@@ -23,7 +24,7 @@ THESIS = {"x0": [-2.00, -5.46, -6.86, -9.35, -9.90, -9.90, -9.90, -9.90, -9.90, 
 
 def add_arguments(parser):
     _robust.add_common_arguments(parser, R=1000, iterations=10)
-    parser.add_argument("--explore-margin", type=float, default=1e-6,
+    parser.add_argument("--explore-margin", type=nonneg_float, default=1e-6,
                         help="back-off of x0 from the boundary of the domain (6.15)")
 
 

@@ -16,6 +16,7 @@ import jax
 import numpy as np
 
 from experiments import _robust
+from experiments._args import finite_float, positive_int
 from experiments._output import save_figure, write_json
 from jlmpc.robust.iteration import (
     learn_robust,
@@ -33,8 +34,8 @@ THESIS = {"x0_written": [0.0, -9.9], "converged_within": 0.007, "iterations": 10
 
 def add_arguments(parser):
     _robust.add_common_arguments(parser, R=1000, iterations=10)
-    parser.add_argument("--x0", type=float, nargs=2, default=[-9.9, 0.0])
-    parser.add_argument("--T0", type=int, default=120,
+    parser.add_argument("--x0", type=finite_float, nargs=2, default=[-9.9, 0.0])
+    parser.add_argument("--T0", type=positive_int, default=120,
                         help="closed-loop steps of the iteration-0 controller")
 
 

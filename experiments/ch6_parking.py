@@ -11,6 +11,7 @@ import time
 import jax
 import numpy as np
 
+from experiments._args import nonneg_int, positive_float, positive_int, probability
 from experiments._output import save_figure
 from jlmpc.robust.parking import (
     UNIONS,
@@ -29,16 +30,17 @@ THESIS = {"R": 1000, "C": 100.0, "lmpc_equals_optimal": True}
 
 
 def add_arguments(parser):
-    parser.add_argument("--n", type=int, default=199,
+    parser.add_argument("--n", type=positive_int, default=199,
                         help="spaces s = 1..n+1 (default 199: 200 spaces), garage s = 0")
-    parser.add_argument("--p", type=float, default=0.05, help="probability a space is free")
-    parser.add_argument("--C", type=float, default=100.0, help="garage fee")
-    parser.add_argument("--R", type=int, default=1000, help="roll-outs per iteration")
-    parser.add_argument("--iterations", type=int, default=20, help="LMPC iterations after 0")
+    parser.add_argument("--p", type=probability, default=0.05, help="probability a space is free")
+    parser.add_argument("--C", type=positive_float, default=100.0, help="garage fee")
+    parser.add_argument("--R", type=positive_int, default=1000, help="roll-outs per iteration")
+    parser.add_argument("--iterations", type=positive_int, default=20,
+                        help="LMPC iterations after 0")
     parser.add_argument("--union", choices=UNIONS, default="min",
                         help="min: (6.24)'s union over iterations; current: on-policy Q~")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--seeds", type=int, default=20,
+    parser.add_argument("--seed", type=nonneg_int, default=0)
+    parser.add_argument("--seeds", type=positive_int, default=20,
                         help="seeds of the robustness study (seed, seed+1, ...); 0: none")
     parser.add_argument("--quick", action="store_true", help="10 iterations, 5 study seeds")
 

@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 
+from experiments._args import nonneg_int, positive_float, positive_int
 from experiments._output import save_figure
 
 G = 9.81
@@ -22,14 +23,14 @@ TRACK_NAMES = {"oval": "oval", "lshape": "l_shape"}
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="5 LMPC laps instead of --laps")
-    parser.add_argument("--laps", type=int, default=30, help="LMPC laps (thesis: ~34)")
-    parser.add_argument("--path-laps", type=int, default=2, help="path-following laps")
+    parser.add_argument("--laps", type=positive_int, default=30, help="LMPC laps (thesis: ~34)")
+    parser.add_argument("--path-laps", type=positive_int, default=2, help="path-following laps")
     parser.add_argument("--plants", default="bicycle,mjx",
                         help="comma-separated plants: bicycle, mjx")
-    parser.add_argument("--mu", type=float, default=0.8, help="friction (both plants)")
+    parser.add_argument("--mu", type=positive_float, default=0.8, help="friction (both plants)")
     parser.add_argument("--backend", default="osqp", choices=("osqp", "jax"))
-    parser.add_argument("--seed", type=int, default=0, help="path-following dither seed")
-    parser.add_argument("--ay-margin", type=float, default=0.9,
+    parser.add_argument("--seed", type=nonneg_int, default=0, help="path-following dither seed")
+    parser.add_argument("--ay-margin", type=positive_float, default=0.9,
                         help="soft limit |v_x w_z| <= margin mu g on the predicted states "
                              "(0: off, the thesis' QP)")
 

@@ -24,11 +24,14 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
-from mujoco import mjx
 
 from rollouts.envs import track as trk
+from rollouts.envs._quiet import warp_notice_filtered
+
+with warp_notice_filtered():
+    import mujoco
+    from mujoco import mjx
 
 CAR_XML = Path(__file__).with_name("car.xml")
 DT = 0.1  # control period [s] (Section 9.4: 10 Hz)

@@ -16,11 +16,14 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from brax.envs.base import PipelineEnv, State
-from brax.io import mjcf
 
-from rollouts.envs import car as carm
+from rollouts.envs import car as carm  # first: imports mujoco.mjx without the warp notice
 from rollouts.envs import track as trk
+from rollouts.envs._quiet import warp_notice_filtered
+
+with warp_notice_filtered():
+    from brax.envs.base import PipelineEnv, State
+    from brax.io import mjcf
 
 
 class RacingEnv(PipelineEnv):
