@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 
+from experiments._compare import Equal, row
 from experiments._output import save_figure
 from jlmpc.timevarying import TVLMPC, learn_tv
 
@@ -60,13 +61,12 @@ def summary(runs):
 def common_rows(runs, thesis_steps, figure):
     rows = []
     for r in runs:
-        rows.append({"quantity": f"converged T^j, P={r['P']} i={r['i']} (steps)",
-                     "ours": r["converged_steps"], "thesis": thesis_steps,
-                     "note": f"T^j per iteration {r['steps']}; {figure}"})
+        rows.append(row(f"converged T^j, P={r['P']} i={r['i']} (steps)", r["converged_steps"],
+                        thesis_steps, Equal(), f"T^j per iteration {r['steps']}; {figure}"))
     bad = [f"P={r['P']} i={r['i']}: {f}" for r in runs for f in r["failures"]]
-    rows.append({"quantity": "iteration costs non-increasing (Theorems 11-13)",
-                 "ours": all(r["monotone"] for r in runs) and not bad, "thesis": True,
-                 "note": "FAILURE: " + "; ".join(bad) if bad else "every run, every iteration"})
+    rows.append(row("iteration costs non-increasing (Theorems 11-13)",
+                    all(r["monotone"] for r in runs) and not bad, True, Equal(),
+                    "FAILURE: " + "; ".join(bad) if bad else "every run, every iteration"))
     return rows
 
 

@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments._args import finite_float, positive_float, positive_int
+from experiments._compare import Close, Equal, Holds, row
 from experiments._output import save_figure
 from jlmpc.costs import quadratic_cost
 from jlmpc.examples import double_integrator
@@ -60,6 +61,18 @@ def closed_loop(prob, N, x0, args):
     return traj, failure, cost
 
 
+CONVENTION = ("horizon convention: with (3.2) as written (x_N free) our N is the thesis' "
+              "N - 1 (it counts the predicted states x_0..x_{N-1}); docs/ARCHITECTURE.md")
+
+
+def _outcome(r, J_opt) -> str:
+    if r["completed"]:
+        return (f"completed, cost {r['cost']:.3f} ({100 * r['suboptimality']:.2f}% above "
+                f"optimum {J_opt:.3f})")
+    return (f"infeasible at step {r['steps']}, x = [{r['last_state'][0]:.2f}, "
+            f"{r['last_state'][1]:.2f}]")
+
+
 def run(args) -> dict:
     prob = problem()
     x0 = np.asarray(args.x0)
@@ -96,16 +109,37 @@ def run(args) -> dict:
     comparison = []
     for N in args.horizons:
         r = by_n[N]
-        comparison.append({
-            "quantity": f"N={N}: outcome from x0={x0.tolist()}",
-            "ours": (f"completed, cost {r['cost']:.3f} ({100 * r['suboptimality']:.2f}% above "
-                     f"optimum {J_opt:.3f})") if r["completed"]
-                    else f"infeasible at step {r['steps']}, x = "
-                         f"[{r['last_state'][0]:.2f}, {r['last_state'][1]:.2f}]",
-            "thesis": {3: "infeasible at x = [11.64, 11.64]", 4: "completes, suboptimal"}
-            .get(N, "-"),
-            "note": f"grid scan: lost feasibility from {scan[str(N)]['lost_feasibility']}"
-                    f"/{scan[str(N)]['grid_points']} initial states"})
+        note = (f"grid scan: lost feasibility from {scan[str(N)]['lost_feasibility']}"
+                f"/{scan[str(N)]['grid_points']} initial states")
+        if N == 3:
+            comparison.append(row(f"N={N}: outcome from x0={x0.tolist()}", _outcome(r, J_opt),
+                                  "infeasible at x = [11.64, 11.64]",
+                                  Holds(not r["completed"], "loses feasibility"),
+                                  note + f"; {CONVENTION}"))
+        elif N == 4:
+            comparison.append(row(f"N={N}: outcome from x0={x0.tolist()}", _outcome(r, J_opt),
+                                  "completes, suboptimal",
+                                  Holds(r["completed"] and r["suboptimality"] > 0,
+                                        "completes with cost above the optimum"), note))
+        else:
+            comparison.append(row(f"N={N}: outcome from x0={x0.tolist()}", _outcome(r, J_opt),
+                                  note=note))
+    # the thesis' horizons under its convention (N counts x_0..x_{N-1}): ours N - 1
+    if 2 in by_n:
+        r = by_n[2]
+        comparison.append(row("thesis' N=3 = our N=2: loses feasibility", not r["completed"],
+                              True, Equal(), CONVENTION))
+        if not r["completed"]:
+            comparison.append(row("thesis' N=3 = our N=2: state where feasibility is lost",
+                                  [round(v, 2) for v in r["last_state"]],
+                                  THESIS["infeasible_state"], Close(atol=0.25),
+                                  "the thesis gives no x0; ours is x0 = "
+                                  f"{x0.tolist()}"))
+    if 3 in by_n:
+        r = by_n[3]
+        comparison.append(row("thesis' N=4 = our N=3: completes suboptimally",
+                              bool(r["completed"] and r["suboptimality"] > 0), True, Equal(),
+                              CONVENTION))
     return {
         "runs": runs,
         "optimal_cost": J_opt,

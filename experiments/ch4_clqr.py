@@ -8,6 +8,7 @@ import time
 import numpy as np
 
 from experiments._args import positive_float, positive_int
+from experiments._compare import AtMost, Equal, row
 from experiments._output import save_figure
 from jlmpc.examples import clqr_first_trajectory, clqr_optimum, clqr_problem
 from jlmpc.learning import learn
@@ -21,7 +22,6 @@ THESIS = {
     "iterations": 20,
     "converged_relative_gap": 1e-10,  # "within a 1e-8 % tolerance"
     "iteration_cost_non_increasing": True,
-    "reference_code_seconds_20_iterations": 25.0,  # CVXPY, measured on this machine (issue)
 }
 
 
@@ -128,20 +128,24 @@ def run(args) -> dict:
     main = runs[0]
     comparison = []
     for r in runs:
+        gap = r["relative_gap"][-1]
         comparison += [
-            {"quantity": f"x0={r['x0']}: final relative gap to CLQR optimum",
-             "ours": r["relative_gap"][-1], "thesis": THESIS["converged_relative_gap"]},
-            {"quantity": f"x0={r['x0']}: iteration cost non-increasing",
-             "ours": r["non_increasing"], "thesis": True},
-            {"quantity": f"x0={r['x0']}: J^0 -> J^final (optimum)",
-             "ours": f"{r['iteration_cost'][0]:.4f} -> {r['iteration_cost'][-1]:.6f} "
-                     f"({r['optimal_cost']:.6f})", "thesis": "-"},
+            row(f"x0={r['x0']}: final relative gap to CLQR optimum", gap,
+                THESIS["converged_relative_gap"], AtMost(),
+                "" if gap <= THESIS["converged_relative_gap"] else
+                f"absolute gap {r['iteration_cost'][-1] - r['optimal_cost']:.2g}: the loop "
+                f"stops at |x|^2 <= {args.goal_tol:g} and the QPs are solved to Clarabel's "
+                "default tolerances (1e-8), which bound the attainable gap"),
+            row(f"x0={r['x0']}: iteration cost non-increasing", r["non_increasing"], True,
+                Equal(), f"largest increase {r['max_increase']:.2g}"),
+            row(f"x0={r['x0']}: J^0 -> J^final (optimum)",
+                f"{r['iteration_cost'][0]:.4f} -> {r['iteration_cost'][-1]:.6f} "
+                f"({r['optimal_cost']:.6f})"),
         ]
-    comparison.append({"quantity": f"learning loop, {args.iterations} iterations (s, warm)",
-                       "ours": warm, "thesis": THESIS["reference_code_seconds_20_iterations"],
-                       "note": f"{THESIS['reference_code_seconds_20_iterations'] / warm:.1f}x "
-                               "faster; first run incl. JAX compilation: "
-                               f"{main['learning_wall_time_s']:.2f} s"})
+    comparison.append(row(f"learning loop, {args.iterations} iterations (s, warm)", warm,
+                          note=f"first run incl. JAX compilation: "
+                               f"{main['learning_wall_time_s']:.2f} s; the authors' code is "
+                               "timed side by side in experiments/bench (docs/BENCHMARKS.md)"))
     clean = [{k: v for k, v in r.items() if not k.startswith("_")} for r in runs]
     return {
         "iteration_cost": main["iteration_cost"],

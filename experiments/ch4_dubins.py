@@ -9,6 +9,7 @@ import time
 import numpy as np
 
 from experiments._args import nonneg_float, positive_float, positive_int
+from experiments._compare import AtMost, Equal, Holds, row
 from experiments._output import save_figure
 from jlmpc.examples import dubins_first_trajectory, dubins_task
 from jlmpc.nlp import SQPSettings
@@ -28,8 +29,6 @@ THESIS = {
     "obstacle": [27.0, -1.0, 8.0, 6.0],
     "theta_max": float(np.pi / 2),
     "a_max": 1.0,
-    # the authors' CasADi/IPOPT code on this kind of machine (issue 5): s per closed-loop step
-    "authors_seconds_per_step": [0.26, 0.41],
 }
 
 
@@ -83,29 +82,35 @@ def run(args) -> dict:
 
     st = np.array(step_times)
     thesis = THESIS["table_4_1_iteration_cost"]
+    seventeen = ("17 is one of several feasible plans (16 is feasible for our model); which "
+                 "one the FTOCPs pick depends on the solver's path; --progress 1e-2 (a "
+                 "tie-breaker towards x_F) gives 16; docs/NLP.md")
     comparison = [
-        {"quantity": "iteration durations (steps), j = 0, 1, ...", "ours": durations,
-         "thesis": thesis[:len(durations)],
-         "note": "authors' code: 39, 18, 16"},
-        {"quantity": "converged duration (steps)", "ours": durations[-1],
-         "thesis": THESIS["converged_steps"],
-         "note": f"after {len(durations) - 1} iterations"},
-        {"quantity": "iteration cost non-increasing", "ours": non_increasing, "thesis": True},
-        {"quantity": "planned cost drops >= 1 per step (Theorem 8)",
-         "ours": not violations, "thesis": True,
-         "note": "; ".join(violations[:3])},
-        {"quantity": "time per closed-loop step (s, median)",
-         "ours": float(np.median(st)) if st.size else None,
-         "thesis": THESIS["authors_seconds_per_step"],
-         "note": f"mean {st.mean():.3f} s incl. first-call compilation; batch "
-                 f"{args.batch_size}, {args.backend}; authors: CasADi/IPOPT"
-         if st.size else "no step ran"},
-        {"quantity": "FTOCPs solved per step (mean)",
-         "ours": float(np.mean(solved)) if solved else None, "thesis": "<= 20",
-         "note": "candidates solved cheapest first; the search stops at the first feasible"},
+        row("iteration durations (steps), j = 0, 1, ...", durations,
+            thesis[:len(durations)], Equal(),
+            "" if durations == thesis[:len(durations)] else
+            f"Table 4.1; authors' code: 39, 18, 16; {seventeen}"),
+        row("converged duration (steps)", durations[-1], THESIS["converged_steps"], Equal(),
+            f"after {len(durations) - 1} iterations"
+            + ("" if durations[-1] == THESIS["converged_steps"] else f"; {seventeen}")),
+        row("iteration cost non-increasing", non_increasing, True, Equal(),
+            "" if non_increasing else "an iteration cost increased"),
+        row("planned cost drops >= 1 per step (Theorem 8)", not violations, True, Equal(),
+            "; ".join(violations[:3])),
+        row("time per closed-loop step (s, median)",
+            float(np.median(st)) if st.size else None,
+            note=f"mean {st.mean():.3f} s incl. first-call compilation; batch "
+                 f"{args.batch_size}, {args.backend}; the authors' CasADi/IPOPT code is "
+                 "timed side by side in experiments/bench (docs/BENCHMARKS.md)"
+            if st.size else "no step ran"),
+        row("FTOCPs solved per step (mean)", float(np.mean(solved)) if solved else None,
+            THESIS["K"] * THESIS["num_iterations"], AtMost(),
+            "K = 10 candidates from each of the last 2 iterations; ours are solved cheapest "
+            "first and the search stops at the first feasible one"),
     ]
     if failures:
-        comparison.append({"quantity": "FAILURE", "ours": "; ".join(failures), "thesis": "-"})
+        comparison.append(row("FAILURE", "; ".join(failures), True,
+                              Holds(False, "every iteration completes"), "; ".join(failures)))
     return {
         "iteration_cost": costs,
         "progress": task.progress,

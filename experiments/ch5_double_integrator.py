@@ -13,6 +13,7 @@ import numpy as np
 
 from experiments._args import positive_float, positive_int
 from experiments._ch5 import common_rows, plot_step_time, plot_steps, run_configs, summary
+from experiments._compare import Close, Equal, row
 from experiments._output import save_figure
 from jlmpc.examples import min_time_double_integrator as double_integrator
 from jlmpc.examples import (
@@ -22,6 +23,7 @@ from jlmpc.timevarying.assumptions import check_assumption4_double_integrator
 
 DESCRIPTION = "Ch. 5.6.2: nonlinear double integrator, relaxed time-varying LMPC (Fig. 5.9-5.11)"
 CONFIGS = [(12, 1), (25, 3), (50, 4), (200, 10)]
+THESIS = {"converged_steps": 14, "steps_accelerating_braking": [6, 8]}
 
 
 def add_arguments(parser):
@@ -64,30 +66,31 @@ def run(args) -> dict:
     a4 = check_assumption4_double_integrator(args.v_max, args.dt,
                                             samples=20_000 if args.quick else 100_000)
     _plots(runs, (x0, u0), args.out)
-    rows = common_rows(runs, 14, "Figure 5.9")
+    rows = common_rows(runs, THESIS["converged_steps"], "Figure 5.9")
     best = runs[-1]
     ua = np.asarray(best["u_final"])[:, 0]
+    steps_ab = [int(np.sum(ua > 0)), int(np.sum(ua < 0))]
     rows += [
-        {"quantity": "first feasible trajectory (steps)", "ours": len(x0) - 1, "thesis": None,
-         "note": "handcrafted: a = 0.5 once, coast at 0.25 m/s, brake exactly at x = 0"},
-        {"quantity": f"steps accelerating / braking at convergence (P={best['P']})",
-         "ours": [int(np.sum(ua > 0)), int(np.sum(ua < 0))], "thesis": [6, 8],
-         "note": "Section 5.6.2; Figure 5.11"},
-        {"quantity": "Assumption 4: max |f(xbar, a*) - sum lam f(x_k, a_k)|",
-         "ours": a4.max_dynamics_error, "thesis": 0.0,
-         "note": f"{a4.samples} random samples of P=5 states/inputs, Appendix 5.7.1"},
-        {"quantity": "Assumption 4: fraction with a* in U", "ours": a4.fraction_in_U,
-         "thesis": 1.0, "note": "what Theorem 10 needs"},
-        {"quantity": "Assumption 4: fraction with min a_k <= a* <= max a_k",
-         "ours": a4.fraction_in_conv_u, "thesis": 1.0,
-         "note": "the appendix's stated bound fails when all a_k share a sign (a* shrinks "
-                 "toward 0); a* in conv({a_k} u {0}) holds in "
-                 f"{a4.fraction_in_conv_u_and_0:.0%}: Assumption 4 as stated (u in Conv(u_k)) "
-                 "fails on these samples, but a* in U, all the proof of Theorem 10 uses"},
-        {"quantity": "median time per closed-loop step, last iteration (ms)",
-         "ours": [r["median_step_ms"][-1] for r in runs], "thesis": None,
-         "note": "per configuration; N batched arrival problems (vmap) + hull SQP (Clarabel)"},
+        row("first feasible trajectory (steps)", len(x0) - 1,
+            note="handcrafted: a = 0.5 once, coast at 0.25 m/s, brake exactly at x = 0"),
+        row(f"steps accelerating / braking at convergence (P={best['P']})", steps_ab,
+            THESIS["steps_accelerating_braking"], Equal(), "Section 5.6.2; Figure 5.11"),
+        row("Assumption 4: max |f(xbar, a*) - sum lam f(x_k, a_k)|", a4.max_dynamics_error,
+            0.0, Close(atol=1e-12),
+            f"{a4.samples} random samples of P=5 states/inputs, Appendix 5.7.1; rounding"),
+        row("Assumption 4: fraction with a* in U", a4.fraction_in_U, 1.0, Equal(),
+            "what Theorem 10 needs"),
+        row("Assumption 4: fraction with min a_k <= a* <= max a_k", a4.fraction_in_conv_u,
+            1.0, Equal(),
+            "the appendix's stated bound fails when all a_k share a sign (a* shrinks "
+            "toward 0); a* in conv({a_k} u {0}) holds in "
+            f"{a4.fraction_in_conv_u_and_0:.0%}: Assumption 4 as stated (u in Conv(u_k)) "
+            "fails on these samples, but a* in U, all the proof of Theorem 10 uses"),
+        row("median time per closed-loop step, last iteration (ms)",
+            [r["median_step_ms"][-1] for r in runs],
+            note="per configuration; N batched arrival problems (vmap) + hull SQP (Clarabel)"),
     ]
     return {"comparison": rows, "runs": summary(runs), "assumption4": a4._asdict(),
+            "thesis": THESIS,
             "config": {"N": 4, "v_max": args.v_max, "dt": args.dt, "configs": configs,
                        "iterations": iterations}}

@@ -9,6 +9,7 @@ import numpy as np
 
 from experiments._args import positive_int
 from experiments._ch5 import common_rows, plot_step_time, plot_steps, run_configs, summary
+from experiments._compare import Close, Equal, row
 from experiments._output import save_figure
 from jlmpc.examples import RACING_R, dubins_racing, racing_first_trajectory
 from jlmpc.timevarying import goal_vertices
@@ -18,6 +19,8 @@ DESCRIPTION = ("Ch. 5.6.3: Dubins car racing, relaxed time-varying LMPC + Assump
                "(Fig. 5.12-5.17)")
 CONFIGS = [(15, 1), (25, 3), (50, 4), (200, 10)]
 CHECK_ITERATIONS = (3, 5, 10)
+THESIS = {"converged_steps": 16, "first_s_end": 18.19, "e_max": 2.0,
+          "assumption6_fraction": 1.0}
 
 
 def add_arguments(parser):
@@ -95,36 +98,35 @@ def run(args) -> dict:
                                                goal_vertices=verts))
     first_check = sample_assumption6(problem, x0, u0, samples, seed=0, goal_vertices=verts)
     _plots(runs, (x0, u0), checks, args.out)
-    rows = common_rows(runs, 16, "Figure 5.12")
-    rows.append({"quantity": "Assumption 6 holds, iteration 0 (fraction)",
-                 "ours": first_check.fraction, "thesis": 1.0,
-                 "note": f"{samples} samples; theta = gamma(s) makes the system linear"})
+    rows = common_rows(runs, THESIS["converged_steps"], "Figure 5.12")
+    miss = "a miss may be a false negative of the local solver that searches the multipliers"
+    rows.append(row("Assumption 6 holds, iteration 0 (fraction)", first_check.fraction, 1.0,
+                    Equal(), f"{samples} samples; theta = gamma(s) makes the system linear"))
     for j, (_, res) in checks.items():
-        rows.append({"quantity": f"Assumption 6 holds, iteration {j} (fraction)",
-                     "ours": res.fraction, "thesis": 1.0,
-                     "note": f"{samples} samples, P={base['P']} run; "
-                         f"Figure 5.{15 + CHECK_ITERATIONS.index(j)}"
-                             f"; worst residual {float(np.max(res.residual)):.2g} (a miss may be "
-                             "a local-solver false negative)"})
+        rows.append(row(f"Assumption 6 holds, iteration {j} (fraction)", res.fraction, 1.0,
+                        Equal(), f"{samples} samples, P={base['P']} run; "
+                                 f"Figure 5.{15 + CHECK_ITERATIONS.index(j)}; worst residual "
+                                 f"{float(np.max(res.residual)):.2g} ({miss})"))
     best = runs[-1]
     ua = np.asarray(best["u_final"])
     xe = np.asarray(best["x_final"])
     rows += [
-        {"quantity": "first feasible trajectory (steps)", "ours": len(x0) - 1, "thesis": None,
-         "note": f"theta = gamma(s), a = +-0.25 for 3 steps; ends at s = {x0[-1, 0]} "
-                 "(thesis 18.19)"},
-        {"quantity": f"max |e| at convergence, P={best['P']} (lane half width 2)",
-         "ours": float(np.max(np.abs(xe[:, 1]))), "thesis": 2.0,
-         "note": "the LMPC cuts the curve along the road boundary (Figure 5.13)"},
-        {"quantity": f"|a| = 1 steps at convergence, P={best['P']}",
-         "ours": int(np.sum(np.abs(ua[:, 1]) > 1 - 1e-6)), "thesis": None,
-         "note": "acceleration and braking saturate (Figure 5.14)"},
-        {"quantity": "median time per closed-loop step, last iteration (ms)",
-         "ours": [r["median_step_ms"][-1] for r in runs], "thesis": None,
-         "note": "per configuration; the authors' CasADi/IPOPT run: ~187 s in all "
-                 "(experiments/bench/dubins_racing_step.py)"},
+        row("first feasible trajectory (steps)", len(x0) - 1,
+            note="theta = gamma(s), a = +-0.25 for 3 steps"),
+        row("first feasible trajectory: final s", float(x0[-1, 0]), THESIS["first_s_end"],
+            Close(atol=0.005), "the thesis gives two decimals"),
+        row(f"max |e| at convergence, P={best['P']} (lane half width 2)",
+            float(np.max(np.abs(xe[:, 1]))), THESIS["e_max"], Close(atol=1e-6),
+            "the LMPC cuts the curve along the road boundary (Figure 5.13)"),
+        row(f"|a| = 1 steps at convergence, P={best['P']}",
+            int(np.sum(np.abs(ua[:, 1]) > 1 - 1e-6)),
+            note="acceleration and braking saturate (Figure 5.14)"),
+        row("median time per closed-loop step, last iteration (ms)",
+            [r["median_step_ms"][-1] for r in runs],
+            note="per configuration; the authors' CasADi/IPOPT code: "
+                 "experiments/bench/dubins_racing_step.py"),
     ]
-    return {"comparison": rows, "runs": summary(runs),
+    return {"comparison": rows, "runs": summary(runs), "thesis": THESIS,
             "assumption6": {str(j): {"fraction": res.fraction, "samples": samples,
                                      "failed": int(np.sum(~res.holds)),
                                      "max_residual": float(np.max(res.residual))}

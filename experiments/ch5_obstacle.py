@@ -9,6 +9,7 @@ import numpy as np
 
 from experiments._args import nonneg_float, positive_int
 from experiments._ch5 import common_rows, plot_step_time, plot_steps, run_configs, summary
+from experiments._compare import Equal, Holds, row
 from experiments._output import save_figure
 from jlmpc.examples import dubins_obstacle
 from jlmpc.examples import tv_dubins_first_trajectory as dubins_first_trajectory
@@ -16,6 +17,7 @@ from jlmpc.examples import tv_dubins_first_trajectory as dubins_first_trajectory
 DESCRIPTION = ("Ch. 5.6.1: Dubins obstacle avoidance, mixed-integer time-varying LMPC "
                "(Fig. 5.5-5.8)")
 CONFIGS = [(8, 1), (10, 2), (40, 3)]
+THESIS = {"converged_steps": 16, "first_steps": 39, "steps_before_braking": 8}
 
 
 def add_arguments(parser):
@@ -68,33 +70,36 @@ def run(args) -> dict:
                          f"{progress!r}")
     runs = run_configs(problem, x0, u0, configs, 6, False, iterations, progress=progress)
     _plots(runs, (x0, u0), args.out)
-    rows = common_rows(runs, 16, "Figure 5.5")
-    if progress > 0:
-        for row in rows[:len(runs)]:
-            row["note"] += (f"; progress tie-breaker {progress:g} (re-solve of the chosen "
-                            "candidate, docs/TIME_VARYING.md)")
-    else:
-        rows[0]["note"] += ("; the 17-step closed loop is a fixed point: no stored state one "
-                            "step further along is reachable in N = 6 steps (checked also with "
-                            "IPOPT)")
+    rows = common_rows(runs, THESIS["converged_steps"], "Figure 5.5")
+    for conf_row in rows[:len(runs)]:
+        if progress > 0:
+            conf_row["note"] += (f"; progress tie-breaker {progress:g} (re-solve of the chosen "
+                                 "candidate, docs/TIME_VARYING.md)")
+        elif conf_row["verdict"] == "differs":
+            conf_row["note"] += ("; the 17-step closed loop is a fixed point: no stored state "
+                                 "one step further along is reachable in N = 6 steps (checked "
+                                 "also with IPOPT); --progress 1e-2 reaches 16")
     r = runs[0]
     ua = np.asarray(r["u_final"])[:, 1]
     first_brake = int(np.argmax(ua < 0)) if np.any(ua < 0) else len(ua)
+    ratios = [round(q["median_step_ms"][-1] / q["median_step_ms"][0], 2) for q in runs]
     rows += [
-        {"quantity": "first feasible trajectory (steps)", "ours": len(x0) - 1, "thesis": 39,
-         "note": "a = 1 for 3 steps, heading +-pi/3, a = -1 for the last 3"},
-        {"quantity": f"steps before braking at convergence, P={r['P']} i={r['i']}",
-         "ours": first_brake, "thesis": 8, "note": "Figure 5.8"},
-        {"quantity": "median time per closed-loop step, last iteration (ms)",
-         "ours": [q["median_step_ms"][-1] for q in runs], "thesis": None,
-         "note": "per configuration (Figure 5.6: grows with P, flat in j); batch of "
+        row("first feasible trajectory (steps)", len(x0) - 1, THESIS["first_steps"], Equal(),
+            "a = 1 for 3 steps, heading +-pi/3, a = -1 for the last 3"),
+        row(f"steps before braking at convergence, P={r['P']} i={r['i']}", first_brake,
+            THESIS["steps_before_braking"], Equal(), "Figure 5.8"),
+        row("median time per closed-loop step, last iteration (ms)",
+            [q["median_step_ms"][-1] for q in runs],
+            note="per configuration (Figure 5.6: grows with P, flat in j); batch of "
                  + ", ".join(f"{q['problems_per_step'][-1]:.0f}" for q in runs)
-                 + " problems per step, one vmapped LM call"},
-        {"quantity": "time per step flat in the iteration index",
-         "ours": [round(q["median_step_ms"][-1] / q["median_step_ms"][0], 2) for q in runs],
-         "thesis": "converges to a steady value",
-         "note": "median per step, ratio last / first iteration"},
+                 + " problems per step, one vmapped LM call"),
+        row("time per step flat in the iteration index (last / first)", ratios,
+            "converges to a steady value",
+            Holds(all(0.8 <= q <= 1.25 for q in ratios),
+                  "median step time, last over first iteration, in [0.8, 1.25]"),
+            "" if all(0.8 <= q <= 1.25 for q in ratios) else "the step time drifts"),
     ]
     return {"comparison": rows, "runs": summary(runs), "progress": progress,
+            "thesis": THESIS,
             "config": {"N": 6, "configs": configs, "iterations": iterations,
                        "progress": progress}}
