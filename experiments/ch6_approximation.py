@@ -11,6 +11,7 @@ import numpy as np
 
 from experiments import _robust
 from experiments._args import nonneg_float, positive_int
+from experiments._compare import Close, Equal, InInterval, row
 from experiments._output import save_figure
 from jlmpc.examples import double_integrator
 from jlmpc.polytopes import from_vertices
@@ -124,17 +125,23 @@ def run(args) -> dict:
     for R in Rs:
         th_i = THESIS["R"].index(R) if R in THESIS["R"] else None
         e, g = stats[R]["eps"], stats[R]["gamma"]
-        rows.append({"quantity": f"eps, R={R}", "ours": round(e["estimate"], 4),
-                     "thesis": THESIS["eps"][th_i] if th_i is not None else None,
-                     "note": f"95% CI [{e['low']:.4f}, {e['high']:.4f}], {e['total']} states"})
-        rows.append({"quantity": f"gamma, R={R}", "ours": round(g["estimate"], 4),
-                     "thesis": THESIS["gamma"][th_i] if th_i is not None else None,
-                     "note": f"95% CI [{g['low']:.4f}, {g['high']:.4f}]"})
-    rows += [{"quantity": "x0^1 (position)", "ours": round(float(x0[0]), 4), "thesis": -2.00},
-             {"quantity": f"CS~(R={Rs[-1]}) contains CS~(R={Rs[0]})", "ours": nested,
-              "thesis": True},
-             {"quantity": "sampled R~_t inside outer bounds of R_t", "ours": inner_ok,
-              "thesis": True, "note": "R_1 exact, R_t>1 outer (any admissible input)"}]
+        for key, est in (("eps", e), ("gamma", g)):
+            th = THESIS[key][th_i] if th_i is not None else None
+            inside = th is not None and est["low"] <= th <= est["high"]
+            rows.append(row(f"{key}, R={R}", round(est["estimate"], 4), th,
+                            InInterval(est["low"], est["high"], "our 95% Wilson CI"),
+                            f"{est['total']} {'states' if key == 'eps' else 'steps'}"
+                            + ("" if th is None or inside else
+                               "; the thesis' value lies outside our interval; cause not "
+                               "isolated (definition of (6.20)/(6.25) as we read it: "
+                               "docs/ROBUST.md)")))
+    rows += [row("x0^1 (position)", round(float(x0[0]), 4), -2.00, Close(atol=0.01),
+                 "Table 6.1 gives two decimals; O is an outer eps-approximation of the mRPI "
+                 "set (epsilon 1e-3)"),
+             row(f"CS~(R={Rs[-1]}) contains CS~(R={Rs[0]})", nested, True, Equal(),
+                 "" if nested else "more roll-outs must give a larger sampled safe set"),
+             row("sampled R~_t inside outer bounds of R_t", inner_ok, True, Equal(),
+                 "R_1 exact, R_t>1 outer (any admissible input)")]
     plot(prob, res, Rs, terminals, outer, args.out)
     return {"x0": x0, "explore_status": status.name, "R": Rs, "statistics": stats,
             "nested": nested, "inner_approximation": inner_ok,

@@ -10,6 +10,7 @@ import numpy as np
 
 from experiments import _robust
 from experiments._args import nonneg_float
+from experiments._compare import Close, Equal, row
 from experiments._output import save_figure, write_json
 from jlmpc.robust.iteration import learn_robust, realised_costs
 from jlmpc.solvers import Status
@@ -91,18 +92,24 @@ def run(args) -> dict:
     x0s = [it["x0"] for it in its if "x0" in it]
     for j, x0 in enumerate(x0s, start=1):
         thesis = THESIS["x0"][j - 1] if j <= len(THESIS["x0"]) else None
-        rows.append({"quantity": f"x0^{j} (position)", "ours": round(float(x0[0]), 3),
-                     "thesis": thesis,
-                     "note": f"R={args.R}" + ("" if args.R == THESIS["R"] else " (thesis 1000)")})
-    rows.append({"quantity": "every sampled closed loop in X and U",
-                 "ours": all(it.get("states_in_X", False) and it.get("inputs_in_U", False)
-                             for it in its), "thesis": True})
-    rows.append({"quantity": "closed loops stopped (LP not solved, no backup input)",
-                 "ours": sum(it.get("failed", 0) for it in its), "thesis": "-",
-                 "note": "CS~ is an inner approximation, not invariant (6.20)"})
-    rows.append({"quantity": "steps on the shifted-tree backup (LP not SOLVED)",
-                 "ours": sum(it.get("backup_steps", 0) for it in its), "thesis": "-",
-                 "note": f"of {sum(it.get('steps', 0) for it in its)} steps"})
+        note = f"R={args.R}" + ("" if args.R == THESIS["R"] else " (thesis 1000)")
+        if j == 2 and thesis is not None and abs(float(x0[0]) - thesis) > 0.02:
+            note += ("; CS~^1 (loops from x0^1 moving right) holds no state left of about "
+                     "-2.1, so with |u| <= 1 and N = 3 no x0 left of about -5.1 is feasible; "
+                     "the thesis' -5.46 needs a larger CS~^1 (docs/ROBUST.md)")
+        elif thesis is not None and abs(float(x0[0]) - thesis) > 0.02:
+            note += "; x0^j follows from CS~^{j-1}, so an earlier difference carries on"
+        rows.append(row(f"x0^{j} (position)", round(float(x0[0]), 3), thesis,
+                        Close(atol=0.02), note))
+    in_xu = all(it.get("states_in_X", False) and it.get("inputs_in_U", False) for it in its)
+    rows.append(row("every sampled closed loop in X and U", in_xu, True, Equal(),
+                    "" if in_xu else "a sampled closed loop left X or U"))
+    rows.append(row("closed loops stopped (LP not solved, no backup input)",
+                    sum(it.get("failed", 0) for it in its),
+                    note="CS~ is an inner approximation, not invariant (6.20)"))
+    rows.append(row("steps on the shifted-tree backup (LP not SOLVED)",
+                    sum(it.get("backup_steps", 0) for it in its),
+                    note=f"of {sum(it.get('steps', 0) for it in its)} steps"))
     plot(its, args.out)
     clean = [{k: v for k, v in it.items() if not k.startswith("_")} for it in its]
     return {"x0": x0s, "iterations": clean, "thesis": THESIS, "comparison": rows,

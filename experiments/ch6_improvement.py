@@ -17,6 +17,7 @@ import numpy as np
 
 from experiments import _robust
 from experiments._args import finite_float, positive_int
+from experiments._compare import AtMost, Equal, row
 from experiments._output import save_figure, write_json
 from jlmpc.robust.iteration import (
     learn_robust,
@@ -87,19 +88,25 @@ def run(args) -> dict:
     w = np.array(worst)
     increases = [int(j) for j in np.nonzero(np.diff(w) > 1e-9 * w[:-1])[0] + 1]
     last_change = float(abs(w[-1] - w[-2]) / w[-1]) if len(w) > 1 else None
+    full = args.R == 1000 and len(w) - 1 >= THESIS["iterations"]
+    scale = "" if full else (f"; this run: R = {args.R}, {len(w) - 1} iterations (thesis: "
+                             f"R = 1000, {THESIS['iterations']})")
     rows = [
-        {"quantity": "worst-case realised cost (6.27), iteration 0 -> last",
-         "ours": f"{w[0]:.3f} -> {w[-1]:.3f}", "thesis": "decreasing, then converged"},
-        {"quantity": "iterations where (6.27) increased", "ours": increases or "none",
-         "thesis": "none",
-         "note": "sampled worst case of R roll-outs, not the exact max over W"},
-        {"quantity": "iterations where the LMPC value J^LMPC(x0) of (6.12) increased",
-         "ours": bound_up or "none", "thesis": "none (Theorem 15's bound)",
-         "note": " -> ".join(f"{b:.3f}" for b in bounds)},
-        {"quantity": "relative change of (6.27) at the last iteration", "ours": last_change,
-         "thesis": THESIS["converged_within"]},
-        {"quantity": "x0", "ours": list(x0), "thesis": THESIS["x0_written"],
-         "note": "thesis' -[0, 9.9] is infeasible; see module docstring"},
+        row("worst-case realised cost (6.27), iteration 0 -> last",
+            f"{w[0]:.3f} -> {w[-1]:.3f}", note="thesis: decreasing, then converged"),
+        row("iterations where (6.27) increased", increases or "none", "none", Equal(),
+            "(6.27) here is the sampled worst case of R fresh roll-outs, an estimate with its "
+            "own noise, not the exact max over W" + scale),
+        row("iterations where the LMPC value J^LMPC(x0) of (6.12) increased",
+            bound_up or "none", "none", Equal(),
+            "Theorem 15's bound: " + " -> ".join(f"{b:.3f}" for b in bounds)),
+        row("relative change of (6.27) at the last iteration", last_change,
+            THESIS["converged_within"], AtMost(),
+            "" if last_change is not None and last_change <= THESIS["converged_within"]
+            else "not converged to the thesis' 0.7%" + scale),
+        row("x0", list(x0), THESIS["x0_written"], Equal(),
+            "the thesis' -[0, 9.9] is infeasible for every controller (velocity -9.9 leaves "
+            "|x_1| <= 10 in one step); we use [-9.9, 0] (module docstring)"),
     ]
     plot(J0, its, worst, args.out)
     return {"x0": x0, "iteration0_gain": K, "iteration0_lqr_r": r_lqr,

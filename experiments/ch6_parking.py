@@ -12,6 +12,7 @@ import jax
 import numpy as np
 
 from experiments._args import nonneg_int, positive_float, positive_int, probability
+from experiments._compare import Equal, Holds, row
 from experiments._output import save_figure
 from jlmpc.robust.parking import (
     UNIONS,
@@ -78,44 +79,46 @@ def run(args) -> dict:
     # the noise at the threshold: SE of the realised cost-to-go from arrival at s* under pi*
     se_last = last.std_cost / np.sqrt(args.R)
     near = {int(s): float(margins[s]) for s in (s_star, s_star + 1) if 1 <= s <= prob.n + 1}
+    why = ("" if last.threshold == s_star else
+           f"final threshold {last.threshold} vs s*={s_star}: DP margins A(s-1)-s at s*, s*+1 = "
+           f"{', '.join(f'{v:+.3f}' for v in near.values())} vs SE ~{se_last:.2f} per 1000 "
+           "drivers: the sampled Q~ cannot resolve the optimum's margin")
+    few = last.q_points <= 0.01 * last.processed_total
     rows = [
-        {"quantity": "DP-optimal threshold s* (park at first free s <= s*)", "ours": s_star,
-         "thesis": "-", "note": f"n+1={prob.n + 1} spaces, p={prob.p}, C={prob.C}"},
-        {"quantity": "DP optimal expected cost", "ours": float(opt.arrive[-1]), "thesis": "-"},
-        {"quantity": f"LMPC ({args.union}) policy after {args.iterations} it. equals DP",
-         "ours": summ[args.union]["equals_dp"], "thesis": THESIS["lmpc_equals_optimal"],
-         "note": f"seed {args.seed}, R={args.R}"},
-        {"quantity": "LMPC final threshold", "ours": last.threshold, "thesis": "-",
-         "note": "" if last.threshold == s_star else
-         f"differs from s*={s_star}: DP margins A(s-1)-s at s*, s*+1 = "
-         f"{', '.join(f'{v:+.3f}' for v in near.values())} vs SE ~{se_last:.2f} per 1000 drivers"},
-        {"quantity": "first iteration whose policy equals DP",
-         "ours": summ[args.union]["first_dp_iteration"], "thesis": "-"},
-        {"quantity": "iteration from which the policy no longer changes",
-         "ours": summ[args.union]["converged_iteration"], "thesis": "-"},
-        {"quantity": "exact expected cost of the final LMPC policy", "ours": last.exact_cost,
-         "thesis": "-", "note": f"gap to DP {last.exact_cost - float(opt.arrive[-1]):.4f}"},
-        {"quantity": "LMPC estimate Q~ at the start", "ours": last.q_start, "thesis": "-",
-         "note": "union=min biases low (min of noisy means)" if args.union == "min" else ""},
-        {"quantity": "realised mean cost, last iteration", "ours": last.mean_cost,
-         "thesis": "-", "note": f"+- {1.96 * se_last:.2f} (95%)"},
-        {"quantity": "data points processed (all iterations)", "ours": last.processed_total,
-         "thesis": "-"},
-        {"quantity": "data points defining Q~ / statistics stored", "ours":
-         [last.q_points, last.stored_statistics], "thesis": "'significantly lower'"},
+        row("DP-optimal threshold s* (park at first free s <= s*)", s_star,
+            note=f"n+1={prob.n + 1} spaces, p={prob.p}, C={prob.C}"),
+        row("DP optimal expected cost", float(opt.arrive[-1])),
+        row(f"LMPC ({args.union}) policy after {args.iterations} it. equals DP",
+            summ[args.union]["equals_dp"], THESIS["lmpc_equals_optimal"], Equal(),
+            f"seed {args.seed}, R={args.R}" + (f"; {why}" if why else "")),
+        row("LMPC final threshold", last.threshold, note=why),
+        row("first iteration whose policy equals DP", summ[args.union]["first_dp_iteration"]),
+        row("iteration from which the policy no longer changes",
+            summ[args.union]["converged_iteration"]),
+        row("exact expected cost of the final LMPC policy", last.exact_cost,
+            note=f"gap to DP {last.exact_cost - float(opt.arrive[-1]):.4f}"),
+        row("LMPC estimate Q~ at the start", last.q_start,
+            note="union=min biases low (min of noisy means)" if args.union == "min" else ""),
+        row("realised mean cost, last iteration", last.mean_cost,
+            note=f"+- {1.96 * se_last:.2f} (95%)"),
+        row("data points processed (all iterations)", last.processed_total),
+        row("data points defining Q~ / statistics stored",
+            [last.q_points, last.stored_statistics], "significantly lower",
+            Holds(few, "points defining Q~ <= 1% of the data points processed"),
+            "" if few else "Q~ keeps more than 1% of the data"),
     ]
     other = [u for u in UNIONS if u != args.union][0]
-    rows.append({"quantity": f"same seed, union={other}: equals DP / final threshold",
-                 "ours": [summ[other]["equals_dp"], summ[other]["final_threshold"]],
-                 "thesis": "-", "note": f"Q~ start {summ[other]['q_start']:.3f}"})
+    rows.append(row(f"same seed, union={other}: equals DP / final threshold",
+                    [summ[other]["equals_dp"], summ[other]["final_threshold"]],
+                    note=f"Q~ start {summ[other]['q_start']:.3f}"))
     if args.seeds:
         for u in UNIONS:
             ok = sum(s["equals_dp"] for s in study[u])
             gaps = [s["exact_cost"] - float(opt.arrive[-1]) for s in study[u]]
-            rows.append({"quantity": f"seeds {args.seed}..{args.seed + args.seeds - 1}, union={u}:"
-                         " final policy = DP", "ours": f"{ok}/{len(study[u])}", "thesis": "-",
-                         "note": f"max cost gap {max(gaps):.4f}; mean Q~ start "
-                                 f"{np.mean([s['q_start'] for s in study[u]]):.3f}"})
+            rows.append(row(f"seeds {args.seed}..{args.seed + args.seeds - 1}, union={u}: "
+                            "final policy = DP", f"{ok}/{len(study[u])}",
+                            note=f"max cost gap {max(gaps):.4f}; mean Q~ start "
+                                 f"{np.mean([s['q_start'] for s in study[u]]):.3f}"))
     plot(prob, main, opt_park, opt, args.out)
     its = [{"iteration": r.iteration, "threshold": r.threshold, "mean_cost": r.mean_cost,
             "std_cost": r.std_cost, "exact_cost": r.exact_cost, "processed": r.processed,
