@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments._args import positive_float, positive_int
+from experiments._compare import Close, Equal, row
 from experiments._output import save_figure
 from rollouts.envs import bicycle as bic
 from rollouts.envs import car as carm
@@ -18,6 +19,9 @@ from rollouts.envs.path_follower import PathFollowerParams, path_follower
 from rollouts.envs.plotting import trajectory_figure
 
 DESCRIPTION = "MJX 1/10 car: two path-following laps per track (1.2 m/s) + bicycle comparison"
+THESIS = {"path_following_speed": 1.2, "track_violations": 0, "note": (
+    "the thesis gives no car-model numbers; the references are kinematic (L / v, v^2 kappa) "
+    "or the public code's bicycle model")}
 N_SEG = 8
 G = 9.81
 
@@ -46,6 +50,15 @@ def _lateral_accel(xs, dt):
     """a_y = v_x w_z + dv_y/dt at the interval midpoints (T-1,)."""
     mid = 0.5 * (xs[1:] + xs[:-1])
     return mid[:, 0] * mid[:, 2] + np.diff(xs[:, 1]) / dt
+
+
+def _steady_arc_accel(track, xs, ay):
+    """Median |a_y| over the steps on the track's tightest arcs, and that curvature."""
+    s_mid = (0.5 * (xs[1:, 4] + xs[:-1, 4])) % float(track.length)
+    s0, kap = np.asarray(track.seg_s0), np.abs(np.asarray(track.seg_kappa))
+    k = kap[np.clip(np.searchsorted(s0, s_mid, side="right") - 1, 0, kap.size - 1)]
+    on = k >= kap.max() * (1 - 1e-9)
+    return float(np.median(np.abs(ay[on]))), float(kap.max())
 
 
 def _open_loop_mjx(step, track, x0, inputs):
@@ -97,16 +110,23 @@ def run(args) -> dict:
         results[f"max_abs_e_y_{name}"] = float(np.max(np.abs(xs[:, 5])))
         fig = trajectory_figure(track, xs, f"{name}: path following at {args.v_ref} m/s (MJX)")
         save_figure(fig, args.out, f"path_following_{name}")
-        comparison.append({"quantity": f"lap times {name} [s]", "ours": laps.tolist(),
-                           "thesis": float(track.length) / args.v_ref,
-                           "note": "thesis: path following at ~1.2 m/s (no time given); L/v shown"})
-    comparison.append({"quantity": "max lateral accel, path following [m/s^2]",
-                       "ours": max(results["max_lateral_accel"].values()),
-                       "thesis": args.v_ref**2 * np.pi / 4.5,
-                       "note": "v^2 kappa on the arcs (r = 4.5/pi)"})
-    comparison.append({"quantity": "track violations (steps with |e_y| > 0.4)",
-                       "ours": sum(results["track_violations"].values()), "thesis": 0,
-                       "note": "both tracks"})
+        steady, kappa_max = _steady_arc_accel(track, xs, ay)
+        results.setdefault("steady_arc_lateral_accel", {})[name] = steady
+        comparison.append(row(f"lap times {name} [s]", laps.tolist(),
+                              [float(track.length) / args.v_ref] * len(laps), Close(rtol=0.1),
+                              "reference: L / v_ref (the thesis: path following at ~1.2 m/s, "
+                              "no time given)"))
+        comparison.append(row(
+            f"{name}: steady |a_y| on the tightest arc, median [m/s^2]", steady,
+            args.v_ref**2 * kappa_max, Close(rtol=0.2),
+            f"reference: v_ref^2 kappa_max (kappa_max = {kappa_max:.3f} 1/m); a_y ~ v^2, so "
+            "~1.2 m/s within 10% allows 20%; the peak |a_y| "
+            f"{results['max_lateral_accel'][name]:.2f} includes the transients where the "
+            "curvature steps (arc entries)"))
+    comparison.append(row("track violations (steps with |e_y| > 0.4)",
+                          sum(results["track_violations"].values()), 0, Equal(),
+                          "both tracks" if sum(results["track_violations"].values()) == 0
+                          else "the path follower left the track"))
 
     # --- MJX car vs dynamic bicycle with Pacejka tyres
     p = bic.BicycleParams(mu=car.mu)
@@ -131,17 +151,23 @@ def run(args) -> dict:
                               "w_z_bicycle": c[1][1], "w_z_std_bicycle": c[1][2]}
                              for v, c in zip(speeds, corner, strict=True)],
     }
-    comparison.append({"quantity": "step steer 0.15 rad at 2 m/s: w_z after 2 s [rad/s]",
-                       "ours": float(mj[-1, 2]), "thesis": float(bi[-1, 2]),
-                       "note": "'thesis' column = bicycle model of the public code"})
-    comparison.append({"quantity": "acceleration, a = 1 m/s^2 command [m/s^2]",
-                       "ours": results["bicycle_comparison"]["acceleration"]["accel_mjx"],
-                       "thesis": results["bicycle_comparison"]["acceleration"]["accel_bicycle"],
-                       "note": "bicycle applies a exactly"})
+    tyres = ("reference = the public code's Pacejka bicycle, not the thesis: the MJX tyres "
+             "are rigid Coulomb contacts (no slip below the friction limit), the bicycle's "
+             "cornering stiffness is very low, so it understeers (docs/CAR.md)")
+    comparison.append(row("step steer 0.15 rad at 2 m/s: w_z after 2 s [rad/s]",
+                          float(mj[-1, 2]), float(bi[-1, 2]), Close(rtol=0.1), tyres))
+    comparison.append(row("acceleration, a = 1 m/s^2 command [m/s^2]",
+                          results["bicycle_comparison"]["acceleration"]["accel_mjx"],
+                          results["bicycle_comparison"]["acceleration"]["accel_bicycle"],
+                          Close(rtol=0.01), "the bicycle applies a exactly"))
     for v, c in zip(speeds, corner, strict=True):
-        comparison.append({"quantity": f"steady a_y, full lock, {v} m/s [m/s^2]",
-                           "ours": c[0][0], "thesis": c[1][0],
-                           "note": f"mu g = {car.mu * G:.2f}; bicycle"})
+        comparison.append(row(f"steady a_y, full lock, {v} m/s [m/s^2]", c[0][0], c[1][0],
+                              Close(rtol=0.1), f"mu g = {car.mu * G:.2f}; reference = the bicycle; "
+                              "the tyre models differ (see the step-steer row)"))
+        comparison.append(row(f"steady a_y, full lock, {v} m/s: within the friction limit",
+                              c[0][0] <= car.mu * G * 1.02, True, Equal(),
+                              f"a_y <= 1.02 mu g = {1.02 * car.mu * G:.2f} (2% for the "
+                              "finite-difference estimate)"))
 
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
     axes[0].plot(t, mj[:, 2], label="MJX car")
@@ -160,6 +186,7 @@ def run(args) -> dict:
     save_figure(fig, args.out, "bicycle_comparison")
 
     results["comparison"] = comparison
+    results["thesis"] = THESIS
     results["config"] = {"n_substeps": car.n_substeps, "physics_timestep": car.dt / car.n_substeps,
                          "mu": car.mu, "steer_max": carm.STEER_MAX, "mass": car.mass,
                          "yaw_inertia": car.yaw_inertia, "lf": car.lf, "lr": car.lr}
