@@ -15,6 +15,7 @@ import time
 import numpy as np
 
 from experiments._args import nonneg_int, positive_float, positive_int
+from experiments._compare import AtMost, Close, Equal, row
 from experiments._output import save_figure
 
 G = 9.81
@@ -60,18 +61,26 @@ def lateral_accel(xs, dt):
     return mid[:, 0] * mid[:, 2] + np.diff(xs[:, 1]) / dt
 
 
-def convergence(lmpc_times, tol=0.03):
-    """(converged lap time = median of the last min(5, n) LMPC laps, index (0-based, among
-    LMPC laps) of the first lap after which every lap is within tol of it)."""
+def convergence(lmpc_times, tol=0.03, window=5):
+    """(converged lap time, index) or (nan, None) where the laps have not converged: the
+    converged time is the median of the last `window` LMPC laps, and only if each of them is
+    within tol of it; the index (0-based among LMPC laps) is the first lap after which every
+    lap is within tol of it."""
     t = np.asarray(lmpc_times, float)
-    if t.size == 0:
+    if t.size < window:
         return np.nan, None
-    conv = float(np.median(t[-min(5, t.size):]))
+    conv = float(np.median(t[-window:]))
     within = np.abs(t - conv) <= tol * conv
-    for k in range(t.size):
-        if within[k:].all():
-            return conv, k
-    return conv, None
+    if not within[-window:].all():
+        return np.nan, None
+    k = next(k for k in range(t.size) if within[k:].all())
+    return conv, k
+
+
+def spread(lmpc_times, window=5) -> float:
+    """(max - min) / median of the last `window` laps (nan if fewer)."""
+    t = np.asarray(lmpc_times, float)[-window:]
+    return float((t.max() - t.min()) / np.median(t)) if t.size >= window else float("nan")
 
 
 def _summary(res, track, dt, mu, n_path):
@@ -212,34 +221,43 @@ def run_track(args, name: str) -> dict:
         runs[plant] = (res, summ)
         summaries[plant] = summ
         lt = summ["lap_times_s"]
+        lmpc_laps = lt[args.path_laps:]
+        converged = np.isfinite(summ["converged_lap_time_s"])
+        why = ("" if converged else
+               ("run stopped early; " if not summ["completed"] else "")
+               + f"not converged: the last 5 LMPC laps span {100 * spread(lmpc_laps):.1f}% "
+               "(criterion: each within 3% of their median)"
+               if len(lmpc_laps) >= 5 else f"not converged: only {len(lmpc_laps)} LMPC laps")
         comparison += [
-            {"quantity": f"{plant}: path-following lap times [s]", "ours": lt[:args.path_laps],
-             "thesis": None, "note": "thesis: 2 laps at ~1.2 m/s (Fig. 9.3, blue)"},
-            {"quantity": f"{plant}: LMPC lap times [s]", "ours": lt[args.path_laps:],
-             "thesis": None, "note": "Fig. 9.2 (read off: falls until lap ~29)"},
-            {"quantity": f"{plant}: converged lap time [s]",
-             "ours": summ["converged_lap_time_s"], "thesis": None,
-             "note": ("run stopped early: not converged; " if not summ["completed"] else "")
-             + "median of the last 5 LMPC laps; public code (bicycle, N=14, 4 laps in "
-                     "SS, L-shape): ~6.7 s after 40 laps"},
-            {"quantity": f"{plant}: converged at LMPC lap", "ours":
-             summ["converged_at_lmpc_lap"], "thesis": 29,
-             "note": "first LMPC lap after which all are within 3% of the converged time"},
-            {"quantity": f"{plant}: peak |a_y| / (mu g)",
-             "ours": summ["peak_lateral_accel_over_mu_g"], "thesis": 1.0,
-             "note": f"mu = {args.mu}; thesis: close to 1 g with mu = 1 (Fig. 9.4)"},
-            {"quantity": f"{plant}: track violations (states)",
-             "ours": summ["track_violations"], "thesis": 0,
-             "note": "the loop stops at a lap that leaves the track" if
-             summ["track_violations"] else ""},
-            {"quantity": f"{plant}: step time median / p95 [ms]",
-             "ours": [summ["step_ms"]["total_median"], summ["step_ms"]["total_p95"]],
-             "thesis": 10.0, "note": "sys-ID + build + solve + host; thesis: QP < 10 ms; "
-                                     "public code 35 ms"},
-            {"quantity": f"{plant}: max lane / terminal slack",
-             "ours": [summ["lane_slack"]["max"], summ["terminal_slack"]["max"]],
-             "thesis": None, "note": "soft constraints (ours); lane slack in the plan, not "
-                                     "the closed loop"},
+            row(f"{plant}: path-following lap times [s]", lt[:args.path_laps],
+                note="thesis: 2 laps at ~1.2 m/s (Fig. 9.3, blue)"),
+            row(f"{plant}: LMPC lap times [s]", lmpc_laps,
+                note="Fig. 9.2 (read off: falls until lap ~29)"),
+            row(f"{plant}: converged lap time [s]",
+                summ["converged_lap_time_s"] if converged else None,
+                note=why or "median of the last 5 LMPC laps, each within 3% of it; public "
+                            "code (bicycle, N=14, 4 laps in SS, L-shape): ~6.7 s after 40 laps"),
+            row(f"{plant}: converged at LMPC lap", summ["converged_at_lmpc_lap"], 29,
+                Close(atol=2),
+                why or "first LMPC lap after which all are within 3% of the converged time; "
+                       "the thesis' 29 is read off Figure 9.2 (+-2 laps) for the BARC car on "
+                       "its track: a different car, track and sys-ID data"),
+            row(f"{plant}: peak |a_y| / (mu g)", summ["peak_lateral_accel_over_mu_g"], 1.0,
+                Close(rtol=0.1),
+                f"mu = {args.mu}; thesis: close to 1 g with mu = 1 (Fig. 9.4)"
+                + ("" if summ["peak_lateral_accel_over_mu_g"] >= 0.9 else
+                   "; the bicycle's Pacejka tyres understeer strongly (low cornering "
+                   "stiffness, docs/CAR.md), so it never reaches the limit")),
+            row(f"{plant}: track violations (states)", summ["track_violations"], 0, Equal(),
+                "the loop stops at a lap that leaves the track"
+                if summ["track_violations"] else ""),
+            row(f"{plant}: step time median [ms]", summ["step_ms"]["total_median"], 10.0,
+                AtMost(), f"p95 {summ['step_ms']['total_p95']:.2f} ms; sys-ID + build + "
+                          "solve + host; thesis: QP < 10 ms (the authors' code is timed in "
+                          "experiments/bench/racing_step.py)"),
+            row(f"{plant}: max lane / terminal slack",
+                [summ["lane_slack"]["max"], summ["terminal_slack"]["max"]],
+                note="soft constraints (ours); lane slack in the plan, not the closed loop"),
         ]
     _figures(args.out, name, runs, track, cfg.dt, args.path_laps)
     first = summaries[plants[0]]
