@@ -58,3 +58,87 @@ def test_ch4_clqr_full_reaches_the_optimum(tmp_path):
     for run in res["runs"]:
         assert run["ok"] and run["non_increasing"]
         assert 0 <= run["relative_gap"][-1] < 1e-6
+
+
+def _cli(*args, env=None, timeout=120):
+    return subprocess.run([sys.executable, "-m", "experiments.cli", *args], capture_output=True,
+                          text=True, timeout=timeout, env=env)
+
+
+def test_list_imports_neither_jax_nor_the_extras():
+    """`jlmpc list` works on the base install (no mujoco) and fast: it reads descriptions
+    from the sources."""
+    code = ("import sys; from experiments.cli import main; main(['list']); "
+            "bad = [m for m in ('jax', 'mujoco', 'brax', 'numpy') if m in sys.modules]; "
+            "assert not bad, bad")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert "car-demo" in proc.stdout and "ch9-racing-oval" in proc.stdout
+
+
+def test_missing_extra_is_one_line_with_the_pip_command():
+    code = ("import sys; import experiments.cli as c; "
+            "c.EXTRAS['mjx'] = ('no-such-distribution-jlmpc',); "
+            "sys.exit(c.main(['run', 'car-demo']))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().count("\n") == 0
+    assert "pip install 'jlmpc[mjx]'" in proc.stderr
+    listing = subprocess.run([sys.executable, "-c", code.replace("['run', 'car-demo']",
+                                                                 "['list']")],
+                             capture_output=True, text=True, timeout=60)
+    assert listing.returncode == 0 and "[needs: pip install 'jlmpc[mjx]']" in listing.stdout
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["run", "ch4-clqr", "--N", "0"], "argument --N: expected a positive integer, got '0'"),
+    (["run", "ch4-clqr", "--iterations", "-3"], "argument --iterations: expected a positive"),
+    (["run", "ch4-clqr", "--goal-tol", "nan"], "argument --goal-tol: expected a finite number"),
+    (["run", "ch6-exploration", "--workers", "-1"], "argument --workers: expected a positive"),
+    (["run", "ch4-clqr", "--out", "/proc/x"], "argument --out: cannot write into '/proc/x'"),
+    (["run", "ch4-clq"], "unknown experiment 'ch4-clq'; did you mean 'ch4-clqr'?"),
+    (["lsit"], "unknown command 'lsit'; did you mean 'list'?"),
+])
+def test_user_errors_are_one_line_exit_2_before_any_work(args, expected, tmp_path):
+    proc = _cli(*args)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert expected in proc.stderr
+    assert proc.stderr.strip().count("\n") == 0, proc.stderr
+    assert "Traceback" not in proc.stderr and proc.stdout == ""
+
+
+def test_out_that_is_a_file_is_refused(tmp_path):
+    f = tmp_path / "file"
+    f.write_text("keep")
+    proc = _cli("run", "ch4-clqr", "--out", str(f))
+    assert proc.returncode == 2 and "exists and is not a folder" in proc.stderr
+    assert f.read_text() == "keep"
+
+
+def test_help_lists_every_experiment():
+    proc = _cli("--help")
+    assert proc.returncode == 0
+    for name in ("ch3-feasibility", "ch4-clqr", "ch6-parking", "car-demo", "ch9-racing-lshape"):
+        assert name in proc.stdout
+
+
+def test_stale_outputs_removed_foreign_files_kept_results_world_readable(tmp_path):
+    (tmp_path / "results.json").write_text("{\"stale\": true}")
+    (tmp_path / "partial.json").write_text("{}")
+    (tmp_path / "old_figure.png").write_bytes(b"old")
+    (tmp_path / "figures.json").write_text(json.dumps({"figures": [{"file": "old_figure.png"}]}))
+    (tmp_path / "mine.txt").write_text("user file")
+    proc = _cli("run", "ch4-clqr", "--iterations", "1", "--out", str(tmp_path), timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    res = json.loads((tmp_path / "results.json").read_text())
+    assert "stale" not in res and not (tmp_path / "partial.json").exists()
+    assert not (tmp_path / "old_figure.png").exists()
+    assert (tmp_path / "mine.txt").read_text() == "user file"
+    assert (tmp_path / "results.json").stat().st_mode & 0o777 == 0o644
+    # every row carries a verdict and the tally is recorded
+    for r in res["comparison"]:
+        assert set(r) >= {"quantity", "ours", "thesis", "criterion", "verdict", "note"}
+    assert sum(res["verdicts"].values()) == len(res["comparison"])
+    assert "verdicts:" in proc.stdout and "machine" in res
