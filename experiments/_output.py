@@ -70,11 +70,103 @@ def format_comparison(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+FIGURES_JSON = "figures.json"
+
+
+def integer_ticks(ax, which: str = "x") -> None:
+    """Integer major ticks on the x and/or y axis of `ax` (`which` in "x", "y", "xy"): for
+    iteration, lap and time-step axes."""
+    from matplotlib.ticker import MaxNLocator
+
+    for w in which:
+        (ax.xaxis if w == "x" else ax.yaxis).set_major_locator(MaxNLocator(integer=True))
+
+
+def _axis_label(ax, which: str) -> str:
+    """The x or y label of `ax`; for an inner axes of shared subplots, which has none of its
+    own, that of the axes it shares the axis with (the label the reader sees)."""
+    label = ax.get_xlabel() if which == "x" else ax.get_ylabel()
+    if label:
+        return label
+    shared = ax.get_shared_x_axes() if which == "x" else ax.get_shared_y_axes()
+    for other in shared.get_siblings(ax):
+        other_label = other.get_xlabel() if which == "x" else other.get_ylabel()
+        if other is not ax and other_label:
+            return other_label
+    return ""
+
+
+def _ticks(ax, which: str) -> list[float]:
+    """The major tick locations inside the axes' view limits."""
+    ticks = ax.get_xticks() if which == "x" else ax.get_yticks()
+    lo, hi = sorted(ax.get_xlim() if which == "x" else ax.get_ylim())
+    span = 1e-9 * max(abs(lo), abs(hi), 1e-300)
+    return [float(t) for t in ticks if lo - span <= t <= hi + span]
+
+
+def figure_metadata(fig) -> dict:
+    """What `figures.json` records of a (drawn) figure (schema: docs/RESULTS.md): `title` (a
+    caption: the suptitle, else the axes' titles joined by " | "), `suptitle` and, per axes
+    (colour bars included, flagged), `title`, `xlabel` and `ylabel` as matplotlib strings
+    (mathtext between $...$), `xticks` and `yticks` (the major ticks shown), `legend` (the
+    legend's entries) and `has_data`."""
+    axes = []
+    for ax in fig.axes:
+        if not ax.get_visible():
+            continue
+        legend = ax.get_legend()
+        axes.append({"title": ax.get_title() or ax.get_title(loc="left")
+                     or ax.get_title(loc="right"),
+                     "xlabel": _axis_label(ax, "x"), "ylabel": _axis_label(ax, "y"),
+                     "colorbar": ax.get_label() == "<colorbar>"
+                     or getattr(ax, "_colorbar", None) is not None,
+                     "xticks": _ticks(ax, "x"), "yticks": _ticks(ax, "y"),
+                     "legend": [t.get_text() for t in legend.get_texts()] if legend else [],
+                     "has_data": bool(ax.has_data())})
+    sup = fig.get_suptitle()
+    titles = [a["title"] for a in axes if a["title"] and not a["colorbar"]]
+    return {"title": sup or " | ".join(dict.fromkeys(titles)), "suptitle": sup, "axes": axes}
+
+
+def record_figure(out_dir: Path, file: str, meta: dict) -> Path:
+    """Adds the entry of figure `file` (`figure_metadata`) to `<out_dir>/figures.json`,
+    replacing an entry of the same file and keeping the others in saving order (written
+    atomically, mode 0644)."""
+    path = Path(out_dir) / FIGURES_JSON
+    try:
+        entries = json.loads(path.read_text())["figures"]
+        entries = [e for e in entries if isinstance(e, dict) and "file" in e]
+    except (OSError, ValueError, KeyError, TypeError):
+        entries = []
+    entry = {"file": file, **meta}
+    files = [e["file"] for e in entries]
+    if file in files:
+        entries[files.index(file)] = entry
+    else:
+        entries.append(entry)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(to_jsonable({"figures": entries}), f, indent=2)
+            f.write("\n")
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
 def save_figure(fig, out_dir: Path, name: str) -> Path:
-    """Saves a matplotlib figure as PNG into the output folder and closes it."""
+    """Saves a matplotlib figure as PNG into the output folder, records its titles and axis
+    labels in `<out_dir>/figures.json` (see `figure_metadata`), and closes it."""
     import matplotlib.pyplot as plt
 
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / f"{name}.png"
     fig.savefig(path, dpi=120, bbox_inches="tight")
+    meta = figure_metadata(fig)  # after drawing: the limits and ticks the PNG shows
     plt.close(fig)
+    record_figure(out_dir, path.name, meta)
     return path
