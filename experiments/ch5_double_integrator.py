@@ -11,8 +11,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from experiments._ch5 import common_rows, plot_step_time, plot_steps, run_configs, summary
-from experiments._output import save_figure
+from experiments._ch5 import (
+    bound_lines,
+    common_rows,
+    plot_step_time,
+    plot_steps,
+    run_configs,
+    summary,
+)
+from experiments._output import integer_ticks, save_figure
 from jlmpc.examples import min_time_double_integrator as double_integrator
 from jlmpc.examples import (
     min_time_double_integrator_first_trajectory as double_integrator_first_trajectory,
@@ -30,27 +37,39 @@ def add_arguments(parser):
     parser.add_argument("--dt", type=float, default=0.5)
 
 
+THESIS_STEPS = 14  # Figure 5.9: the policies converge to T^j = 14 steps
+THESIS_ACCELERATING = 6  # Section 5.6.2: 6 steps accelerating, then 8 braking
+
+
 def _plots(runs, first, out):
     import matplotlib.pyplot as plt
 
-    plot_steps(runs, out, "fig5_9_iteration_steps", "Nonlinear double integrator")
+    plot_steps(runs, out, "fig5_9_iteration_steps",
+               "Fig. 5.9 analogue: nonlinear double integrator", thesis_steps=THESIS_STEPS,
+               thesis_figure="Fig. 5.9")
     plot_step_time(runs, out, "time_per_step", "Relaxed LMPC, time per step")
     fig, ax = plt.subplots(figsize=(5, 3.5))
     ax.plot(first[0][:, 0], first[0][:, 1], "k.-", label="first feasible")
     for r in runs:
         x = np.asarray(r["x_final"])
         ax.plot(x[:, 0], x[:, 1], "o-", ms=3, label=f"P={r['P']}, i={r['i']}")
-    ax.set_xlabel("position x")
-    ax.set_ylabel("velocity v")
-    ax.legend()
+    ax.set_xlabel("position $x$")
+    ax.set_ylabel("velocity $v$")
+    ax.set_title("Fig. 5.10 analogue: trajectories at convergence")
+    ax.legend(loc="best")
     save_figure(fig, out, "fig5_10_trajectories")
     fig, ax = plt.subplots(figsize=(5, 3.5))
     for r in runs:
         ax.step(range(len(r["u_final"])), np.asarray(r["u_final"])[:, 0], where="post",
                 label=f"P={r['P']}, i={r['i']}")
-    ax.set_xlabel("time step")
-    ax.set_ylabel("acceleration a")
-    ax.legend()
+    bound_lines(ax, 1.0, "a")
+    ax.axvline(THESIS_ACCELERATING, ls="--", color="k", lw=1,
+               label=f"thesis: braking from $t$ = {THESIS_ACCELERATING}")
+    ax.set_xlabel("time step $t$")
+    ax.set_ylabel("acceleration $a$")
+    ax.set_title("Fig. 5.11 analogue: inputs at convergence")
+    integer_ticks(ax, "x")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     save_figure(fig, out, "fig5_11_inputs")
 
 

@@ -7,8 +7,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from experiments._ch5 import common_rows, plot_step_time, plot_steps, run_configs, summary
-from experiments._output import save_figure
+from experiments._ch5 import (
+    bound_lines,
+    common_rows,
+    plot_step_time,
+    plot_steps,
+    run_configs,
+    summary,
+)
+from experiments._output import integer_ticks, save_figure
 from jlmpc.examples import RACING_R, dubins_racing, racing_first_trajectory
 from jlmpc.timevarying import goal_vertices
 from jlmpc.timevarying.assumptions import sample_assumption6
@@ -34,33 +41,50 @@ def to_xy(x, R=RACING_R):
     return np.stack([(R - e) * np.sin(a), R - (R - e) * np.cos(a)], axis=1)
 
 
+THESIS_STEPS = 16  # Figure 5.12: every policy converges to T^j = 16 steps
+FINISH_S = (18.19, 18.69)  # (5.27): the finish line's s interval
+E_MAX = 2.0  # lane half width
+
+
 def _plots(runs, first, checks, out):
     import matplotlib.pyplot as plt
 
-    plot_steps(runs, out, "fig5_12_iteration_steps", "Dubins car racing")
+    plot_steps(runs, out, "fig5_12_iteration_steps", "Fig. 5.12 analogue: Dubins car racing",
+               thesis_steps=THESIS_STEPS, thesis_figure="Fig. 5.12")
     plot_step_time(runs, out, "time_per_step", "Relaxed LMPC, time per step")
     fig, ax = plt.subplots(figsize=(5, 5))
     th = np.linspace(0, 2.2, 200)
-    for e in (-2.0, 2.0):
+    for e in (-E_MAX, E_MAX):
         xy = to_xy(np.stack([th * RACING_R, np.full_like(th, e)], 1))
-        ax.plot(xy[:, 0], xy[:, 1], "k-", lw=1)
+        ax.plot(xy[:, 0], xy[:, 1], "k-", lw=1, label="road boundary $|e| = 2$" if e > 0 else None)
+    fin = to_xy(np.array([[FINISH_S[0], -E_MAX], [FINISH_S[0], E_MAX]]))
+    ax.plot(fin[:, 0], fin[:, 1], "--", color="tab:green", lw=1.5,
+            label=f"finish line $s$ = {FINISH_S[0]} (5.27)")
     xy = to_xy(first[0])
     ax.plot(xy[:, 0], xy[:, 1], "k.", ms=3, label="first feasible")
     for r in runs:
         xy = to_xy(r["x_final"])
         ax.plot(xy[:, 0], xy[:, 1], "o-", ms=3, label=f"P={r['P']}, i={r['i']}")
     ax.set_aspect("equal")
-    ax.legend()
+    ax.set_xlabel("global $X$")
+    ax.set_ylabel("global $Y$")
+    ax.set_title("Fig. 5.13 analogue: trajectories at convergence")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     save_figure(fig, out, "fig5_13_trajectories")
     fig, axs = plt.subplots(2, 1, figsize=(5, 5), sharex=True)
     for r in runs:
         u = np.asarray(r["u_final"])
         axs[0].step(range(len(u)), u[:, 1], where="post", label=f"P={r['P']}, i={r['i']}")
         axs[1].step(range(len(u)), u[:, 0], where="post")
-    axs[0].set_ylabel("acceleration a")
-    axs[1].set_ylabel("heading theta")
-    axs[1].set_xlabel("time step")
-    axs[0].legend()
+    bound_lines(axs[0], 1.0, "a")
+    bound_lines(axs[1], 2.0, r"\theta")
+    axs[0].set_ylabel("acceleration $a$")
+    axs[1].set_ylabel(r"heading $\theta$ [rad]")
+    axs[1].set_xlabel("time step $t$")
+    integer_ticks(axs[1], "x")
+    axs[0].set_title("Fig. 5.14 analogue: inputs at convergence")
+    axs[0].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    axs[1].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     save_figure(fig, out, "fig5_14_inputs")
     for fig_no, (j, (x, res)) in zip((15, 16, 17), checks.items()):
         fig, ax = plt.subplots(figsize=(5, 3.5))
@@ -71,10 +95,11 @@ def _plots(runs, first, checks, out):
             bad = res.samples[~res.holds]
             ax.plot(bad[:, 0], bad[:, 1], "s", color="k", ms=4, label="no witness found")
         ax.plot(x[:, 0], x[:, 1], "o", color="tab:blue", ms=4, label="stored states")
-        ax.set_xlabel("s")
-        ax.set_ylabel("e")
-        ax.set_title(f"Assumption 6 samples, iteration {j}: {res.fraction:.5f} hold")
-        ax.legend()
+        ax.set_xlabel("$s$ (distance along the centreline)")
+        ax.set_ylabel("$e$ (lateral distance)")
+        ax.set_title(f"Fig. 5.{fig_no} analogue: Assumption 6, iteration {j}: "
+                     f"{res.fraction:.5f} hold", fontsize=10)
+        ax.legend(loc="best")
         save_figure(fig, out, f"fig5_{fig_no}_assumption6_iteration{j}")
 
 

@@ -7,8 +7,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from experiments._ch5 import common_rows, plot_step_time, plot_steps, run_configs, summary
-from experiments._output import save_figure
+from experiments._ch5 import (
+    bound_lines,
+    common_rows,
+    plot_step_time,
+    plot_steps,
+    run_configs,
+    summary,
+)
+from experiments._output import integer_ticks, save_figure
 from jlmpc.examples import dubins_obstacle
 from jlmpc.examples import tv_dubins_first_trajectory as dubins_first_trajectory
 
@@ -27,16 +34,23 @@ def add_arguments(parser):
                              "the thesis' FTOCP (docs/TIME_VARYING.md)")
 
 
+THESIS_STEPS = 16  # Figure 5.5: every policy converges to T^j = 16 steps
+THESIS_ACCELERATING = 8  # Figure 5.8: accelerates for the first 8 time steps
+
+
 def _plots(runs, first, out):
     import matplotlib.pyplot as plt
 
-    plot_steps(runs, out, "fig5_5_iteration_steps", "Dubins obstacle avoidance")
-    plot_step_time(runs, out, "fig5_6_time_per_step", "MI time-varying LMPC, time per step")
+    plot_steps(runs, out, "fig5_5_iteration_steps", "Fig. 5.5 analogue: obstacle avoidance",
+               thesis_steps=THESIS_STEPS, thesis_figure="Fig. 5.5")
+    plot_step_time(runs, out, "fig5_6_time_per_step",
+                   "Fig. 5.6 analogue: MI time-varying LMPC, time per step")
     r = runs[0]
     fig, ax = plt.subplots(figsize=(6, 4))
     th = np.linspace(0, 2 * np.pi, 200)
     ax.fill(27 + 8 * np.cos(th), -1 + 6 * np.sin(th), color="0.8", label="obstacle")
-    ax.plot(first[0][:, 0], first[0][:, 1], "k.-", label="first feasible (39 steps)")
+    ax.plot(first[0][:, 0], first[0][:, 1], "k.-",
+            label=f"first feasible ({len(first[0]) - 1} steps)")
     for k, x in enumerate(r["iterations_x"]):
         ax.plot(x[:, 0], x[:, 1], ".", color="tab:blue", ms=3,
                 label="stored states" if k == 0 else None)
@@ -44,15 +58,24 @@ def _plots(runs, first, out):
     ax.plot(x[:, 0], x[:, 1], "o-", color="tab:red", ms=3,
             label=f"iteration {len(r['steps']) - 1} ({r['steps'][-1]} steps)")
     ax.set_aspect("equal")
-    ax.legend(fontsize=7)
-    ax.set_title(f"P={r['P']}, i={r['i']}")
+    ax.set_xlabel("$x$")
+    ax.set_ylabel("$y$")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    ax.set_title(f"Fig. 5.7 analogue: P={r['P']}, i={r['i']}")
     save_figure(fig, out, "fig5_7_trajectories")
     fig, axs = plt.subplots(2, 1, figsize=(5, 4), sharex=True)
-    axs[0].step(range(len(r["u_final"])), np.asarray(r["u_final"])[:, 1], where="post")
-    axs[0].set_ylabel("acceleration a")
+    axs[0].step(range(len(r["u_final"])), np.asarray(r["u_final"])[:, 1], where="post",
+                label="ours")
+    bound_lines(axs[0], 1.0, "a")
+    axs[0].axvline(THESIS_ACCELERATING, ls="--", color="k", lw=1,
+                   label=f"thesis: braking from $t$ = {THESIS_ACCELERATING}")
+    axs[0].set_ylabel("acceleration $a$")
+    axs[0].set_title(f"Fig. 5.8 analogue: P={r['P']}, i={r['i']}, at convergence")
+    axs[0].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     axs[1].plot(x[:, 2], "o-")
-    axs[1].set_ylabel("speed v")
-    axs[1].set_xlabel("time step")
+    axs[1].set_ylabel("speed $v$")
+    axs[1].set_xlabel("time step $t$")
+    integer_ticks(axs[1], "x")
     save_figure(fig, out, "fig5_8_acceleration_speed")
 
 
