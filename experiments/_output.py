@@ -79,7 +79,24 @@ def integer_ticks(ax, which: str = "x") -> None:
     from matplotlib.ticker import MaxNLocator
 
     for w in which:
-        (ax.xaxis if w == "x" else ax.yaxis).set_major_locator(MaxNLocator(integer=True))
+        (ax.xaxis if w == "x" else ax.yaxis).set_major_locator(
+            MaxNLocator(integer=True, min_n_ticks=1))
+
+
+def log_scale(ax, which: str = "y") -> None:
+    """A log scale on the x and/or y axis of `ax` whose tick labels are plain numbers (0.5, 1,
+    10; minor ticks labelled on a range under about two decades), not 5x10^-1."""
+    from matplotlib.ticker import LogFormatter
+
+    class Plain(LogFormatter):
+        def __call__(self, x, pos=None):
+            return f"{x:g}" if super().__call__(x, pos) else ""
+
+    for w in which:
+        axis = ax.xaxis if w == "x" else ax.yaxis
+        (ax.set_xscale if w == "x" else ax.set_yscale)("log")
+        axis.set_major_formatter(Plain(labelOnlyBase=False))
+        axis.set_minor_formatter(Plain(labelOnlyBase=False, minor_thresholds=(2, 0.5)))
 
 
 def _axis_label(ax, which: str) -> str:
