@@ -125,9 +125,9 @@ def _plot(trajs, out_dir, x0):
                                label="state constraints"))
     for N, t in trajs.items():
         ax.plot(t.x[:, 0], t.x[:, 1], "o-", ms=3, label=f"MPC, N = {N}")
-    ax.plot(*x0, "k*", ms=10, label="x0")
+    ax.plot(*x0, "k*", ms=10, label="$x_0$")
     ax.plot(11.64, 11.64, "rx", ms=10, label="thesis: infeasible at [11.64, 11.64]")
     ax.set(xlabel="$x_1$", ylabel="$x_2$", title="Fig. 3.1 analogue", xlim=(-17, 17),
            ylim=(-17, 17))
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     save_figure(fig, out_dir, "fig3_1_feasibility")

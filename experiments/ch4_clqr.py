@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 
-from experiments._output import save_figure
+from experiments._output import integer_ticks, save_figure
 from jlmpc.examples import clqr_first_trajectory, clqr_optimum, clqr_problem
 from jlmpc.learning import learn
 
@@ -83,37 +83,41 @@ def plot(runs, out_dir):
 
     for k, run in enumerate(runs):
         trajs = run["_trajectories"]
-        fig, axes = plt.subplots(1, 4, figsize=(16, 3.8), sharey=True)
-        for ax, j in zip(axes, [1, 2, 4, len(trajs) - 1]):
-            if j >= len(trajs):
-                continue
+        picks = sorted({j for j in (1, 2, 4, len(trajs) - 1) if 1 <= j < len(trajs)})
+        fig, axes = plt.subplots(1, len(picks), figsize=(4 * len(picks), 3.8), sharey=True,
+                                 squeeze=False, layout="constrained")
+        for ax, j in zip(axes[0], picks):
             ss = np.concatenate([t.x for t in trajs[:j]])
             ax.plot(ss[:, 0], ss[:, 1], "o", ms=3, color="tab:blue", alpha=0.5,
-                    label="sampled safe set SS$^{j-1}$")
+                    label="sampled safe set $\\mathcal{SS}^{j-1}$")
             ax.plot(run["_x_opt"][:, 0], run["_x_opt"][:, 1], "-", color="k", lw=1,
                     label="CLQR optimum")
             ax.plot(trajs[j].x[:, 0], trajs[j].x[:, 1], "s-", ms=3, color="tab:red",
                     label=f"LMPC, iteration {j}")
-            ax.set_title(f"iteration {j}")
+            ax.set_title(f"iteration $j$ = {j}")
             ax.set_xlabel("$x_1$")
-            ax.legend(fontsize=7)
-        axes[0].set_ylabel("$x_2$")
-        fig.suptitle(f"Fig. 4.5 analogue, x0 = {run['x0']}")
+            ax.legend(fontsize=7, loc="best")
+        axes[0, 0].set_ylabel("$x_2$")
+        fig.suptitle(f"Fig. 4.5 analogue, $x_0$ = {run['x0']}")
         save_figure(fig, out_dir, f"fig4_5_trajectories_run{k}")
 
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
-    for run in runs:
+    for n, run in enumerate(runs):
         J = np.asarray(run["iteration_cost"])
-        a1.plot(np.arange(len(J)), J, "o-", label=f"x0 = {run['x0']}")
-        a1.axhline(run["optimal_cost"], ls="--", color="gray")
+        line, = a1.plot(np.arange(len(J)), J, "o-", label=f"$x_0$ = {run['x0']}")
+        a1.axhline(run["optimal_cost"], ls="--", color=line.get_color(), lw=1,
+                   label="CLQR optimum" if n == 0 else None)
         gap = np.maximum(np.asarray(run["relative_gap"]), 1e-16)
-        a2.semilogy(np.arange(len(J)), gap, "o-", label=f"x0 = {run['x0']}")
-    a1.set(xlabel="iteration j", ylabel="iteration cost $J^j_{0\\to\\infty}$",
-           title="Fig. 4.6 analogue")
-    a2.set(xlabel="iteration j", ylabel="relative gap to the CLQR optimum")
-    a2.axhline(1e-10, ls=":", color="k", label="thesis: 1e-8 %")
-    a1.legend()
-    a2.legend()
+        a2.semilogy(np.arange(len(J)), gap, "o-", label=f"$x_0$ = {run['x0']}")
+    a1.set(xlabel="iteration $j$", ylabel="iteration cost $J^j_{0\\to\\infty}(x_0)$",
+           title="Fig. 4.6 analogue: iteration cost")
+    a2.set(xlabel="iteration $j$", ylabel="relative gap to the CLQR optimum",
+           title="relative gap $(J^j - J^*) / J^*$")
+    a2.axhline(THESIS["converged_relative_gap"], ls=":", color="k",
+               label="thesis: $10^{-10}$ (1e-8 %)")
+    for ax in (a1, a2):
+        integer_ticks(ax, "x")
+        ax.legend(loc="best")
     save_figure(fig, out_dir, "fig4_6_iteration_cost")
 
 

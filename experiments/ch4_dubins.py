@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 
-from experiments._output import save_figure
+from experiments._output import integer_ticks, save_figure
 from jlmpc.examples import dubins_first_trajectory, dubins_task
 from jlmpc.nlp import SQPSettings
 from jlmpc.policies.local_lmpc import LocalLMPC, learn_local
@@ -138,29 +138,39 @@ def _figures(out, task, trajs, costs):
     j = len(trajs) - 1
     fig, ax = plt.subplots(figsize=(7, 4))
     ax.fill(zo + ae * np.cos(s), yo + be * np.sin(s), color="0.8", label="obstacle (4.26c)")
-    ax.plot(x0[:, 0], x0[:, 1], "o-", ms=3, label=r"first feasible $x^0$")
-    ax.plot(xl[:, 0], xl[:, 1], "s-", ms=3, label=f"closed loop $x^{{{j}}}$")
+    ax.plot(x0[:, 0], x0[:, 1], "o-", ms=3, label=r"first feasible $\mathbf{x}^0$")
+    ax.plot(xl[:, 0], xl[:, 1], "s-", ms=3, label=f"closed loop $\\mathbf{{x}}^{{{j}}}$")
     ax.plot(*THESIS["goal"][:2], "k*", ms=10, label="$x_F$")
-    ax.set_xlabel("z")
-    ax.set_ylabel("y")
+    ax.set_xlabel("$z$")
+    ax.set_ylabel("$y$")
     ax.set_aspect("equal")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     ax.set_title("Fig. 4.7: first feasible and last closed-loop trajectory")
     save_figure(fig, out, "fig4_7_trajectories")
 
     fig, axs = plt.subplots(2, 1, figsize=(6, 4), sharex=True)
     axs[0].step(np.arange(len(ul)), ul[:, 1], where="post")
-    axs[0].set_ylabel("acceleration a")
+    axs[0].axhline(THESIS["a_max"], ls=":", color="0.5", lw=1,
+                   label=rf"bounds $|a| \leq {THESIS['a_max']:g}$")
+    axs[0].axhline(-THESIS["a_max"], ls=":", color="0.5", lw=1)
+    axs[0].set_ylabel("acceleration $a$")
     axs[1].step(np.arange(len(ul)), ul[:, 0], where="post")
-    axs[1].set_ylabel(r"heading $\theta$")
-    axs[1].set_xlabel("time step")
+    axs[1].axhline(THESIS["theta_max"], ls=":", color="0.5", lw=1,
+                   label=r"bounds $|\theta| \leq \pi/2$")
+    axs[1].axhline(-THESIS["theta_max"], ls=":", color="0.5", lw=1)
+    axs[1].set_ylabel(r"heading $\theta$ [rad]")
+    axs[1].set_xlabel("time step $t$")
+    integer_ticks(axs[1], "x")
+    for ax in axs:
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     axs[0].set_title(f"Fig. 4.8: inputs at iteration {j}")
     save_figure(fig, out, "fig4_8_inputs")
 
     fig, ax = plt.subplots(figsize=(6, 3))
     ax.plot(xl[:, 2], "o-", ms=3)
-    ax.set_xlabel("time step")
-    ax.set_ylabel("speed v")
+    ax.set_xlabel("time step $t$")
+    ax.set_ylabel("speed $v$")
+    integer_ticks(ax, "x")
     ax.set_title(f"Fig. 4.9: speed at iteration {j}")
     save_figure(fig, out, "fig4_9_speed")
 
@@ -168,7 +178,9 @@ def _figures(out, task, trajs, costs):
     ax.plot(costs, "o-", label="ours")
     tc = THESIS["table_4_1_iteration_cost"]
     ax.plot(range(len(tc)), tc, "x--", label="Table 4.1")
-    ax.set_xlabel("iteration j")
-    ax.set_ylabel("steps to x_F")
-    ax.legend()
+    ax.set_xlabel("iteration $j$")
+    ax.set_ylabel("$T^j$ (steps to reach $x_F$)")
+    ax.set_title("Table 4.1: iteration cost (time steps)")
+    integer_ticks(ax, "xy")
+    ax.legend(loc="best")
     save_figure(fig, out, "table4_1_iteration_cost")
