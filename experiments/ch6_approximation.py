@@ -145,32 +145,39 @@ def plot(prob, res, Rs, terminals, outer, out):
 
     valid = np.asarray(res.data.valid)
     fig, ax = plt.subplots(figsize=(6, 4))
-    _robust.plot_polygon(ax, prob.O_vertices, color="k", label="O")
+    _robust.plot_polygon(ax, prob.O_vertices, color="k", label=r"$\mathcal{O}$")
     for t in range(1, len(outer) + 1):
         pts = res.x[:, t][valid[:, t]]
         if len(pts) > 2:
             _robust.plot_polygon(ax, pts, color="tab:blue", lw=1,
-                                 label=f"R~_t (R={Rs[-1]})" if t == 1 else None)
+                                 label=rf"$\tilde{{\mathcal{{R}}}}_t$ (R={Rs[-1]})"
+                                 if t == 1 else None)
         _robust.plot_polygon(ax, outer[t - 1], color="tab:red", ls="--", lw=0.8,
-                             label="R_t (exact t=1, outer t>1)" if t == 1 else None)
-    ax.legend(fontsize=7)
-    ax.set(xlabel="x1", ylabel="x2", title="Fig. 6.2: approximated reachable sets")
+                             label=r"$\mathcal{R}_t$ (exact $t$=1, outer $t$>1)"
+                             if t == 1 else None)
+    ax.legend(fontsize=7, loc="best")
+    ax.set(xlabel="$x_1$", ylabel="$x_2$", title="Fig. 6.2: approximated reachable sets")
     save_figure(fig, out, "fig6_2_reachable_sets")
     fig, ax = plt.subplots(figsize=(6, 4))
     for R, c in zip(Rs, ["tab:orange", "tab:green", "tab:purple"]):
         for t in range(1, valid.shape[1]):
             pts = res.x[:R, t][valid[:R, t]]
             if len(pts) > 2:
-                _robust.plot_polygon(ax, pts, color=c, lw=0.8, label=f"R~_t, R={R}"
+                _robust.plot_polygon(ax, pts, color=c, lw=0.8,
+                                     label=rf"$\tilde{{\mathcal{{R}}}}_t$, R={R}"
                                      if t == 1 else None)
-    _robust.plot_polygon(ax, prob.O_vertices, color="k", label="O")
-    ax.legend(fontsize=7)
-    ax.set(xlabel="x1", ylabel="x2", title="Fig. 6.3: R~_t for two R")
+    _robust.plot_polygon(ax, prob.O_vertices, color="k", label=r"$\mathcal{O}$")
+    ax.legend(fontsize=7, loc="best")
+    ax.set(xlabel="$x_1$", ylabel="$x_2$",
+           title=r"Fig. 6.3: $\tilde{\mathcal{R}}_t$ for " + f"{len(Rs)} values of R")
     save_figure(fig, out, "fig6_3_safe_sets")
-    fig, axes = plt.subplots(1, len(Rs), figsize=(5 * len(Rs), 4), squeeze=False)
+    fig, axes = plt.subplots(1, len(Rs), figsize=(5 * len(Rs), 4), squeeze=False,
+                             layout="constrained")
     for ax, R in zip(axes[0], Rs):
         X1, X2, V = _robust.terminal_value_grid(terminals[R], (2.5, 1.5), 151)
         cs = ax.contourf(X1, X2, V, levels=20)
-        fig.colorbar(cs, ax=ax)
-        ax.set(title=f"Q~^1, R={R}", xlabel="x1", ylabel="x2")
+        fig.colorbar(cs, ax=ax, label=r"$\tilde{Q}^1(x)$")
+        ax.set(title=rf"$\tilde{{Q}}^1$ on $\tilde{{\mathcal{{C}}}}\mathcal{{S}}^1$, R={R}",
+               xlabel="$x_1$", ylabel="$x_2$")
+    fig.suptitle("Fig. 6.4 analogue: approximated value function")
     save_figure(fig, out, "fig6_4_value_function")

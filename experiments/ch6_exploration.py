@@ -9,7 +9,7 @@ import jax
 import numpy as np
 
 from experiments import _robust
-from experiments._output import save_figure, write_json
+from experiments._output import integer_ticks, save_figure, write_json
 from jlmpc.robust.iteration import learn_robust, realised_costs
 from jlmpc.solvers import Status
 from rollouts.disturbances import box_uniform
@@ -115,26 +115,35 @@ def plot(its, out):
     if not done:
         return
     pick = [it for it in done if it["iteration"] in (2, 4, 8)] or done[-1:]
-    fig, axes = plt.subplots(1, len(pick), figsize=(5 * len(pick), 4), squeeze=False)
+    fig, axes = plt.subplots(1, len(pick), figsize=(5 * len(pick), 4), squeeze=False,
+                             layout="constrained")
     for ax, it in zip(axes[0], pick):
         x = it["_x"]
         for r in range(min(len(x), 1000)):
             ok = np.isfinite(x[r]).all(-1)
-            ax.plot(x[r, ok, 0], x[r, ok, 1], lw=0.3, color="tab:blue", alpha=0.3)
-        ax.plot(*it["x0"], "ko")
-        ax.set(title=f"iteration {it['iteration']}", xlabel="x1", ylabel="x2",
+            ax.plot(x[r, ok, 0], x[r, ok, 1], lw=0.3, color="tab:blue", alpha=0.3,
+                    label="closed loops" if r == 0 else None)
+        ax.plot(*it["x0"], "ko", label=f"$x_0^{{{it['iteration']}}}$")
+        ax.set(title=f"iteration $j$ = {it['iteration']}", xlabel="$x_1$", ylabel="$x_2$",
                xlim=(-10.5, 1), ylim=(-1, 4))
+        ax.legend(loc="upper left", fontsize=8)
+    fig.suptitle("Fig. 6.5 analogue: closed loops from $x_0^j$")
     save_figure(fig, out, "fig6_5_closed_loops")
-    fig, axes = plt.subplots(1, len(pick), figsize=(5 * len(pick), 4), squeeze=False)
+    fig, axes = plt.subplots(1, len(pick), figsize=(5 * len(pick), 4), squeeze=False,
+                             layout="constrained")
     for ax, it in zip(axes[0], pick):
         X1, X2, V = _robust.terminal_value_grid(it["_terminal"], (10.0, 4.0))
         cs = ax.contourf(X1, X2, V, levels=20)
-        fig.colorbar(cs, ax=ax)
-        ax.set(title=f"Q~ after iteration {it['iteration']}", xlabel="x1", ylabel="x2")
+        fig.colorbar(cs, ax=ax, label=r"$\tilde{Q}^j(x)$")
+        ax.set(title=rf"$\tilde{{Q}}^j$ after iteration $j$ = {it['iteration']}",
+               xlabel="$x_1$", ylabel="$x_2$")
+    fig.suptitle("Fig. 6.6 analogue: approximated value function")
     save_figure(fig, out, "fig6_6_value_function")
     fig, ax = plt.subplots(figsize=(5, 3.5))
     ax.plot(range(1, len(done) + 1), [it["x0"][0] for it in done], "o-", label="ours")
     ax.plot(range(1, len(THESIS["x0"]) + 1), THESIS["x0"], "s--", label="thesis Table 6.1")
-    ax.set(xlabel="iteration j", ylabel="x0^j (position)")
-    ax.legend()
+    ax.set(xlabel="iteration $j$", ylabel="position $x_1$ of $x_0^j$",
+           title="Table 6.1: initial states (6.16)")
+    integer_ticks(ax, "x")
+    ax.legend(loc="best")
     save_figure(fig, out, "table6_1_initial_states")

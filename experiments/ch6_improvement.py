@@ -16,7 +16,7 @@ import jax
 import numpy as np
 
 from experiments import _robust
-from experiments._output import save_figure, write_json
+from experiments._output import integer_ticks, log_scale, save_figure, write_json
 from jlmpc.robust.iteration import (
     learn_robust,
     linear_iteration,
@@ -113,12 +113,20 @@ def plot(J0, its, worst, out):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 4))
-    ax.plot(np.zeros(len(J0)), J0, ".", color="tab:gray", ms=2)
+    ax.plot(np.zeros(len(J0)), J0, ".", color="tab:gray", ms=2, label="realised, per roll-out")
+    shown = [np.asarray(J0, float), np.asarray(worst, float)]
     for it in its:
         if "_J" in it:
             J = it["_J"][np.isfinite(it["_J"])]
+            shown.append(J)
             ax.plot(np.full(len(J), it["iteration"]), J, ".", color="tab:gray", ms=2)
     ax.plot(range(len(worst)), worst, "o-", color="tab:red", label="worst-case realised (6.27)")
-    ax.set(xlabel="iteration j", ylabel="realised cost (6.21)", yscale="log")
-    ax.legend()
+    ax.set(xlabel="iteration $j$", ylabel="realised cost (6.21)",
+           title="Fig. 6.7 analogue: realised cost per iteration")
+    v = np.concatenate(shown)
+    v = v[np.isfinite(v) & (v > 0)]
+    if v.size and v.max() > 10 * v.min():  # a log scale only over more than a decade
+        log_scale(ax, "y")
+    integer_ticks(ax, "x")
+    ax.legend(loc="best")
     save_figure(fig, out, "fig6_7_cost")

@@ -11,7 +11,7 @@ import time
 import jax
 import numpy as np
 
-from experiments._output import save_figure
+from experiments._output import integer_ticks, save_figure
 from jlmpc.robust.parking import (
     UNIONS,
     ParkingProblem,
@@ -136,27 +136,32 @@ def plot(prob, recs, opt_park, opt, out):
 
     s = np.arange(prob.S1)
     last = recs[-1]
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4), layout="constrained")
     a1.step(s[1:], opt_park[1:].astype(int), where="mid", lw=3, alpha=0.5, label="DP optimal")
     a1.step(s[1:], last.park[1:].astype(int), where="mid", ls="--", color="k",
             label=f"LMPC, iteration {last.iteration}")
-    a1.set(xlabel="space s", ylabel="park if free (1) / go on (0)", title="policy")
-    a1.legend()
+    a1.set(xlabel="space $s$", ylabel="park if free (1) / go on (0)", title="policy")
+    integer_ticks(a1, "y")
+    a1.legend(loc="best")
     ev = evaluate_policy(prob, last.park)
-    a2.plot(s[1:], opt.free[1:], lw=3, alpha=0.5, label="DP V*(s, free)")
-    a2.plot(s[1:], opt.occupied[1:], lw=3, alpha=0.5, label="DP V*(s, occupied)")
-    a2.plot(s[1:], last.Q[1:, 1], "k.", ms=3, label="LMPC Q~(s, free)")
-    a2.plot(s[1:], last.Q[1:, 0], "r.", ms=3, label="LMPC Q~(s, occupied)")
+    a2.plot(s[1:], opt.free[1:], lw=3, alpha=0.5, label=r"DP $V^*(s, \mathrm{free})$")
+    a2.plot(s[1:], opt.occupied[1:], lw=3, alpha=0.5, label=r"DP $V^*(s, \mathrm{occupied})$")
+    a2.plot(s[1:], last.Q[1:, 1], "k.", ms=3, label=r"LMPC $\tilde{Q}(s, \mathrm{free})$")
+    a2.plot(s[1:], last.Q[1:, 0], "r.", ms=3, label=r"LMPC $\tilde{Q}(s, \mathrm{occupied})$")
     a2.plot(s[1:], ev.occupied[1:], "r:", lw=1, label="exact value of LMPC policy (occ.)")
-    a2.set(xlabel="space s", ylabel="expected cost-to-go", title="value", ylim=(0, prob.C + 5))
-    a2.legend(fontsize=7)
+    a2.axhline(prob.C, color="0.5", lw=0.8, ls="--", label=f"garage fee $C$ = {prob.C:g}")
+    a2.set(xlabel="space $s$", ylabel="expected cost-to-go", title="value", ylim=(0, prob.C + 5))
+    a2.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    fig.suptitle("Fig. 6.8 analogue: LMPC and DP-optimal parking policies")
     save_figure(fig, out, "fig6_8_policy_value")
     fig, ax = plt.subplots(figsize=(6, 4))
     j = [r.iteration for r in recs]
     ax.semilogy(j, [r.processed_total for r in recs], "o-", label="data points processed")
     ax.semilogy(j, [r.stored_statistics for r in recs], "s-",
                 label="statistics stored (cell, policy class)")
-    ax.semilogy(j, [r.q_points for r in recs], "^-", label="values defining Q~")
-    ax.set(xlabel="iteration", ylabel="count")
-    ax.legend()
+    ax.semilogy(j, [r.q_points for r in recs], "^-", label=r"values defining $\tilde{Q}$")
+    ax.set(xlabel="iteration $j$", ylabel="count",
+           title="Fig. 6.9 analogue: data points per iteration")
+    integer_ticks(ax, "x")
+    ax.legend(loc="best")
     save_figure(fig, out, "fig6_9_data_points")
