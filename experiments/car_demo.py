@@ -92,7 +92,8 @@ def run(args) -> dict:
         results["max_lateral_accel"][name] = float(np.max(np.abs(ay)))
         results["track_violations"][name] = int(np.sum(np.abs(xs[:, 5]) > float(track.half_width)))
         results[f"max_abs_e_y_{name}"] = float(np.max(np.abs(xs[:, 5])))
-        fig = trajectory_figure(track, xs, f"{name}: path following at {args.v_ref} m/s (MJX)")
+        fig = trajectory_figure(track, xs, f"{name.replace('_', '-')}: path following at "
+                                           f"{args.v_ref} m/s (MJX)")
         save_figure(fig, args.out, f"path_following_{name}")
         comparison.append({"quantity": f"lap times {name} [s]", "ours": laps.tolist(),
                            "thesis": float(track.length) / args.v_ref,
@@ -140,20 +141,26 @@ def run(args) -> dict:
                            "ours": c[0][0], "thesis": c[1][0],
                            "note": f"mu g = {car.mu * G:.2f}; bicycle"})
 
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4), layout="constrained")
     axes[0].plot(t, mj[:, 2], label="MJX car")
     axes[0].plot(t, bi[:, 2], "--", label="bicycle (Pacejka)")
-    axes[0].set(xlabel="t [s]", ylabel="w_z [rad/s]", title="step steer 0.15 rad, v0 = 2 m/s")
-    axes[0].legend()
+    axes[0].set(xlabel="$t$ [s]", ylabel=r"yaw rate $\omega_z$ [rad/s]",
+                title=r"step steer $\delta$ = 0.15 rad, $v_0$ = 2 m/s")
+    axes[0].legend(loc="best")
     ta = carm.DT * np.arange(11)
     axes[1].plot(ta, mja[:, 0], label="MJX car")
     axes[1].plot(ta, bia[:, 0], "--", label="bicycle")
-    axes[1].set(xlabel="t [s]", ylabel="v_x [m/s]", title="a = 1 m/s^2")
+    axes[1].set(xlabel="$t$ [s]", ylabel="$v_x$ [m/s]", title="$a$ = 1 m/s$^2$ command")
+    axes[1].legend(loc="best")
     axes[2].plot(speeds, [c[0][0] for c in corner], "o-", label="MJX car")
     axes[2].plot(speeds, [c[1][0] for c in corner], "s--", label="bicycle")
-    axes[2].axhline(car.mu * G, color="k", lw=0.8, label="mu g")
-    axes[2].set(xlabel="speed target [m/s]", ylabel="a_y [m/s^2]", title="full lock, speed held")
-    axes[2].legend()
+    axes[2].axhline(car.mu * G, color="k", lw=0.8, ls="--",
+                    label=rf"friction limit $\mu g$ = {car.mu * G:.2f} m/s$^2$")
+    axes[2].set(xlabel="speed target [m/s]", ylabel="$a_y$ [m/s$^2$]",
+                title="full lock, speed held")
+    axes[2].set_ylim(top=max(axes[2].get_ylim()[1], 1.1 * car.mu * G))
+    axes[2].legend(loc="lower right")
+    fig.suptitle("MJX car vs dynamic bicycle model (Pacejka tyres)")
     save_figure(fig, args.out, "bicycle_comparison")
 
     results["comparison"] = comparison

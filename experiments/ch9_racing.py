@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from experiments._output import save_figure
+from experiments._output import integer_ticks, log_scale, save_figure
 
 G = 9.81
 TRACK_NAMES = {"oval": "oval", "lshape": "l_shape"}
@@ -121,42 +121,61 @@ def _summary(res, track, dt, mu, n_path):
     }
 
 
-def _figures(out, name, runs, track, dt, n_path):
+THESIS_CONVERGED_LAP = 29  # Figure 9.2: lap times fall until lap ~29
+
+
+def _figures(out, name, runs, track, dt, n_path, mu=None):
+    """Figures 9.2-9.6 analogues; `mu`: the friction coefficient (the +-mu g friction limit
+    on the lateral acceleration, Figure 9.4)."""
     import matplotlib.pyplot as plt
 
     from rollouts.envs.plotting import plot_trajectory
 
     fig, ax = plt.subplots(figsize=(7, 4))
+    last_lap = 0
     for plant, (res, _) in runs.items():
         t = np.asarray(res.lap_times)
+        last_lap = max(last_lap, t.size - 1)
         ax.plot(np.arange(t.size), t, "o-", ms=3, label=plant)
     ax.axvspan(-0.5, n_path - 0.5, color="0.9", label="path following")
+    if last_lap >= THESIS_CONVERGED_LAP:
+        ax.axvline(THESIS_CONVERGED_LAP, ls="--", color="k", lw=1,
+                   label=f"thesis: converged at lap ~{THESIS_CONVERGED_LAP}")
     ax.set_xlabel("lap")
     ax.set_ylabel("lap time [s]")
-    ax.legend()
+    integer_ticks(ax, "x")
+    ax.legend(loc="best")
     ax.set_title(f"Figure 9.2 analogue: lap times ({name})")
     save_figure(fig, out, "lap_times")
 
     for plant, (res, _) in runs.items():
         n = len(res.lap_starts) - 1
         picks = sorted({0, min(n_path + 1, n - 1), n - 1})
-        fig, axes = plt.subplots(1, len(picks), figsize=(5 * len(picks), 4.5))
+        fig, axes = plt.subplots(1, len(picks), figsize=(5 * len(picks), 4.5),
+                                 layout="constrained")
         for ax, j in zip(np.atleast_1d(axes), picks):
             a, b = res.lap_starts[j], res.lap_starts[j + 1] + 1
             sc = plot_trajectory(ax, track, res.states[a:b],
                                  f"{plant}: lap {j} ({res.lap_kind[j]}, "
                                  f"{res.lap_times[j]:.2f} s)")
             fig.colorbar(sc, ax=ax, label="speed [m/s]")
+        fig.suptitle(f"Figure 9.3 analogue: trajectories coloured by speed ({name})")
         save_figure(fig, out, f"trajectories_{plant}")
 
         ay = lateral_accel(res.states, dt)
         fig, ax = plt.subplots(figsize=(8, 3.5))
-        ax.plot(np.arange(ay.size) * dt, ay, lw=0.7)
-        for s in res.lap_starts:
-            ax.axvline(s * dt, color="0.8", lw=0.5)
+        ax.plot(np.arange(ay.size) * dt, ay, lw=0.7, label="$a_y$")
+        for k, s in enumerate(res.lap_starts):
+            ax.axvline(s * dt, color="0.8", lw=0.5, label="lap start" if k == 0 else None)
+        if mu is not None:
+            for sign in (1, -1):
+                ax.axhline(sign * mu * G, ls="--", color="k", lw=1,
+                           label=(rf"friction limit $\pm\mu g$ = $\pm${mu * G:.2f} m/s$^2$ "
+                                  rf"($\mu$ = {mu:g})") if sign > 0 else None)
         ax.set_xlabel("time [s]")
-        ax.set_ylabel("a_y [m/s^2]")
-        ax.set_title(f"Figure 9.4 analogue: lateral acceleration ({plant})")
+        ax.set_ylabel("$a_y$ [m/s$^2$]")
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+        ax.set_title(f"Figure 9.4 analogue: lateral acceleration ({plant}, {name})")
         save_figure(fig, out, f"lateral_accel_{plant}")
 
     fig, ax = plt.subplots(figsize=(6, 3.5))
@@ -165,8 +184,9 @@ def _figures(out, name, runs, track, dt, n_path):
                 label=plant)
     ax.set_xlabel("lap")
     ax.set_ylabel("stored states used")
+    integer_ticks(ax, "x")
     ax.set_title("Figure 9.5 analogue: data points in the safe set's iterations")
-    ax.legend()
+    ax.legend(loc="best")
     save_figure(fig, out, "points_used")
 
     fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
@@ -175,10 +195,13 @@ def _figures(out, name, runs, track, dt, n_path):
         ts = np.array([s["time_solve"] for s in res.steps]) * 1e3
         axes[0].plot(ts, lw=0.6, label=plant)
         axes[1].plot(tb, lw=0.6, label=plant)
+    for ax in axes:
+        log_scale(ax, "y")  # the first step includes compilation
     axes[0].set_ylabel("QP solve [ms]")
     axes[1].set_ylabel("sys-ID + QP build [ms]")
     axes[1].set_xlabel("LMPC step")
-    axes[0].legend()
+    integer_ticks(axes[1], "x")
+    axes[0].legend(loc="best")
     axes[0].set_title("Figure 9.6 analogue: computation per step")
     save_figure(fig, out, "computation_time")
 
@@ -240,7 +263,7 @@ def run_track(args, name: str) -> dict:
              "thesis": None, "note": "soft constraints (ours); lane slack in the plan, not "
                                      "the closed loop"},
         ]
-    _figures(args.out, name, runs, track, cfg.dt, args.path_laps)
+    _figures(args.out, name, runs, track, cfg.dt, args.path_laps, mu=args.mu)
     first = summaries[plants[0]]
     return {
         "lap_times": first["lap_times"],
