@@ -159,7 +159,7 @@ def run(args) -> dict:
     axes[2].set(xlabel="speed target [m/s]", ylabel="$a_y$ [m/s$^2$]",
                 title="full lock, speed held")
     axes[2].set_ylim(top=max(axes[2].get_ylim()[1], 1.1 * car.mu * G))
-    axes[2].legend(loc="lower right")
+    axes[2].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
     fig.suptitle("MJX car vs dynamic bicycle model (Pacejka tyres)")
     save_figure(fig, args.out, "bicycle_comparison")
 
