@@ -10,6 +10,8 @@ import sys
 
 import pytest
 
+from tests.helpers import figures_problems
+
 pytestmark = pytest.mark.e2e
 
 
@@ -32,6 +34,7 @@ def test_ch6_exploration_smoke(tmp_path):
     for it in res["iterations"]:
         assert it["lp_rows"] > 0 and it["lp_vars"] > 0 and it["completed"]["total"] == 10
     assert (tmp_path / "fig6_5_closed_loops.png").stat().st_size > 0
+    assert figures_problems(tmp_path) == []   # labels, ticks, mathtext (test_figures.py)
 
 
 def test_ch6_approximation_smoke(tmp_path):
@@ -43,6 +46,7 @@ def test_ch6_approximation_smoke(tmp_path):
         e = res["statistics"][R]["eps"]
         assert 0 <= e["low"] <= e["estimate"] <= e["high"] <= 1 and e["total"] > 0
     assert (tmp_path / "fig6_4_value_function.png").stat().st_size > 0
+    assert figures_problems(tmp_path) == []
 
 
 def test_ch6_improvement_smoke(tmp_path):
@@ -54,3 +58,4 @@ def test_ch6_improvement_smoke(tmp_path):
     assert len(v) == 2 and v[1] <= v[0] * (1 + 1e-9)
     assert len(res["worst_case_cost"]) == 3
     assert res["x0"] == [-9.9, 0.0]
+    assert figures_problems(tmp_path) == []

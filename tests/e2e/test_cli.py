@@ -6,6 +6,8 @@ import sys
 
 import pytest
 
+from tests.helpers import figures_problems
+
 pytestmark = pytest.mark.e2e
 
 
@@ -40,6 +42,7 @@ def test_ch4_clqr_smoke(tmp_path):
     assert res["config"]["iterations"] == 3 and res["config"]["N"] == 3
     assert len(res["runs"]) == 2 and res["runs"][1]["x0"] == [-15.0, 0.0]
     assert (tmp_path / "fig4_6_iteration_cost.png").stat().st_size > 0
+    assert figures_problems(tmp_path) == []   # labels, ticks, mathtext (test_figures.py)
 
 
 def test_ch3_feasibility_smoke(tmp_path):
@@ -49,6 +52,7 @@ def test_ch3_feasibility_smoke(tmp_path):
     assert not by_n[2]["completed"] and by_n[3]["completed"] and by_n[4]["completed"]
     assert by_n[4]["cost"] >= res["optimal_cost"]
     assert (tmp_path / "fig3_1_feasibility.png").exists()
+    assert figures_problems(tmp_path) == []
 
 
 @pytest.mark.slow

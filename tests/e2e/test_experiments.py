@@ -11,6 +11,7 @@ import pytest
 
 from jlmpc.examples import DUBINS_GOAL
 from jlmpc.nlp.dubins import dubins_step
+from tests.helpers import figures_problems
 
 pytestmark = pytest.mark.e2e
 
@@ -39,6 +40,7 @@ def test_ch4_dubins_cli(tmp_path):
     assert rows["converged duration (steps)"]["thesis"] == 16
     for name in ("fig4_7_trajectories", "fig4_8_inputs", "fig4_9_speed"):
         assert (tmp_path / f"{name}.png").stat().st_size > 0
+    assert figures_problems(tmp_path) == []   # labels, ticks, mathtext (test_figures.py)
 
 
 @pytest.mark.slow
@@ -50,5 +52,6 @@ def test_experiment_cli_quick(name, tmp_path):
     rows = {r["quantity"]: r for r in out["comparison"]}
     assert rows["iteration costs non-increasing (Theorems 11-13)"]["ours"] is True
     assert any(f.suffix == ".png" for f in tmp_path.iterdir())
+    assert figures_problems(tmp_path) == []
     conv = [r for q, r in rows.items() if q.startswith("converged T^j")]
     assert conv and all(r["ours"] <= r["thesis"] + 1 for r in conv)
