@@ -141,7 +141,7 @@ def plot(prob, recs, opt_park, opt, out):
     a1.step(s[1:], last.park[1:].astype(int), where="mid", ls="--", color="k",
             label=f"LMPC, iteration {last.iteration}")
     a1.set(xlabel="space $s$", ylabel="park if free (1) / go on (0)", title="policy")
-    integer_ticks(a1, "y")
+    a1.set(yticks=[0, 1], ylim=(-0.1, 1.1))
     a1.legend(loc="best")
     ev = evaluate_policy(prob, last.park)
     a2.plot(s[1:], opt.free[1:], lw=3, alpha=0.5, label=r"DP $V^*(s, \mathrm{free})$")
@@ -152,6 +152,8 @@ def plot(prob, recs, opt_park, opt, out):
     a2.axhline(prob.C, color="0.5", lw=0.8, ls="--", label=f"garage fee $C$ = {prob.C:g}")
     a2.set(xlabel="space $s$", ylabel="expected cost-to-go", title="value", ylim=(0, prob.C + 5))
     a2.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    for ax in (a1, a2):
+        integer_ticks(ax, "x")  # spaces are numbered
     fig.suptitle("Fig. 6.8 analogue: LMPC and DP-optimal parking policies")
     save_figure(fig, out, "fig6_8_policy_value")
     fig, ax = plt.subplots(figsize=(6, 4))
