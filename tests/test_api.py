@@ -155,6 +155,8 @@ def test_dependencies_go_one_way():
             assert module.split(".")[0] != "jlmpc", path
     for top in ("jlmpc", "tests"):
         for path in (ROOT / top).rglob("*.py"):
+            if path.is_relative_to(ROOT / "tests" / "experiments"):
+                continue  # the unit tests of the experiments' pure helpers (_compare, report)
             for module, _ in _imports(path):
                 assert module.split(".")[0] != "experiments", path
 
