@@ -7,6 +7,7 @@ sample_based.py  Section 6.5: realised cost-to-go (6.21), hyperplanes (6.22), CS
 iteration.py     one learning iteration (closed loops, then CS~^j, Q~^j) and the learning
                  loop `learn_robust`; a linear first controller (iteration 0)
 host_loops.py    the closed loops one LP at a time (Clarabel) over CPU processes
+_processes.py    worker processes that die with their parent (SIGKILL, SIGTERM)
 parking.py       Section 6.6.5: the parking problem, DP, the sample-based LMPC
 The terminal blocks (CS~, Q~ in facet form) are in `jlmpc.terminals`; the example (6.26) in
 `jlmpc.examples`.

@@ -6,17 +6,18 @@ independent, so `host_closed_loops` hands contiguous chunks of the batch to `wor
 processes (each with one persistent Clarabel solver whose matrices are set up once; per step
 only the x_0 rows change) and stops every loop at its arrival in O: no LP is solved after the
 task is done. Results equal a serial loop exactly (same solver, same order within a chunk).
+The processes (`_processes.run_in_processes`) die with the caller: a SIGKILL or SIGTERM of it
+leaves no worker running and none writing into the terminal.
 """
 
 from __future__ import annotations
 
-import contextlib
-import multiprocessing as mp
 import os
 from typing import NamedTuple
 
 import numpy as np
 
+from jlmpc.robust._processes import run_in_processes
 from jlmpc.solvers import Status
 
 
@@ -153,22 +154,11 @@ def _chunk(job: Job):
     return xs, us, st, done, obj, used_backup
 
 
-@contextlib.contextmanager
-def _worker_environment():
-    """Spawned workers inherit this environment: JAX on CPU (no worker claims accelerator
-    memory) and one BLAS thread each (the processes are the parallelism)."""
-    keys = {"JAX_PLATFORMS": "cpu", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
-            "MKL_NUM_THREADS": "1"}
-    old = {k: os.environ.get(k) for k in keys}
-    os.environ.update(keys)
-    try:
-        yield
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+# The workers' environment, added to the parent's in the workers only (`run_in_processes`):
+# JAX on CPU (no worker claims accelerator memory) and one BLAS thread each (the processes are
+# the parallelism).
+_WORKER_ENV = {"JAX_PLATFORMS": "cpu", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+               "MKL_NUM_THREADS": "1"}
 
 
 def host_closed_loops(ctrl, lp, O, x0s, ws, workers: int | None = None,
@@ -197,6 +187,5 @@ def host_closed_loops(ctrl, lp, O, x0s, ws, workers: int | None = None,
     if len(jobs) == 1:
         parts = [_chunk(jobs[0])]
     else:
-        with _worker_environment(), mp.get_context("spawn").Pool(len(jobs)) as pool:
-            parts = pool.map(_chunk, jobs)
+        parts = run_in_processes(_chunk, jobs, env=_WORKER_ENV)
     return HostLoops(*(np.concatenate([p[i] for p in parts]) for i in range(6)))
