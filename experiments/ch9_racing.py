@@ -270,7 +270,10 @@ def run_track(args, name: str) -> dict:
                 f"mu = {args.mu}; thesis: close to 1 g with mu = 1 (Fig. 9.4)"
                 + ("" if summ["peak_lateral_accel_over_mu_g"] >= 0.9 else
                    "; the bicycle's Pacejka tyres understeer strongly (low cornering "
-                   "stiffness, docs/CAR.md), so it never reaches the limit")),
+                   "stiffness, docs/CAR.md), so it never reaches the limit"
+                   if plant == "bicycle" else
+                   "; the laps have not converged: the car is still speeding up"
+                   if not converged else "; below the friction limit")),
             row(f"{plant}: track violations (states)", summ["track_violations"], 0, Equal(),
                 "the loop stops at a lap that leaves the track"
                 if summ["track_violations"] else ""),
