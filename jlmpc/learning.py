@@ -176,8 +176,8 @@ def run_closed_loop(solve, problem: LinearProblem, x_start, goal_tol: float, max
 def learn(problem: LinearProblem, x_start, first_trajectory: Trajectory, N: int,
           iterations: int, *, method: Literal["convex", "mixed-integer"] = "convex",
           backend: str = "clarabel", settings=None, goal_tol: float = 1e-8,
-          max_steps: int = 500, prune: bool = True, include_goal: bool = True
-          ) -> LearningResult:
+          max_steps: int = 500, prune: bool = True, include_goal: bool = True,
+          start: LearningResult | None = None, checkpoint=None) -> LearningResult:
     """Runs `iterations` LMPC iterations from x_S, starting from a feasible trajectory.
 
     method: "convex" (4.19) or "mixed-integer" (4.16).
@@ -187,6 +187,9 @@ def learn(problem: LinearProblem, x_start, first_trajectory: Trajectory, N: int,
       leaves CS^j and Q_c^j (hence every solution) unchanged and shrinks the QP.
     include_goal: add x_F as a safe state of cost 0 (see `terminal_hull`).
     goal_tol: task complete when |x_t - x_F|_2^2 <= goal_tol (Section 4.6.1: 1e-8).
+    checkpoint(result): called after each stored iteration with the result so far (a
+      `LearningResult`, failure None); `start=` that result continues the loop from it, with
+      the same results as a run that never stopped (same arguments).
     """
     if not isinstance(iterations, int) or iterations < 0:
         raise ValueError(f"learn: argument 'iterations' must be a non-negative int, got "
@@ -200,15 +203,21 @@ def learn(problem: LinearProblem, x_start, first_trajectory: Trajectory, N: int,
         raise ValueError(f"learn: argument 'x_start' = {x_start} is outside the state "
                          f"constraint set")
     steps = max(max_steps + 1, first_trajectory.x.shape[0])
-    memory = empty_memory(iterations + 1, steps, problem.system.n, problem.system.m,
-                          dtype=jnp.asarray(first_trajectory.x).dtype)
-    memory = add_iteration(memory, problem.cost, first_trajectory.x, first_trajectory.u,
-                           problem.cost.u_ref)
-    trajectories = [Trajectory(*map(np.asarray, first_trajectory))]
-    costs, all_stats, why = [float(memory.cost_to_go[0, 0])], [], None
+    if start is None:
+        memory = empty_memory(iterations + 1, steps, problem.system.n, problem.system.m,
+                              dtype=jnp.asarray(first_trajectory.x).dtype)
+        memory = add_iteration(memory, problem.cost, first_trajectory.x, first_trajectory.u,
+                               problem.cost.u_ref)
+        trajectories = [Trajectory(*map(np.asarray, first_trajectory))]
+        costs, all_stats = [float(memory.cost_to_go[0, 0])], []
+    else:
+        _check_start(start, iterations, steps)
+        memory, trajectories = start.memory, list(start.trajectories)
+        costs, all_stats = [float(c) for c in start.iteration_cost], list(start.stats)
+    why = None
     goal = problem.goal if include_goal else None
     args = (problem.system, problem.cost, problem.state_set, problem.input_set, N)
-    for j in range(1, iterations + 1):
+    for j in range(len(trajectories), iterations + 1):
         t0 = time.perf_counter()
         if method == "convex":
             hull = terminal_hull(memory, goal=goal, prune=prune)
@@ -226,4 +235,18 @@ def learn(problem: LinearProblem, x_start, first_trajectory: Trajectory, N: int,
         trajectories.append(traj)
         costs.append(float(memory.cost_to_go[j, 0]))
         all_stats.append(ClosedLoopStats(*stats, setup_time=setup))
+        if checkpoint is not None:
+            checkpoint(LearningResult(list(trajectories), np.array(costs), memory,
+                                      list(all_stats)))
     return LearningResult(trajectories, np.array(costs), memory, all_stats, why)
+
+
+def _check_start(start: LearningResult, iterations: int, steps: int) -> None:
+    """A `start` must be a result so far of `learn` with the same capacities."""
+    if start.failure is not None:
+        raise ValueError(f"learn: argument 'start' is a stopped run ({start.failure})")
+    want = (iterations + 1, steps)
+    if tuple(start.memory.capacity) != want or len(start.trajectories) > iterations + 1:
+        raise ValueError(f"learn: argument 'start' holds {len(start.trajectories)} iterations "
+                         f"in a memory of capacity {tuple(start.memory.capacity)}; this run "
+                         f"needs capacity {want} (same iterations and max_steps)")

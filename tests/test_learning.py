@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from jlmpc.costs import quadratic_cost
-from jlmpc.examples import clqr_problem
+from jlmpc.examples import clqr_first_trajectory, clqr_problem
 from jlmpc.learning import LinearProblem, Trajectory, check_trajectory, learn
 from jlmpc.sets import box
 from jlmpc.solvers import ClarabelSettings
@@ -92,3 +92,20 @@ def test_max_steps_is_reported():
     with pytest.warns(RuntimeWarning, match="max_steps"):
         res = learn(PROB, X0, deadbeat(X0), 2, 1, max_steps=1)
     assert not res.ok and "max_steps = 1" in res.failure
+
+
+def test_learn_resumed_from_a_checkpoint_equals_an_uninterrupted_run():
+    """`start=` the result given to `checkpoint` after iteration 1: the later iterations, the
+    memory and the costs are those of the run that never stopped, bit for bit."""
+    first = clqr_first_trajectory(PROB, X0, 10, 0.01, 1e-8)
+    states = []
+    full = learn(PROB, X0, first, 3, 3, checkpoint=states.append)
+    assert len(states) == 3 and full.ok
+    resumed = learn(PROB, X0, first, 3, 3, start=states[0])
+    assert np.array_equal(resumed.iteration_cost, full.iteration_cost)
+    for a, b in zip(full.trajectories, resumed.trajectories, strict=True):
+        assert np.array_equal(a.x, b.x) and np.array_equal(a.u, b.u)
+    for a, b in zip(full.memory, resumed.memory):
+        assert np.array_equal(a, b)
+    with pytest.raises(ValueError, match="capacity"):
+        learn(PROB, X0, first, 3, 4, start=states[0])

@@ -407,13 +407,16 @@ class LocalLearning(NamedTuple):
 
 def learn_local(policy: LocalLMPC, x_start, first_x, first_u, iterations: int,
                 max_steps: int | None = None, capacity: int | None = None,
-                callback=None) -> LocalLearning:
+                callback=None, start: LocalLearning | None = None,
+                checkpoint=None) -> LocalLearning:
     """Iterations 1..`iterations` of the local LMPC (Section 4.3) from a first feasible
     trajectory (Assumption 1, checked first): each closed loop from x_start, checked
     (constraints, arrival), stored, and checked against Theorem 8 (minimum-time tasks). Stops
     at the first failed iteration, keeping the earlier ones; a later iteration whose cost is
     higher is reported as a failure. max_steps: per closed loop (default 4 x the first's);
-    capacity: stored steps per iteration (default first + 2 N + 2); callback(j, iteration)."""
+    capacity: stored steps per iteration (default first + 2 N + 2); callback(j, iteration).
+    checkpoint(learning): after each stored iteration, the `LocalLearning` so far; `start=`
+    it continues from there, with the results of a run that never stopped."""
     task = policy.task
     x_start = np.asarray(x_start, float)
     first_x, first_u = np.asarray(first_x, float), np.asarray(first_u, float)
@@ -424,11 +427,20 @@ def learn_local(policy: LocalLMPC, x_start, first_x, first_u, iterations: int,
     L0 = len(first_u)
     max_steps = 4 * L0 if max_steps is None else max_steps
     capacity = L0 + 2 * policy.N + 2 if capacity is None else capacity
-    memory = empty_memory(iterations + 1, capacity, task.n, task.m)
-    memory = add_iteration(memory, task.cost, first_x, first_u)
-    trajs, costs, durations = [(first_x, first_u)], [float(memory.iteration_cost()[0])], [L0]
-    its, failures, violations = [], [], []
-    for j in range(1, iterations + 1):
+    if start is None:
+        memory = empty_memory(iterations + 1, capacity, task.n, task.m)
+        memory = add_iteration(memory, task.cost, first_x, first_u)
+        trajs, costs, durations = [(first_x, first_u)], [float(memory.iteration_cost()[0])], [L0]
+        its, failures, violations = [], [], []
+    else:
+        if start.failures or tuple(start.memory.capacity) != (iterations + 1, capacity):
+            raise ValueError(f"learn_local: argument 'start' must be a LocalLearning so far of "
+                             f"this run (no failures, memory capacity "
+                             f"{(iterations + 1, capacity)})")
+        memory, trajs, costs = start.memory, list(start.trajectories), list(start.iteration_cost)
+        durations, its = list(start.durations), list(start.iterations)
+        failures, violations = [], list(start.theorem8_violations)
+    for j in range(len(trajs), iterations + 1):
         it = run_local_iteration(policy, memory, x_start, max_steps=max_steps)
         if callback is not None:
             callback(j, it)
@@ -451,6 +463,9 @@ def learn_local(policy: LocalLMPC, x_start, first_x, first_u, iterations: int,
         trajs.append((it.x, it.u))
         costs.append(float(memory.iteration_cost()[j]))
         durations.append(len(it.u))
+        if checkpoint is not None:
+            checkpoint(LocalLearning(memory, list(trajs), list(costs), list(durations),
+                                     list(its), [], list(violations)))
     increases = [f"J^{j} = {costs[j]} > J^{j - 1} = {costs[j - 1]}"
                  for j in range(1, len(costs)) if costs[j] > costs[j - 1]]
     if increases:

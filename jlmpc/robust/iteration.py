@@ -233,31 +233,45 @@ class RobustRecord(NamedTuple):
 
 class RobustLearning(NamedTuple):
     """What `learn_robust` returns: the per-iteration records, the lifted points of every
-    iteration (0 first, if given) and the final terminal CS~/Q~."""
+    iteration (0 first, if given), the final terminal CS~/Q~ and the PRNG key the next
+    iteration would split (a `start` continues from it)."""
 
     iterations: list
     lifted: list
     terminal: PolyhedralTerminal
+    key: object = None
 
 
 def learn_robust(problem: RobustProblem, iterations: int, key, sample, *, x0=None,
                  direction=None, margin: float = 0.0, lifted=None,
                  executor: str = "host", backend: str = "clarabel",
-                 workers: int | None = None, callback=None) -> RobustLearning:
+                 workers: int | None = None, callback=None,
+                 start: RobustLearning | None = None, checkpoint=None) -> RobustLearning:
     """The sample-based robust LMPC learning loop (Sections 6.4-6.5): at iteration j, the LP
     (6.12) of CS~^{j-1}, Q~^{j-1}; x0 either fixed (`x0`: the LP's value there is recorded;
     the loop stops where it is not usable) or the furthest feasible state along `direction`
     (6.16), moved `margin` inside; R closed loops under ws = sample(k) [R, T, n], k from
     `key` split once per iteration; CS~^j, Q~^j from all completed loops so far (6.19),
     (6.24). lifted: iteration 0's points (default: CS~^0 = O, Q~^0 = 0). callback(record)
-    after each iteration (progress, partial results)."""
+    after each iteration (progress, partial results). checkpoint(learning): after each
+    iteration the loop continues from, the `RobustLearning` so far (with its key); `start=`
+    it continues from there (`key` and `lifted` are then its), with the results of a run
+    that never stopped."""
     if (x0 is None) == (direction is None):
         raise ValueError("learn_robust: give exactly one of 'x0' (fixed) and 'direction' "
                          "(exploration (6.16))")
-    lifted = list(lifted or [])
-    terminal = next_terminal(lifted) if lifted else polyhedral_terminal(problem.O)
-    records = []
-    for j in range(1, iterations + 1):
+    if start is None:
+        lifted = list(lifted or [])
+        terminal = next_terminal(lifted) if lifted else polyhedral_terminal(problem.O)
+        records = []
+    else:
+        if start.key is None or any(r.result is None or r.result.lifted is None
+                                    for r in start.iterations):
+            raise ValueError("learn_robust: argument 'start' must be a RobustLearning so far "
+                             "(given to `checkpoint`): with its key, no stopped iteration")
+        records, lifted = list(start.iterations), list(start.lifted)
+        terminal, key = start.terminal, start.key
+    for j in range(len(records) + 1, iterations + 1):
         t0 = time.perf_counter()
         lp = problem.ctrl.lp(terminal)
         nc, nz = int(lp.A.shape[0]), int(lp.A.shape[1])
@@ -292,4 +306,6 @@ def learn_robust(problem: RobustProblem, iterations: int, key, sample, *, x0=Non
             callback(records[-1])
         if res.lifted is None:
             break
-    return RobustLearning(records, lifted, terminal)
+        if checkpoint is not None:
+            checkpoint(RobustLearning(list(records), list(lifted), terminal, key))
+    return RobustLearning(records, lifted, terminal, key)

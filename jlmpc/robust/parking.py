@@ -315,24 +315,42 @@ class IterationRecord(NamedTuple):
 UNIONS = ("min", "current")
 
 
+class LMPCState(NamedTuple):
+    """`run_lmpc`'s loop after an iteration: its records, the statistics (one row per
+    distinct policy: masks [P, S1], sums and counts [P, S1, 2]), the next policy and key."""
+
+    records: list
+    masks: list
+    sums: list
+    counts: list
+    park: np.ndarray
+    key: object
+
+
 def run_lmpc(prob: ParkingProblem, key, R: int = 1000, iterations: int = 20,
-             union: str = "min"):
+             union: str = "min", start: LMPCState | None = None, checkpoint=None):
     """Section 6.5 iterated on the parking problem. Iteration 0: `garage_policy`, R drivers;
     iteration j >= 1: the policy of `lmpc_policy` on Q~^{j-1}; after each iteration the
     realised costs-to-go (6.21) of all visited states are added to the statistics of the
     iteration's policy (a policy seen before accumulates into the same row) and Q~^j is
     rebuilt by `pooled_q`: union="min" is (6.24)'s union over iterations (minimum over the
     tail classes), union="current" evaluates the policy just run (see `pooled_q`).
-    Returns a list of IterationRecord (iterations + 1 entries)."""
+    Returns a list of IterationRecord (iterations + 1 entries). checkpoint(state): the
+    `LMPCState` after each iteration; `start=` it continues from there (its key), with the
+    records of a run that never stopped."""
     if union not in UNIONS:
         raise ValueError(f"argument 'union' must be one of {UNIONS}, got {union!r}")
     if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) \
             or iterations < 0:
         raise ValueError(f"argument 'iterations' must be an integer >= 0, got {iterations!r}")
-    masks, sums, counts, records = [], [], [], []
-    park = garage_policy(prob)
-    total = 0
-    for j in range(iterations + 1):
+    if start is None:
+        masks, sums, counts, records = [], [], [], []
+        park = garage_policy(prob)
+    else:
+        records, masks = list(start.records), list(start.masks)
+        sums, counts, park, key = list(start.sums), list(start.counts), start.park, start.key
+    total = records[-1].processed_total if records else 0
+    for j in range(len(records), iterations + 1):
         key, sub = jax.random.split(key)
         ro = simulate(prob, park, sub, R)
         s_j, c_j = (np.asarray(a) for a in cell_statistics(ro))
@@ -359,6 +377,9 @@ def run_lmpc(prob: ParkingProblem, key, R: int = 1000, iterations: int = 20,
             stored_statistics=int(np.asarray(rep).sum()), q_points=q_points(Q), Q=Q,
             q_start=lmpc_value_at_start(prob, Q)))
         park, _ = lmpc_policy(prob, Q)
+        if checkpoint is not None:
+            checkpoint(LMPCState(list(records), list(masks), list(sums), list(counts), park,
+                                 key))
     return records
 
 

@@ -300,19 +300,31 @@ class LearnResult(NamedTuple):
 
 
 def learn_tv(policy: TVLMPC, first_x, first_u, iterations: int,
-             callback=None) -> LearnResult:
+             callback=None, start: LearnResult | None = None,
+             checkpoint=None) -> LearnResult:
     """Iterations 1..`iterations` of the time-varying LMPC from a first feasible trajectory
-    (Assumption 3: checked first). Stops at the first failed iteration, keeping the rest."""
+    (Assumption 3: checked first). Stops at the first failed iteration, keeping the rest.
+    callback(j, result) after each iteration; checkpoint(learning) after each stored one,
+    with the `LearnResult` so far: `start=` it continues from there, with the results of a
+    run that never stopped."""
     pb = policy.problem
     why = trajectory_violation(pb, first_x, first_u)
     if why is not None:
         raise ValueError(f"learn_tv: the first trajectory violates Assumption 3: {why}")
     L0 = len(first_x)
     h = indicator_cost(pb.goal)
-    memory = empty_memory(iterations + 1, L0, pb.n, pb.m)
-    memory = add_iteration(memory, h, first_x, first_u)
-    steps, results, failures = [L0 - 1], [], []
-    for j in range(1, iterations + 1):
+    if start is None:
+        memory = empty_memory(iterations + 1, L0, pb.n, pb.m)
+        memory = add_iteration(memory, h, first_x, first_u)
+        steps, results, failures = [L0 - 1], [], []
+    else:
+        if tuple(start.memory.capacity) != (iterations + 1, L0) or \
+                any(not r.ok for r in start.iterations):
+            raise ValueError(f"learn_tv: argument 'start' must be a LearnResult so far of this "
+                             f"run (no failed iteration, memory capacity {(iterations + 1, L0)})")
+        memory, steps = start.memory, list(start.steps)
+        results, failures = list(start.iterations), list(start.failures)
+    for j in range(len(steps), iterations + 1):
         r = run_tv_iteration(policy, memory)
         results.append(r)
         if callback is not None:
@@ -324,5 +336,12 @@ def learn_tv(policy: TVLMPC, first_x, first_u, iterations: int,
             failures.append(f"iteration {j}: T^j = {r.steps} > min T^k = {min(steps)}")
         steps.append(r.steps)
         memory = add_iteration(memory, h, r.x, r.u)
-    monotone = all(steps[k] <= min(steps[:k]) for k in range(1, len(steps)))
-    return LearnResult(memory, results, steps, monotone, failures)
+        if checkpoint is not None:
+            checkpoint(LearnResult(memory, list(results), list(steps), _monotone(steps),
+                                   list(failures)))
+    return LearnResult(memory, results, steps, _monotone(steps), failures)
+
+
+def _monotone(steps) -> bool:
+    """T^j <= min_{k<j} T^k for all j (Theorems 11-13)."""
+    return all(steps[k] <= min(steps[:k]) for k in range(1, len(steps)))

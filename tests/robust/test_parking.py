@@ -127,6 +127,20 @@ def test_lmpc_converges_to_dp_policy(union):
     assert recs[-1].q_points <= 2 * prob.S1
 
 
+def test_lmpc_resumed_from_a_checkpoint_equals_an_uninterrupted_run():
+    """`start=` the state given to `checkpoint` after iteration 1: the later records (their
+    policies, estimates and the key's draws) are those of the run that never stopped."""
+    prob = ParkingProblem(n=19, p=0.2, C=30.0)
+    states = []
+    full = run_lmpc(prob, jax.random.PRNGKey(1), R=1000, iterations=4, checkpoint=states.append)
+    assert len(states) == 5 and len(states[-1].records) == len(full)
+    resumed = run_lmpc(prob, jax.random.PRNGKey(99), R=1000, iterations=4, start=states[1])
+    assert len(resumed) == len(full)
+    for a, b in zip(full, resumed):
+        for x, y in zip(a, b):
+            assert np.array_equal(x, y)
+
+
 @pytest.mark.parametrize("kw, name", [({"p": 0.0}, "'p'"), ({"p": 1.0}, "'p'"),
                                       ({"p": -0.2}, "'p'"), ({"n": -1}, "'n'"),
                                       ({"n": 2.5}, "'n'"), ({"C": 0.0}, "'C'"),
