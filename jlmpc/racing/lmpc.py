@@ -366,7 +366,7 @@ class RacingLMPC:
         self.config, self.track, self.backend = config, track, backend
         self.layout = qp_layout(config)
         self._build = jax.jit(functools.partial(build_step, config, self.layout))
-        self._last = None
+        self._last, self._fallbacks_before = None, 0
         if backend == "jax":
             self._jax_settings = jax_settings or JaxQPSettings(eps_abs=1e-5, eps_rel=1e-5)
             self._jax_solve = jax.jit(self._jax_step)
@@ -380,14 +380,20 @@ class RacingLMPC:
             solver = Clarabel()
         else:
             solver = backend
-        # the fixed pattern (CSC, structural zeros of A_k kept); each step sends only values
-        self.state = init(solver, self.layout.P, self._csc(self.layout.const_vals[
+        self._solver = solver
+        self.state = self._session()
+
+    def _session(self):
+        """A new solver session on the fixed pattern (CSC, structural zeros of A_k kept);
+        each step sends only values."""
+        return init(self._solver, self.layout.P, self._csc(self.layout.const_vals[
             self.layout.perm]))
 
     @property
     def fallbacks(self) -> int:
         """Steps whose QP the first solver did not solve (re-solved by the second)."""
-        return int(getattr(getattr(self.state, "session", None), "fallbacks", 0))
+        return self._fallbacks_before + int(getattr(getattr(self.state, "session", None),
+                                                    "fallbacks", 0))
 
     def _csc(self, Ax) -> sp.csc_matrix:
         lay = self.layout
@@ -432,9 +438,14 @@ class RacingLMPC:
         return np.concatenate([X.ravel(), U.ravel(), lam, sl, st, sa])
 
     def reset_warm_start(self):
-        """Forgets the previous solution (e.g. after a lap change shifted s by L)."""
+        """Forgets the previous solution (e.g. after a lap change shifted s by L), also inside
+        a host solver: a new session (OSQP would otherwise start from its own last iterate and
+        adapted rho), so what follows depends only on the data, not on earlier solves."""
         self._last = None
         self._warm = None
+        if self.backend != "jax":
+            self._fallbacks_before = self.fallbacks
+            self.state = self._session()
 
     # --- solve ---------------------------------------------------------------------------
     def solve(self, d: StepData) -> tuple[StepSolution, StepModel]:

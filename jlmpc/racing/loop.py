@@ -48,6 +48,30 @@ class RaceResult(NamedTuple):
     completed: bool
 
 
+class RaceState(NamedTuple):
+    """The race after a completed lap (`race`'s `checkpoint`; `start=` continues from it):
+    the closed loop so far, states [T, 6] and inputs [T-1, 2]; the lap records (as in
+    `RaceResult`); the path follower's random generator (`bit_generator.state`); the LMPC's
+    candidate trajectory plan [N+1, 6] and inputs plan_u [N, 2] (in the next lap's
+    coordinates), the last input u_prev [2] (None before the first LMPC lap) and the count of
+    consecutive QP fallbacks. Every LMPC lap starts from a reset controller, so this is all
+    that a lap depends on."""
+
+    states: np.ndarray
+    inputs: np.ndarray
+    lap_starts: list
+    lap_kind: list
+    lap_violations: list
+    steps: list
+    points_used: list
+    messages: list
+    rng: dict
+    plan: np.ndarray | None
+    plan_u: np.ndarray | None
+    u_prev: np.ndarray | None
+    fallbacks: int
+
+
 def crossing_times(s, length, n_laps, dt):
     """Times [s] at which s (T,) first reaches k L, k = 1..n_laps (linear interpolation)."""
     out = []
@@ -65,11 +89,16 @@ def crossing_times(s, length, n_laps, dt):
 class _History:
     """Growing closed-loop record (numpy, preallocated)."""
 
-    def __init__(self, x0, capacity):
+    def __init__(self, x0, capacity, u=None):
+        """From x0 [6], or from states x0 [T, 6] and inputs u [T-1, 2] (a resumed race)."""
+        x0 = np.asarray(x0, float).reshape(-1, 6)
+        capacity = max(capacity, 2 * len(x0))
         self.x = np.zeros((capacity, 6))
         self.u = np.zeros((capacity, 2))
-        self.x[0] = x0
-        self.n = 1
+        self.x[: len(x0)] = x0
+        if u is not None:
+            self.u[: len(u)] = u
+        self.n = len(x0)
 
     def append(self, u, x_next):
         if self.n >= self.x.shape[0]:
@@ -97,14 +126,18 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
          path_params: PathFollowerParams = PathFollowerParams(), dither=(0.05, 0.1),
          seed: int = 0, t_cap: int = 256, w_cap: int = 640, max_fallbacks: int | None = None,
          max_lap_steps: int = 600, controller: RacingLMPC | None = None,
-         progress: Callable | None = None) -> RaceResult:
+         progress: Callable | None = None, start: RaceState | None = None,
+         checkpoint: Callable | None = None) -> RaceResult:
     """Runs `n_path_laps` path-following laps, then `n_lmpc_laps` LMPC laps.
 
     plant: (x [6], u [2]) -> x_next [6], s unwrapped (e.g. a jitted bicycle or MJX step bound
     to the track); dither: std of the (delta, a) excitation added to the path follower (the
     public code's PID adds noise for identification), clipped at 2 std; t_cap: states stored
     per iteration (lap + continuation); w_cap: transitions in the regression window;
-    controller: an existing RacingLMPC to reuse (its compiled build); progress(lap, time).
+    controller: an existing RacingLMPC to reuse (its compiled build); progress(lap, time,
+    kind, violations) after each lap. checkpoint(state): a `RaceState` after each lap the
+    race goes on from; `start=` it continues the race from there (same arguments), with the
+    result of a race that never stopped.
     """
     if not isinstance(n_path_laps, int) or n_path_laps < config.num_iterations:
         raise ValueError(f"race: argument 'n_path_laps' must be an int >= num_iterations "
@@ -117,10 +150,26 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
     hw = float(track.half_width)
     dt = config.dt
     x0 = np.zeros(6) if x0 is None else np.asarray(x0, float)
-    hist = _History(x0, 4096)
-    lap_starts = [0]
-    messages, steps, points_used, lap_kind, violations = [], [], [], [], []
     rng = np.random.default_rng(seed)
+    if start is None:
+        hist = _History(x0, 4096)
+        lap_starts = [0]
+        messages, steps, points_used, lap_kind, violations = [], [], [], [], []
+        plan = plan_u = u_prev = None
+        fallbacks = 0
+    else:
+        if len(start.lap_kind) > n_path_laps + n_lmpc_laps or \
+                (start.plan is None) != (len(start.lap_kind) <= n_path_laps):
+            raise ValueError(f"race: argument 'start' ({len(start.lap_kind)} laps) is not a "
+                             f"state of a race with {n_path_laps} + {n_lmpc_laps} laps")
+        hist = _History(start.states, 4096, start.inputs)
+        lap_starts, lap_kind = list(start.lap_starts), list(start.lap_kind)
+        messages, steps, points_used = list(start.messages), list(start.steps), \
+            list(start.points_used)
+        violations = list(start.lap_violations)
+        rng.bit_generator.state = start.rng
+        plan, plan_u, u_prev = start.plan, start.plan_u, start.u_prev
+        fallbacks = int(start.fallbacks)
 
     import jax
 
@@ -146,9 +195,18 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
             progress(j, (b - a) * dt, kind, viol)
         return viol
 
+    def save():
+        if checkpoint is not None:
+            checkpoint(RaceState(hist.x[: hist.n].copy(), hist.u[: hist.n - 1].copy(),
+                                 list(lap_starts), list(lap_kind), list(violations), list(steps),
+                                 list(points_used), list(messages), rng.bit_generator.state,
+                                 None if plan is None else plan.copy(),
+                                 None if plan_u is None else plan_u.copy(),
+                                 None if u_prev is None else u_prev.copy(), fallbacks))
+
     completed = True
     # --- path following laps (iteration 0 .. n_path_laps-1) -------------------------------
-    for j in range(n_path_laps):
+    for j in range(len(lap_kind), n_path_laps):
         k = 0
         while not lap_done(j):
             x = hist.x[hist.n - 1]
@@ -167,17 +225,19 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
         if lap_starts[j + 1] - lap_starts[j] + N + 2 > t_cap:
             raise ValueError(f"race: argument 't_cap' ({t_cap}) is too small for a "
                              f"{lap_starts[j + 1] - lap_starts[j]}-step path-following lap")
+        save()
 
     # --- LMPC laps --------------------------------------------------------------------------
     ctrl = controller or RacingLMPC(config, track, backend=backend)
+    ctrl.reset_warm_start()              # every LMPC lap starts from a reset controller
     I = config.num_iterations
     j0 = n_path_laps
-    st, _, ln = _iteration(hist, lap_starts, j0 - 1, L, t_cap)
-    plan = st[: N + 1].copy()            # candidate trajectory x_bar_{t..t+N} (9.10): z_0 = x_N
-    plan_u = hist.u[lap_starts[j0 - 1]: lap_starts[j0 - 1] + N].copy()
-    u_prev = hist.u[hist.n - 2].copy()
-    fallbacks = 0
-    for j in range(j0, j0 + n_lmpc_laps):
+    if plan is None:
+        st, _, ln = _iteration(hist, lap_starts, j0 - 1, L, t_cap)
+        plan = st[: N + 1].copy()        # candidate trajectory x_bar_{t..t+N} (9.10): z_0 = x_N
+        plan_u = hist.u[lap_starts[j0 - 1]: lap_starts[j0 - 1] + N].copy()
+        u_prev = hist.u[hist.n - 2].copy()
+    for j in range(len(lap_kind), j0 + n_lmpc_laps):
         used = [lap_starts[i + 1] - lap_starts[i] for i in range(j - I, j)]
         points_used.append(int(sum(used)))
         k = 0
@@ -245,6 +305,7 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
             return stop()
         plan[:, 4] -= L
         ctrl.reset_warm_start()
+        save()
     return _result(hist, lap_starts, L, dt, lap_kind, violations, steps, points_used,
                    messages, completed)
 
