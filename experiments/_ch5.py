@@ -7,27 +7,42 @@ import time
 
 import numpy as np
 
+from experiments import _progress
 from experiments._output import save_figure
 from jlmpc.timevarying import TVLMPC, learn_tv
 
 
-def run_configs(problem, first_x, first_u, configs, N, relaxed, iterations, log=print,
-                progress=0.0):
+def _learn(policy, first_x, first_u, iterations, log, args, start, save):
+    """`learn_tv` with a line per iteration and a bar; (result, seconds of this call)."""
+    P, i = policy.P, policy.num_iterations
+    done = 0 if start is None else len(start.steps) - 1
+    with _progress.bar(args, iterations, f"P={P} i={i}", initial=done) as bar:
+        def cb(j, r):
+            ms = 1e3 * np.median(r.step_time) if len(r.step_time) else float("nan")
+            log(f"  P={P} i={i} iteration {j}: T = {r.steps} ({'ok' if r.ok else r.message}); "
+                f"median {ms:.1f} ms/step")
+            bar.update()
+
+        t0 = time.perf_counter()
+        res = learn_tv(policy, first_x, first_u, iterations, callback=cb, start=start,
+                       checkpoint=save)
+        return res, time.perf_counter() - t0
+
+
+def run_configs(problem, first_x, first_u, configs, N, relaxed, iterations, log=_progress.log,
+                progress=0.0, ckpt=None, args=None):
     """configs: [(P, i)]. Returns one dict per configuration (plain values). `progress`:
-    `TVLMPC(progress=...)`, the MI LMPC's tie-breaker (default 0: none)."""
+    `TVLMPC(progress=...)`, the MI LMPC's tie-breaker (default 0: none). ckpt: an
+    `experiments._checkpoint.Checkpoint` (one stage per configuration); args: for the bars."""
     runs = []
     for P, i in configs:
         policy = TVLMPC(problem, N=N, P=P, num_iterations=i, relaxed=relaxed,
                         progress=progress)
-        t0 = time.perf_counter()
 
-        def cb(j, r, P=P, i=i):
-            ms = 1e3 * np.median(r.step_time) if len(r.step_time) else float("nan")
-            log(f"  P={P} i={i} iteration {j}: T = {r.steps} ({'ok' if r.ok else r.message}); "
-                f"median {ms:.1f} ms/step")
+        def learn(start, save, policy=policy):
+            return _learn(policy, first_x, first_u, iterations, log, args, start, save)
 
-        res = learn_tv(policy, first_x, first_u, iterations, callback=cb)
-        wall = time.perf_counter() - t0
+        res, wall = ckpt.stage(f"P{P}_i{i}", learn) if ckpt is not None else learn(None, None)
         its = res.iterations
         runs.append({
             "P": P, "i": i, "steps": res.steps, "monotone": res.monotone,

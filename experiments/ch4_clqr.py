@@ -7,6 +7,8 @@ import time
 
 import numpy as np
 
+from experiments import _progress
+from experiments._checkpoint import Checkpoint
 from experiments._output import save_figure
 from jlmpc.examples import clqr_first_trajectory, clqr_optimum, clqr_problem
 from jlmpc.learning import learn
@@ -39,13 +41,29 @@ def add_arguments(parser):
                         help="horizon of the long QP that computes the CLQR optimum")
 
 
-def run_one(problem, x0, args) -> dict:
+def _learn(problem, x0, args, start=None, save=None, desc="learning"):
+    """`learn` from x0 (from `start` if given; `save` per iteration), with a bar; returns
+    (result, seconds of this call)."""
     traj0 = clqr_first_trajectory(problem, x0, args.first_N, args.first_q_scale,
                                   args.goal_tol)
-    t0 = time.perf_counter()
-    res = learn(problem, x0, traj0, args.N, args.iterations, backend=args.backend,
-                goal_tol=args.goal_tol)
-    wall = time.perf_counter() - t0
+    done = 0 if start is None else len(start.trajectories) - 1
+    with _progress.bar(args, args.iterations, desc, initial=done) as bar:
+        def tick(state):
+            if save is not None:
+                save(state)
+            bar.update()
+
+        t0 = time.perf_counter()
+        res = learn(problem, x0, traj0, args.N, args.iterations, backend=args.backend,
+                    goal_tol=args.goal_tol, start=start, checkpoint=tick)
+        return res, time.perf_counter() - t0
+
+
+def run_one(problem, x0, args, ckpt: Checkpoint, name: str) -> dict:
+    _progress.note(args, f"ch4-clqr: x0 = {list(map(float, x0))}: {args.iterations} LMPC "
+                         f"iterations (N = {args.N}), then the CLQR optimum")
+    res, wall = ckpt.stage(name, lambda start, save: _learn(problem, x0, args, start, save,
+                                                            f"x0={list(map(float, x0))}"))
     opt = clqr_optimum(problem, x0, args.optimal_N)
     J = res.iteration_cost
     steps = [len(s.step_time) for s in res.stats]
@@ -118,11 +136,15 @@ def plot(runs, out_dir):
 
 
 def run(args) -> dict:
+    ckpt = Checkpoint.open(args, "ch4-clqr")
     problem = clqr_problem()
-    runs = [run_one(problem, np.array(x0), args)
-            for x0 in (THESIS["x0_text"], THESIS["x0_public_code"])]
-    # The first run pays JAX compilation of the builders; time the thesis' case again, warm.
-    warm = run_one(problem, np.array(THESIS["x0_text"]), args)["learning_wall_time_s"]
+    runs = [run_one(problem, np.array(x0), args, ckpt, f"run{k}")
+            for k, x0 in enumerate((THESIS["x0_text"], THESIS["x0_public_code"]))]
+    # The first run pays JAX compilation of the builders; time the thesis' case again, warm
+    # (a timing: redone whole on a resume unless it had finished).
+    _progress.note(args, "ch4-clqr: the thesis' case again, timed after compilation")
+    warm = ckpt.stage("warm", lambda start, save: _learn(
+        problem, np.array(THESIS["x0_text"]), args, desc="timed again")[1])
     plot(runs, args.out)
     main = runs[0]
     comparison = []

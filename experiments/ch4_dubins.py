@@ -8,6 +8,8 @@ import time
 
 import numpy as np
 
+from experiments import _progress
+from experiments._checkpoint import Checkpoint
 from experiments._output import save_figure
 from jlmpc.examples import dubins_first_trajectory, dubins_task
 from jlmpc.nlp import SQPSettings
@@ -58,7 +60,23 @@ def add_arguments(parser):
                         help="x is at x_F when |x - x_F|_2 <= goal-tol")
 
 
+def _learn(policy, x0_traj, u0_traj, iterations, args, start, save):
+    """`learn_local` with a bar over iterations; (result, seconds of this call)."""
+    done = 0 if start is None else len(start.trajectories) - 1
+    with _progress.bar(args, iterations, "ch4-dubins", initial=done) as bar:
+        def tick(j, it):
+            bar.update()
+            bar.set_postfix(steps=len(it.u))
+
+        t0 = time.perf_counter()
+        res = learn_local(policy, np.zeros(3), x0_traj, u0_traj, iterations,
+                          max_steps=4 * args.first_steps, callback=tick, start=start,
+                          checkpoint=save)
+        return res, time.perf_counter() - t0
+
+
 def run(args) -> dict:
+    ckpt = Checkpoint.open(args, "ch4-dubins")
     iterations = 3 if args.quick else args.iterations
     task = dubins_task(args.goal_tol, args.reg, getattr(args, "progress", 0.0))
     x0_traj, u0_traj = dubins_first_trajectory(args.first_steps)
@@ -66,10 +84,9 @@ def run(args) -> dict:
     policy = LocalLMPC(task, args.N, args.K, args.num_iterations, settings=settings,
                        batch_size=None if args.batch_size == 0 else args.batch_size,
                        ord=int(args.norm) if float(args.norm).is_integer() else args.norm)
-    start = time.perf_counter()
-    res = learn_local(policy, np.zeros(3), x0_traj, u0_traj, iterations,
-                      max_steps=4 * args.first_steps)
-    learning_time = time.perf_counter() - start
+    _progress.note(args, f"ch4-dubins: {iterations} local LMPC iterations (SQP, N = {args.N})")
+    res, learning_time = ckpt.stage("learning", lambda start, save: _learn(
+        policy, x0_traj, u0_traj, iterations, args, start, save))
     trajs, costs, durations = res.trajectories, res.iteration_cost, res.durations
     failures, violations = list(res.failures), res.theorem8_violations
     step_times = [float(v) for it in res.iterations for v in it.step_time]

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from experiments._ch5 import common_rows, plot_step_time, plot_steps, run_configs, summary
+from experiments._checkpoint import Checkpoint
 from experiments._output import save_figure
 from jlmpc.examples import min_time_double_integrator as double_integrator
 from jlmpc.examples import (
@@ -55,11 +56,13 @@ def _plots(runs, first, out):
 
 
 def run(args) -> dict:
+    ckpt = Checkpoint.open(args, "ch5-double-integrator")
     problem = double_integrator(args.v_max, args.dt)
     x0, u0 = double_integrator_first_trajectory(problem, args.dt, args.v_max)
     configs = [CONFIGS[0], CONFIGS[-1]] if args.quick else CONFIGS
     iterations = min(args.iterations, 8) if args.quick else args.iterations
-    runs = run_configs(problem, x0, u0, configs, 4, True, iterations)
+    runs = run_configs(problem, x0, u0, configs, 4, True, iterations,
+                       ckpt=ckpt, args=args)
     a4 = check_assumption4_double_integrator(args.v_max, args.dt,
                                             samples=20_000 if args.quick else 100_000)
     _plots(runs, (x0, u0), args.out)

@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from experiments._ch5 import common_rows, plot_step_time, plot_steps, run_configs, summary
+from experiments._checkpoint import Checkpoint
 from experiments._output import save_figure
 from jlmpc.examples import RACING_R, dubins_racing, racing_first_trajectory
 from jlmpc.timevarying import goal_vertices
@@ -79,11 +80,13 @@ def _plots(runs, first, checks, out):
 
 
 def run(args) -> dict:
+    ckpt = Checkpoint.open(args, "ch5-dubins-racing")
     problem = dubins_racing()
     x0, u0 = racing_first_trajectory(problem)
     configs = [CONFIGS[0], CONFIGS[2]] if args.quick else CONFIGS
     samples = min(args.samples, 10_000) if args.quick else args.samples
-    runs = run_configs(problem, x0, u0, configs, 4, True, args.iterations)
+    runs = run_configs(problem, x0, u0, configs, 4, True, args.iterations,
+                       ckpt=ckpt, args=args)
     verts = goal_vertices(problem.goal)
     base = runs[0]                                   # the P = 15 run, as the authors' script
     checks = {}

@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from experiments._ch5 import common_rows, plot_step_time, plot_steps, run_configs, summary
+from experiments._checkpoint import Checkpoint
 from experiments._output import save_figure
 from jlmpc.examples import dubins_obstacle
 from jlmpc.examples import tv_dubins_first_trajectory as dubins_first_trajectory
@@ -57,6 +58,7 @@ def _plots(runs, first, out):
 
 
 def run(args) -> dict:
+    ckpt = Checkpoint.open(args, "ch5-obstacle")
     problem = dubins_obstacle()
     x0, u0 = dubins_first_trajectory(problem)
     configs = [CONFIGS[0], CONFIGS[2]] if args.quick else CONFIGS
@@ -65,7 +67,8 @@ def run(args) -> dict:
     if not (np.isfinite(progress) and progress >= 0):
         raise ValueError(f"ch5-obstacle: argument '--progress' must be a number >= 0, got "
                          f"{progress!r}")
-    runs = run_configs(problem, x0, u0, configs, 6, False, iterations, progress=progress)
+    runs = run_configs(problem, x0, u0, configs, 6, False, iterations, progress=progress,
+                       ckpt=ckpt, args=args)
     _plots(runs, (x0, u0), args.out)
     rows = common_rows(runs, 16, "Figure 5.5")
     if progress > 0:
