@@ -9,7 +9,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments import _robust
+from experiments import _progress, _robust
+from experiments._checkpoint import Checkpoint
 from experiments._output import save_figure
 from jlmpc.examples import double_integrator
 from jlmpc.polytopes import from_vertices
@@ -66,6 +67,7 @@ def _transitions(hl):
 
 
 def run(args) -> dict:
+    ckpt = Checkpoint.open(args, "ch6-approximation")
     if args.quick:
         args.Rs = [min(r, 100) for r in args.Rs]
         args.Rs = sorted(set([max(10, args.Rs[0] // 5)] + args.Rs[-1:]))
@@ -77,8 +79,10 @@ def run(args) -> dict:
     k_data, k_mc = jax.random.split(jax.random.PRNGKey(args.seed))
     box = ([-_robust.W_BOUND] * 2, [_robust.W_BOUND] * 2)
     ws = box_uniform(k_data, *box, (Rs[-1], args.T))
-    res = run_robust_iteration(prob, polyhedral_terminal(prob.O), x0, ws, args.executor,
-                        args.backend, args.workers)
+    _progress.note(args, f"ch6-approximation: {Rs[-1]} closed loops of pi^1, then "
+                         f"{args.monte_carlo} Monte Carlo loops")
+    res = ckpt.stage("data", lambda start, save: run_robust_iteration(
+        prob, polyhedral_terminal(prob.O), x0, ws, args.executor, args.backend, args.workers))
     terminals, lifted = {}, {}
     for R in Rs:
         pts, vals, _ = sample_based_sets(prob.stage_cost, _subset(res.data, R), prob.O_vertices)
@@ -98,7 +102,9 @@ def run(args) -> dict:
         inner_ok &= bool(np.all(np.asarray(H.contains(jnp.asarray(xt), 1e-7))))
     # Monte Carlo of the same closed loop with fresh disturbances
     ws_mc = box_uniform(k_mc, *box, (args.monte_carlo, args.T))
-    hl = host_closed_loops(prob.ctrl, lp, prob.O, x0, ws_mc, args.workers)
+    _progress.note(args, f"ch6-approximation: {args.monte_carlo} Monte Carlo closed loops")
+    hl = ckpt.stage("monte_carlo", lambda start, save: host_closed_loops(
+        prob.ctrl, lp, prob.O, x0, ws_mc, args.workers))
     xt, ut, xn = _transitions(hl)
     stats = {}
     h = np.asarray(jax.vmap(prob.stage_cost)(jnp.asarray(xt), jnp.asarray(ut)))

@@ -8,8 +8,9 @@ from __future__ import annotations
 import jax
 import numpy as np
 
-from experiments import _robust
-from experiments._output import save_figure, write_json
+from experiments import _progress, _robust
+from experiments._checkpoint import Checkpoint
+from experiments._output import save_figure
 from jlmpc.robust.iteration import learn_robust, realised_costs
 from jlmpc.solvers import Status
 from rollouts.disturbances import box_uniform
@@ -27,65 +28,81 @@ def add_arguments(parser):
                         help="back-off of x0 from the boundary of the domain (6.15)")
 
 
+def _entry(prob, r, lifted) -> dict:
+    """One iteration's entry of results.json (`lifted`: the points stored up to it); the
+    arrays for the figures under keys starting with '_'."""
+    if r.result is None:
+        return {"iteration": r.iteration, "explore_status": r.x0_status.name}
+    res = r.result
+    J = realised_costs(prob, res)
+    completed = (res.arrival >= 0) & ~res.failed
+    x, u = res.x, res.u
+    fin = np.isfinite(x).all(-1)
+    in_X = bool(np.all(np.abs(x[fin]) <= _robust.X_BOUND + 1e-7))
+    uf = u[np.isfinite(u).all(-1)]
+    in_U = bool(np.all(np.abs(uf) <= _robust.U_BOUND + 1e-7))
+    t_x0, t_loops, t_sets = r.seconds
+    return {
+        "iteration": r.iteration, "x0": r.x0, "explore_status": r.x0_status.name,
+        "completed": proportion(completed)._asdict(), "failed": int(res.failed.sum()),
+        "backup_steps": int(res.backup.sum()),
+        "lp_not_solved": {Status(int(k)).name: int(c) for k, c in
+                          zip(*np.unique(res.status[res.backup], return_counts=True))},
+        "steps_to_O": {"min": int(res.arrival[completed].min()) if completed.any() else None,
+                       "max": int(res.arrival[completed].max()) if completed.any() else None},
+        "states_in_X": in_X, "inputs_in_U": in_U,
+        "realised_cost": {"max": float(np.nanmax(J)) if completed.any() else None,
+                          "mean": float(np.nanmean(J)) if completed.any() else None},
+        "steps": int(np.isfinite(u).all(-1).sum()),
+        "lp_rows": r.lp_rows, "lp_vars": r.lp_vars,
+        # the leftmost stored state: from (p, 0), N = 3 steps with |u| <= 1 reach at most
+        # p + 3 (nominal), so the next x0 cannot lie left of this minus 3 (plus noise)
+        "stored_min_position": float(min(np.min(pts[:, 0]) for pts, _ in lifted))
+        if lifted else None,
+        "terminal_facets": int(np.asarray(r.updated.h_mask).sum()),
+        "q_pieces": int(np.asarray(r.updated.g_mask).sum()),
+        "time_explore_s": t_x0, "time_closed_loops_s": t_loops,
+        "time_build_sets_s": t_sets,
+        "_x": x, "_terminal": r.updated,
+    }
+
+
+def _learn(prob, args, start, save):
+    """`learn_robust` along THESIS["direction"], a line and a bar tick per iteration."""
+    W = _robust.W_BOUND
+    done = 0 if start is None else len(start.iterations)
+    with _progress.bar(args, args.iterations, f"ch6-exploration (R={args.R} each)",
+                       initial=done) as bar:
+        def record(r):
+            bar.update()
+            if r.result is None:
+                return
+            completed = (r.result.arrival >= 0) & ~r.result.failed
+            _progress.log(f"iteration {r.iteration}: x0 = {r.x0[0]:.3f}, {completed.sum()}/"
+                          f"{args.R} completed, closed loops {r.seconds[1]:.1f} s, sets "
+                          f"{r.seconds[2]:.2f} s")
+
+        return learn_robust(prob, args.iterations, jax.random.PRNGKey(args.seed),
+                            lambda k: box_uniform(k, [-W] * 2, [W] * 2, (args.R, args.T)),
+                            direction=THESIS["direction"], margin=args.explore_margin,
+                            executor=args.executor, backend=args.backend,
+                            workers=args.workers, callback=record, start=start,
+                            checkpoint=save)
+
+
 def run(args) -> dict:
+    ckpt = Checkpoint.open(args, "ch6-exploration")
     if args.quick:
         args.R, args.iterations = min(args.R, 100), min(args.iterations, 3)
     prob = _robust.problem(args)
+    _progress.note(args, f"ch6-exploration: {args.iterations} iterations of {args.R} closed "
+                         "loops each")
+    out = ckpt.stage("learning", lambda start, save: _learn(prob, args, start, save))
     its, lifted = [], []
-    W = _robust.W_BOUND
-
-    def record(r):
-        """One iteration's entry of results.json (and partial.json, kept if a later one
-        crashes); the arrays for the figures under keys starting with '_'."""
-        if r.result is None:
-            its.append({"iteration": r.iteration, "explore_status": r.x0_status.name})
-            return
-        res = r.result
-        if res.lifted is not None:
-            lifted.append(res.lifted)
-        J = realised_costs(prob, res)
-        completed = (res.arrival >= 0) & ~res.failed
-        x, u = res.x, res.u
-        fin = np.isfinite(x).all(-1)
-        in_X = bool(np.all(np.abs(x[fin]) <= _robust.X_BOUND + 1e-7))
-        uf = u[np.isfinite(u).all(-1)]
-        in_U = bool(np.all(np.abs(uf) <= _robust.U_BOUND + 1e-7))
-        t_x0, t_loops, t_sets = r.seconds
-        its.append({
-            "iteration": r.iteration, "x0": r.x0, "explore_status": r.x0_status.name,
-            "completed": proportion(completed)._asdict(), "failed": int(res.failed.sum()),
-            "backup_steps": int(res.backup.sum()),
-            "lp_not_solved": {Status(int(k)).name: int(c) for k, c in
-                              zip(*np.unique(res.status[res.backup], return_counts=True))},
-            "steps_to_O": {"min": int(res.arrival[completed].min()) if completed.any() else None,
-                           "max": int(res.arrival[completed].max()) if completed.any() else None},
-            "states_in_X": in_X, "inputs_in_U": in_U,
-            "realised_cost": {"max": float(np.nanmax(J)) if completed.any() else None,
-                              "mean": float(np.nanmean(J)) if completed.any() else None},
-            "steps": int(np.isfinite(u).all(-1).sum()),
-            "lp_rows": r.lp_rows, "lp_vars": r.lp_vars,
-            # the leftmost stored state: from (p, 0), N = 3 steps with |u| <= 1 reach at most
-            # p + 3 (nominal), so the next x0 cannot lie left of this minus 3 (plus noise)
-            "stored_min_position": float(min(np.min(pts[:, 0]) for pts, _ in lifted))
-            if lifted else None,
-            "terminal_facets": int(np.asarray(r.updated.h_mask).sum()),
-            "q_pieces": int(np.asarray(r.updated.g_mask).sum()),
-            "time_explore_s": t_x0, "time_closed_loops_s": t_loops,
-            "time_build_sets_s": t_sets,
-            "_x": x, "_terminal": r.updated,
-        })
-        write_json(args.out / "partial.json",  # kept if a later iteration crashes
-                   {"x0": [it["x0"] for it in its if "x0" in it],
-                    "iterations": [{k_: v for k_, v in it.items() if not k_.startswith("_")}
-                                   for it in its]})
-        print(f"iteration {r.iteration}: x0 = {r.x0[0]:.3f}, {completed.sum()}/{args.R} "
-              f"completed, closed loops {t_loops:.1f} s, sets {t_sets:.2f} s", flush=True)
-
-    learn_robust(prob, args.iterations, jax.random.PRNGKey(args.seed),
-                 lambda k: box_uniform(k, [-W] * 2, [W] * 2, (args.R, args.T)),
-                 direction=THESIS["direction"], margin=args.explore_margin,
-                 executor=args.executor, backend=args.backend, workers=args.workers,
-                 callback=record)
+    for r in out.iterations:
+        if r.result is not None and r.result.lifted is not None:
+            lifted.append(r.result.lifted)
+        its.append(_entry(prob, r, lifted))
     rows = []
     x0s = [it["x0"] for it in its if "x0" in it]
     for j, x0 in enumerate(x0s, start=1):

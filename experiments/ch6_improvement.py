@@ -15,8 +15,9 @@ from __future__ import annotations
 import jax
 import numpy as np
 
-from experiments import _robust
-from experiments._output import save_figure, write_json
+from experiments import _progress, _robust
+from experiments._checkpoint import Checkpoint
+from experiments._output import save_figure
 from jlmpc.robust.iteration import (
     learn_robust,
     linear_iteration,
@@ -38,7 +39,46 @@ def add_arguments(parser):
                         help="closed-loop steps of the iteration-0 controller")
 
 
+def _entry(prob, r) -> dict:
+    """One iteration's entry of results.json; its realised costs under '_J'."""
+    if r.result is None:
+        return {"iteration": r.iteration, "x0_status": r.x0_status.name}
+    res = r.result
+    J = realised_costs(prob, res)
+    ok = np.isfinite(J)
+    return {"iteration": r.iteration, "lmpc_bound": r.lmpc_value,
+            "completed": int(ok.sum()), "failed": int(res.failed.sum()),
+            "backup_steps": int(res.backup.sum()),
+            "worst_case_cost": float(np.nanmax(J)) if ok.any() else None,
+            "mean_cost": float(np.nanmean(J)) if ok.any() else None,
+            "steps_to_O_max": int(res.arrival[ok].max()) if ok.any() else None,
+            "lp_rows": r.lp_rows, "lp_vars": r.lp_vars,
+            "time_closed_loops_s": r.seconds[1], "_J": J}
+
+
+def _learn(prob, args, x0, key, lifted0, start, save):
+    """`learn_robust` from x0 after iteration 0, a line and a bar tick per iteration."""
+    box_ = ([-_robust.W_BOUND] * 2, [_robust.W_BOUND] * 2)
+    done = 0 if start is None else len(start.iterations)
+    with _progress.bar(args, args.iterations, f"ch6-improvement (R={args.R} each)",
+                       initial=done) as bar:
+        def record(r):
+            bar.update()
+            if r.result is not None:
+                J = realised_costs(prob, r.result)
+                _progress.log(f"iteration {r.iteration}: worst {np.nanmax(J):.4f}, mean "
+                              f"{np.nanmean(J):.4f}, {r.result.failed.sum()} failed, "
+                              f"{r.seconds[1]:.1f} s")
+
+        return learn_robust(prob, args.iterations, key,
+                            lambda k: box_uniform(k, *box_, (args.R, args.T)), x0=x0,
+                            lifted=[lifted0], executor=args.executor, backend=args.backend,
+                            workers=args.workers, callback=record, start=start,
+                            checkpoint=save)
+
+
 def run(args) -> dict:
+    ckpt = Checkpoint.open(args, "ch6-improvement")
     if args.quick:
         args.R, args.iterations = min(args.R, 50), min(args.iterations, 3)
     prob = _robust.problem(args, w_x=THESIS["w_x"], w_u=THESIS["w_u"])
@@ -47,40 +87,17 @@ def run(args) -> dict:
     key = jax.random.PRNGKey(args.seed)
     box_ = ([-_robust.W_BOUND] * 2, [_robust.W_BOUND] * 2)
     key, k = jax.random.split(key)
-    lifted0, J0, arr0 = linear_iteration(prob, K, x0, box_uniform(k, *box_, (args.R, args.T0)))
-    worst, mean, its = [float(J0.max())], [float(J0.mean())], []
-
-    def record(r):
-        """One iteration's entry of results.json (and partial.json, kept if a later one
-        crashes)."""
-        if r.result is None:
-            its.append({"iteration": r.iteration, "x0_status": r.x0_status.name})
-            return
-        res = r.result
-        J = realised_costs(prob, res)
-        ok = np.isfinite(J)
-        its.append({"iteration": r.iteration, "lmpc_bound": r.lmpc_value,
-                    "completed": int(ok.sum()), "failed": int(res.failed.sum()),
-                    "backup_steps": int(res.backup.sum()),
-                    "worst_case_cost": float(np.nanmax(J)) if ok.any() else None,
-                    "mean_cost": float(np.nanmean(J)) if ok.any() else None,
-                    "steps_to_O_max": int(res.arrival[ok].max()) if ok.any() else None,
-                    "lp_rows": r.lp_rows, "lp_vars": r.lp_vars,
-                    "time_closed_loops_s": r.seconds[1], "_J": J})
-        write_json(args.out / "partial.json",  # kept if a later iteration crashes
-                   {"worst_case_cost": worst + [float(np.nanmax(J))] if ok.any() else worst,
-                    "iterations": [{k_: v for k_, v in it.items() if not k_.startswith("_")}
-                                   for it in its]})
-        print(f"iteration {r.iteration}: worst {np.nanmax(J):.4f}, mean {np.nanmean(J):.4f}, "
-              f"{res.failed.sum()} failed, {r.seconds[1]:.1f} s", flush=True)
-        if ok.any():
-            worst.append(float(np.nanmax(J)))
-            mean.append(float(np.nanmean(J)))
-
-    learn_robust(prob, args.iterations, key,
-                 lambda k: box_uniform(k, *box_, (args.R, args.T)), x0=x0, lifted=[lifted0],
-                 executor=args.executor, backend=args.backend, workers=args.workers,
-                 callback=record)
+    _progress.note(args, f"ch6-improvement: iteration 0 (linear controller), then "
+                         f"{args.iterations} iterations of {args.R} closed loops each")
+    lifted0, J0, arr0 = ckpt.stage("iteration0", lambda start, save: linear_iteration(
+        prob, K, x0, box_uniform(k, *box_, (args.R, args.T0))))
+    out = ckpt.stage("learning", lambda start, save: _learn(prob, args, x0, key, lifted0,
+                                                            start, save))
+    its = [_entry(prob, r) for r in out.iterations]
+    worst = [float(J0.max())] + [it["worst_case_cost"] for it in its
+                                 if it.get("worst_case_cost") is not None]
+    mean = [float(J0.mean())] + [it["mean_cost"] for it in its
+                                 if it.get("mean_cost") is not None]
     bounds = [it["lmpc_bound"] for it in its if "lmpc_bound" in it]
     bound_up = [int(j) + 2 for j in np.nonzero(np.diff(bounds) > 1e-9 * np.abs(bounds[:-1]))[0]]
     w = np.array(worst)

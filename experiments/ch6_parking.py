@@ -11,6 +11,8 @@ import time
 import jax
 import numpy as np
 
+from experiments import _progress
+from experiments._checkpoint import Checkpoint
 from experiments._output import save_figure
 from jlmpc.robust.parking import (
     UNIONS,
@@ -54,15 +56,28 @@ def _summary(prob, recs, opt_park):
 
 
 def run(args) -> dict:
+    ckpt = Checkpoint.open(args, "ch6-parking")
     if args.quick:
         args.iterations, args.seeds = min(args.iterations, 10), min(args.seeds, 5)
     prob = ParkingProblem(args.n, args.p, args.C)
     opt_park, opt = optimal_policy(prob)
     s_star = threshold_of(opt_park)
     margins = decision_margins(prob, opt)
+    n_runs = len(UNIONS) * max(1, args.seeds)
+    _progress.note(args, f"ch6-parking: {n_runs} LMPC runs of {args.iterations + 1} iterations "
+                         f"({args.R} drivers each)")
+    bar = _progress.bar(args, n_runs, "ch6-parking", unit="run")
+
+    def lmpc(k, u):
+        """run_lmpc for seed args.seed + k, union u: one checkpoint stage."""
+        recs = ckpt.stage(f"seed{k}-{u}", lambda start, save: run_lmpc(
+            prob, jax.random.PRNGKey(args.seed + k), args.R, args.iterations, u, start=start,
+            checkpoint=save))
+        bar.update()
+        return recs
+
     t0 = time.perf_counter()
-    runs = {u: run_lmpc(prob, jax.random.PRNGKey(args.seed), args.R, args.iterations, u)
-            for u in UNIONS}
+    runs = {u: lmpc(0, u) for u in UNIONS}
     t1 = time.perf_counter()
     main = runs[args.union]
     last = main[-1]
@@ -70,8 +85,8 @@ def run(args) -> dict:
     study = {u: [summ[u]] if args.seeds else [] for u in UNIONS}
     for k in range(1, args.seeds):
         for u in UNIONS:
-            recs = run_lmpc(prob, jax.random.PRNGKey(args.seed + k), args.R, args.iterations, u)
-            study[u].append(_summary(prob, recs, opt_park))
+            study[u].append(_summary(prob, lmpc(k, u), opt_park))
+    bar.close()
     t2 = time.perf_counter()
     # the noise at the threshold: SE of the realised cost-to-go from arrival at s* under pi*
     se_last = last.std_cost / np.sqrt(args.R)
