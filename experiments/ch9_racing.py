@@ -14,6 +14,8 @@ import time
 
 import numpy as np
 
+from experiments import _progress
+from experiments._checkpoint import Checkpoint
 from experiments._output import save_figure
 
 G = 9.81
@@ -183,10 +185,36 @@ def _figures(out, name, runs, track, dt, n_path):
     save_figure(fig, out, "computation_time")
 
 
+def _drive(args, name, plant, f, track, cfg, laps, ctrl, start, save) -> dict:
+    """The race of one plant (from `start`, a checkpoint after a lap), a line and a bar tick
+    per lap; {"result": RaceResult, "clarabel_fallbacks", "wall_s" (of this call)}."""
+    from jlmpc.racing import race
+
+    base = 0 if start is None else start["clarabel_fallbacks"]
+    done = 0 if start is None else len(start["race"].lap_kind)
+    with _progress.bar(args, args.path_laps + laps, f"{name}/{plant}", initial=done,
+                       unit="lap") as bar:
+        def lap(j, T, kind, v):
+            _progress.log(f"  [{name}/{plant}] lap {j:2d} {kind:5s} {T:6.2f} s"
+                          f"{'  LEFT THE TRACK' if v else ''}")
+            bar.update()
+
+        def checkpoint(state):
+            save({"race": state, "clarabel_fallbacks": base + ctrl.fallbacks})
+
+        t0 = time.perf_counter()
+        res = race(f, track, cfg, n_path_laps=args.path_laps, n_lmpc_laps=laps,
+                   seed=args.seed, controller=ctrl, progress=lap,
+                   start=None if start is None else start["race"], checkpoint=checkpoint)
+        return {"result": res, "clarabel_fallbacks": base + ctrl.fallbacks,
+                "wall_s": time.perf_counter() - t0}
+
+
 def run_track(args, name: str) -> dict:
-    from jlmpc.racing import RacingConfig, RacingLMPC, race
+    from jlmpc.racing import RacingConfig, RacingLMPC
     from rollouts.envs import track as trk
 
+    ckpt = Checkpoint.open(args, f"ch9-racing-{name}")
     track = trk.get_track(TRACK_NAMES[name])
     cfg = RacingConfig(lateral_accel_max=args.ay_margin * args.mu * G)
     laps = 5 if args.quick else args.laps
@@ -198,16 +226,15 @@ def run_track(args, name: str) -> dict:
         f(np.zeros(6), np.zeros(2))        # compile outside the timed loop
         compile_s = time.perf_counter() - t0
         ctrl = RacingLMPC(cfg, track, backend=args.backend)
-        t0 = time.perf_counter()
-        res = race(f, track, cfg, n_path_laps=args.path_laps, n_lmpc_laps=laps,
-                   seed=args.seed, controller=ctrl,
-                   progress=lambda j, T, kind, v, p=plant: print(
-                       f"  [{name}/{p}] lap {j:2d} {kind:5s} {T:6.2f} s"
-                       f"{'  LEFT THE TRACK' if v else ''}", flush=True))
+        _progress.note(args, f"ch9-racing-{name}: {plant}: {args.path_laps} path-following "
+                             f"laps, then {laps} LMPC laps")
+        out = ckpt.stage(plant, lambda start, save, f=f, ctrl=ctrl, plant=plant: _drive(
+            args, name, plant, f, track, cfg, laps, ctrl, start, save))
+        res = out["result"]
         summ = _summary(res, track, cfg.dt, args.mu, args.path_laps)
-        summ["wall_s"] = time.perf_counter() - t0
+        summ["wall_s"] = out["wall_s"]
         summ["plant_compile_s"] = compile_s
-        summ["clarabel_fallback_solves"] = ctrl.fallbacks
+        summ["clarabel_fallback_solves"] = out["clarabel_fallbacks"]
         runs[plant] = (res, summ)
         summaries[plant] = summ
         lt = summ["lap_times_s"]
