@@ -2,7 +2,7 @@
 to the API must change this list on purpose), every exported name exists and is public, no
 library module imports another package's private module or name, and the one-way
 dependencies hold (rollouts never imports jlmpc; jlmpc and the tests never import
-experiments)."""
+experiments, but for tests/experiments/, the tests of that layer's own modules)."""
 
 from __future__ import annotations
 
@@ -55,7 +55,8 @@ PUBLIC = {
         "trajectory_violation", "tv_convex_q", "tv_safe_set", "tv_sampled_q",
     },
     "jlmpc.racing": {
-        "ATVModel", "LocalConvexSafeSet", "QPLayout", "RACING_OSQP", "RaceResult", "RacingConfig",
+        "ATVModel", "LocalConvexSafeSet", "QPLayout", "RACING_OSQP", "RaceResult", "RaceState",
+        "RacingConfig",
         "RacingLMPC", "StepData", "StepSolution", "atv_model", "crossing_times", "epanechnikov",
         "kinematics", "kinematics_jacobian", "local_convex_safe_set", "local_linear_regression",
         "qp_layout", "race", "velocity_models",
@@ -155,6 +156,8 @@ def test_dependencies_go_one_way():
             assert module.split(".")[0] != "jlmpc", path
     for top in ("jlmpc", "tests"):
         for path in (ROOT / top).rglob("*.py"):
+            if path.is_relative_to(ROOT / "tests" / "experiments"):
+                continue
             for module, _ in _imports(path):
                 assert module.split(".")[0] != "experiments", path
 

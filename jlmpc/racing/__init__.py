@@ -14,6 +14,7 @@ from jlmpc.racing.lmpc import StepData as StepData
 from jlmpc.racing.lmpc import StepSolution as StepSolution
 from jlmpc.racing.lmpc import qp_layout as qp_layout
 from jlmpc.racing.loop import RaceResult as RaceResult
+from jlmpc.racing.loop import RaceState as RaceState
 from jlmpc.racing.loop import crossing_times as crossing_times
 from jlmpc.racing.loop import race as race
 from jlmpc.racing.safe_set import LocalConvexSafeSet as LocalConvexSafeSet
@@ -25,8 +26,8 @@ from jlmpc.racing.sysid import local_linear_regression as local_linear_regressio
 from jlmpc.racing.sysid import velocity_models as velocity_models
 
 __all__ = [
-    "ATVModel", "LocalConvexSafeSet", "QPLayout", "RACING_OSQP", "RaceResult", "RacingConfig",
-    "RacingLMPC", "StepData", "StepSolution", "atv_model", "crossing_times", "epanechnikov",
-    "kinematics", "kinematics_jacobian", "local_convex_safe_set", "local_linear_regression",
-    "qp_layout", "race", "velocity_models",
+    "ATVModel", "LocalConvexSafeSet", "QPLayout", "RACING_OSQP", "RaceResult", "RaceState",
+    "RacingConfig", "RacingLMPC", "StepData", "StepSolution", "atv_model", "crossing_times",
+    "epanechnikov", "kinematics", "kinematics_jacobian", "local_convex_safe_set",
+    "local_linear_regression", "qp_layout", "race", "velocity_models",
 ]
