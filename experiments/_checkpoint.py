@@ -196,6 +196,8 @@ def load_stage(folder: Path, stage: str):
     meta = load_meta(folder, stage)
     if meta is None:
         return None
+    if meta.get("format") != FORMAT:
+        raise ValueError(f"checkpoint format {meta.get('format')!r}, this code reads {FORMAT}")
     with np.load(folder / meta["arrays"], allow_pickle=False) as z:
         arrays = {k: z[k] for k in z.files}
     return decode(meta["value"], arrays), bool(meta["done"])
@@ -256,8 +258,16 @@ class Checkpoint:
         return cls(folder, False)
 
     def load(self, name: str):
-        """(value, done) of stage `name`, or None."""
-        return load_stage(self.folder, name) if self.resume else None
+        """(value, done) of stage `name`, or None; SystemExit with one line when it cannot be
+        read (e.g. written by another version of the code)."""
+        if not self.resume:
+            return None
+        try:
+            return load_stage(self.folder, name)
+        except (OSError, ValueError, TypeError, KeyError, AttributeError) as e:
+            raise SystemExit(f"jlmpc: cannot resume from {self.folder / name}.json: "
+                             f"{type(e).__name__}: {e}; run without --resume to start "
+                             "afresh") from e
 
     def save(self, name: str, value, done: bool = False) -> None:
         save_stage(self.folder, name, value, done)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from experiments import _progress
 from experiments._ch5 import common_rows, plot_step_time, plot_steps, run_configs, summary
 from experiments._checkpoint import Checkpoint
 from experiments._output import save_figure
@@ -63,6 +64,7 @@ def run(args) -> dict:
     iterations = min(args.iterations, 8) if args.quick else args.iterations
     runs = run_configs(problem, x0, u0, configs, 4, True, iterations,
                        ckpt=ckpt, args=args)
+    _progress.note(args, "ch5-double-integrator: sampling check of Assumption 4")
     a4 = check_assumption4_double_integrator(args.v_max, args.dt,
                                             samples=20_000 if args.quick else 100_000)
     _plots(runs, (x0, u0), args.out)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from experiments import _progress
 from experiments._ch5 import common_rows, plot_step_time, plot_steps, run_configs, summary
 from experiments._checkpoint import Checkpoint
 from experiments._output import save_figure
@@ -90,6 +91,8 @@ def run(args) -> dict:
     verts = goal_vertices(problem.goal)
     base = runs[0]                                   # the P = 15 run, as the authors' script
     checks = {}
+    _progress.note(args, f"ch5-dubins-racing: sampling checks of Assumption 6 ({samples} samples "
+                         f"each)")
     for j in CHECK_ITERATIONS:
         if j <= len(base["iterations_x"]):
             x, u = base["iterations_x"][j - 1], base["iterations_u"][j - 1]

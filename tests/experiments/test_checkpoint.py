@@ -123,6 +123,18 @@ def test_stage_resumes_from_partial_and_skips_done(tmp_path):
     assert ck.load_stage(c.folder, "a") == ("fresh", True)
 
 
+def test_unreadable_stage_is_a_one_line_error(tmp_path):
+    c = ck.Checkpoint.open(_args(tmp_path), "demo")
+    c.save("a", np.arange(2.0))
+    meta = json.loads((c.folder / "a.json").read_text())
+    meta["value"] = {"$namedtuple": "jlmpc.memory:Memory", "fields": {"x": 1}}  # old layout
+    (c.folder / "a.json").write_text(json.dumps(meta))
+    c = ck.Checkpoint.open(_args(tmp_path, resume=True), "demo", log=lambda m: None)
+    with pytest.raises(SystemExit) as e:
+        c.load("a")
+    assert "cannot resume" in str(e.value) and "\n" not in str(e.value)
+
+
 def test_leftovers_and_a_crash_while_saving_are_ignored(tmp_path, monkeypatch):
     ck.save_stage(tmp_path, "s", {"x": np.arange(3.0)}, done=False)
     # leftovers of a killed save: a temporary file, and an arrays file no metadata names
