@@ -101,7 +101,10 @@ def test_learn_resumed_from_a_checkpoint_equals_an_uninterrupted_run():
     states = []
     full = learn(PROB, X0, first, 3, 3, checkpoint=states.append)
     assert len(states) == 3 and full.ok
-    resumed = learn(PROB, X0, first, 3, 3, start=states[0])
+    again = []
+    resumed = learn(PROB, X0, first, 3, 3, start=states[0], checkpoint=again.append)
+    assert len(again) == 2                                 # iterations 2 and 3 only
+    assert resumed.stats[0] is states[0].stats[0]          # iteration 1 not run again
     assert np.array_equal(resumed.iteration_cost, full.iteration_cost)
     for a, b in zip(full.trajectories, resumed.trajectories, strict=True):
         assert np.array_equal(a.x, b.x) and np.array_equal(a.u, b.u)

@@ -63,9 +63,12 @@ def killed_and_resumed(tmp_path, name, stage, min_seq, *args):
     _, err = a.communicate(timeout=300)
     assert a.returncode == 0, err
     assert b.returncode == -signal.SIGKILL and not (cut / "results.json").exists()
+    written = (cut / "checkpoint" / "args.json").stat()
     r = subprocess.run(command(name, cut, "--resume", *args), capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 0, r.stderr
+    again = (cut / "checkpoint" / "args.json").stat()     # continued, not cleared and redone
+    assert (again.st_ino, again.st_mtime_ns) == (written.st_ino, written.st_mtime_ns)
     return (json.loads((full / "results.json").read_text()),
             json.loads((cut / "results.json").read_text()), meta, r.stderr)
 

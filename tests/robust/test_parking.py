@@ -135,6 +135,7 @@ def test_lmpc_resumed_from_a_checkpoint_equals_an_uninterrupted_run():
     full = run_lmpc(prob, jax.random.PRNGKey(1), R=1000, iterations=4, checkpoint=states.append)
     assert len(states) == 5 and len(states[-1].records) == len(full)
     resumed = run_lmpc(prob, jax.random.PRNGKey(99), R=1000, iterations=4, start=states[1])
+    assert resumed[1] is states[1].records[1]              # not run again
     assert len(resumed) == len(full)
     for a, b in zip(full, resumed):
         for x, y in zip(a, b):
