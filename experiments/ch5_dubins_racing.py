@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from experiments import _progress
 from experiments._args import positive_int
 from experiments._ch5 import (
     bound_lines,
@@ -16,6 +17,7 @@ from experiments._ch5 import (
     run_configs,
     summary,
 )
+from experiments._checkpoint import Checkpoint
 from experiments._compare import Close, Equal, row
 from experiments._output import integer_ticks, save_figure
 from jlmpc.examples import RACING_R, dubins_racing, racing_first_trajectory
@@ -107,14 +109,18 @@ def _plots(runs, first, checks, out):
 
 
 def run(args) -> dict:
+    ckpt = Checkpoint.open(args, "ch5-dubins-racing")
     problem = dubins_racing()
     x0, u0 = racing_first_trajectory(problem)
     configs = [CONFIGS[0], CONFIGS[2]] if args.quick else CONFIGS
     samples = min(args.samples, 10_000) if args.quick else args.samples
-    runs = run_configs(problem, x0, u0, configs, 4, True, args.iterations)
+    runs = run_configs(problem, x0, u0, configs, 4, True, args.iterations,
+                       ckpt=ckpt, args=args)
     verts = goal_vertices(problem.goal)
     base = runs[0]                                   # the P = 15 run, as the authors' script
     checks = {}
+    _progress.note(args, f"ch5-dubins-racing: sampling checks of Assumption 6 ({samples} samples "
+                         f"each)")
     for j in CHECK_ITERATIONS:
         if j <= len(base["iterations_x"]):
             x, u = base["iterations_x"][j - 1], base["iterations_u"][j - 1]

@@ -16,6 +16,7 @@ from experiments._ch5 import (
     run_configs,
     summary,
 )
+from experiments._checkpoint import Checkpoint
 from experiments._compare import Equal, Holds, row
 from experiments._output import integer_ticks, save_figure
 from jlmpc.examples import dubins_obstacle
@@ -79,6 +80,7 @@ def _plots(runs, first, out):
 
 
 def run(args) -> dict:
+    ckpt = Checkpoint.open(args, "ch5-obstacle")
     problem = dubins_obstacle()
     x0, u0 = dubins_first_trajectory(problem)
     configs = [CONFIGS[0], CONFIGS[2]] if args.quick else CONFIGS
@@ -87,7 +89,8 @@ def run(args) -> dict:
     if not (np.isfinite(progress) and progress >= 0):
         raise ValueError(f"ch5-obstacle: argument '--progress' must be a number >= 0, got "
                          f"{progress!r}")
-    runs = run_configs(problem, x0, u0, configs, 6, False, iterations, progress=progress)
+    runs = run_configs(problem, x0, u0, configs, 6, False, iterations, progress=progress,
+                       ckpt=ckpt, args=args)
     _plots(runs, (x0, u0), args.out)
     rows = common_rows(runs, THESIS["converged_steps"], "Figure 5.5")
     for conf_row in rows[:len(runs)]:
