@@ -46,6 +46,7 @@ class Status(Result):
     MAX_ITER = 4
     NUMERICAL_ERROR = 5
     NOT_RUN = 6
+    INVALID_INPUT = 7
 
 
 Status.describe({
@@ -57,6 +58,8 @@ Status.describe({
     Status.NUMERICAL_ERROR: "a numerical failure (non-finite iterates, a failed factorisation, "
                             "or data that changed rows fixed at set-up)",
     Status.NOT_RUN: "not solved (e.g. a closed-loop step after arrival)",
+    Status.INVALID_INPUT: "not solved: invalid input (NaN, +-inf in P, q or A, l > u, "
+                          "l = +inf or u = -inf, or P not symmetric positive semidefinite)",
 })
 
 

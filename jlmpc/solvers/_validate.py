@@ -1,0 +1,280 @@
+"""What makes a QP invalid, and the cheap tests for it: concrete data get a message naming the
+argument (NumPy), traced data a flag folded into the status (`Status.INVALID_INPUT`, jnp).
+
+A QP (P, q, A, l, u) in the canonical form (`_qp.QP`) is invalid when
+
+* P, q or A has a NaN or +-inf entry, or l or u a NaN;
+* a row has l > u, l = +inf or u = -inf (+-inf or beyond +-`INF`: bounds at or beyond `INF`
+  are infinite, so l = `INF` is an infinite lower bound);
+* P is not symmetric: max|P - P'| > tol * max|P_ij| (a SciPy sparse P with no entry below
+  the diagonal stands for its upper triangle, as both host solvers read it);
+* P is not positive semidefinite: P + tol * max|P_ij| * I has no Cholesky factor, i.e. the
+  smallest eigenvalue of P is below -tol * max|P_ij| (up to round-off);
+
+tol = max(1e-9, 100 eps) of P's dtype (1e-9 in float64, 1.2e-5 in float32), relative to the
+largest entry of P (P = 0, an LP, is valid).
+
+NumPy (concrete data): `p_error(P)` (square, finite, symmetric, PSD: a Cholesky per
+connected block of P's sparsity pattern, none for a diagonal P; done once per P: at `init` /
+`update` of a host state, once per `solve_qp` call), `a_error(A)` and `vector_error(q, l, u)`
+(after the one vectorised test `vectors_ok`, the only per-solve cost on the host hot path)
+return a message or None. jnp (traced data): `invalid_matrices(P, A)` and
+`invalid_vectors(q, l, u)` are a few reductions. The PSD part of `invalid_matrices` is the
+necessary conditions only (diag(P) >= -t and every 2x2 principal minor >= -t,
+t = tol * max|P_ij|): P = -I and most indefinite P are caught, a P whose indefiniteness shows
+only in larger minors is not. P is usually static: concrete P is checked in full (`init`,
+`solve_qp` with `check=True`).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse import csgraph
+
+from jlmpc.solvers._qp import INF
+from jlmpc.solvers._solution import Solution, Stats, Status
+
+#: Relative tolerance of the symmetry and PSD tests (at least 100 eps of P's dtype).
+RTOL = 1e-9
+
+#: Above this block size the PSD error message omits the smallest eigenvalue (cost).
+_EIG_REPORT_MAX = 1000
+
+
+def tolerance(dtype) -> float:
+    """The relative tolerance of the symmetry and PSD tests for P of this dtype."""
+    dt = np.dtype(dtype)
+    eps = np.finfo(dt if np.issubdtype(dt, np.floating) else np.float64).eps
+    return max(RTOL, 100.0 * float(eps))
+
+
+# ----------------------------------------------------------------------------- NumPy
+
+def _num(v) -> str:
+    return repr(float(v))
+
+
+def _entry(name, idx) -> str:
+    return f"{name}[{', '.join(str(int(i)) for i in idx)}]"
+
+
+def nonfinite_error(name, M, expected="finite numbers") -> str | None:
+    """Message for the first NaN/inf of dense or sparse M, or None."""
+    if sp.issparse(M):
+        C = sp.coo_matrix(M)
+        bad = ~np.isfinite(C.data)
+        if not bad.any():
+            return None
+        k = int(np.argmax(bad))
+        idx, v = (C.row[k], C.col[k]), C.data[k]
+    else:
+        M = np.asarray(M)
+        bad = ~np.isfinite(M)
+        if not bad.any():
+            return None
+        idx = np.argwhere(bad)[0]
+        v = M[tuple(idx)]
+    return f"argument {name!r} has {_entry(name, idx)} = {_num(v)}: expected {expected}"
+
+
+def _as_symmetric(P, tol):
+    """(P as a symmetric dense or sparse matrix, None) or (None, message)."""
+    s = abs(P).max() if P.shape[0] else 0.0
+    if sp.issparse(P):
+        if sp.tril(P, -1).count_nonzero() == 0:   # upper triangle (OSQP's convention)
+            U = sp.triu(P, format="csr")
+            return (U + sp.triu(U, 1).T).tocsr(), None
+        D = sp.coo_matrix(P - P.T)
+        if D.nnz == 0 or abs(D.data).max() <= tol * s:
+            return P.tocsr(), None
+        k = int(np.argmax(abs(D.data)))
+        i, j = int(D.row[k]), int(D.col[k])
+        Pc = P.tocsr()
+        a, b = Pc[i, j], Pc[j, i]
+    else:
+        D = np.abs(P - P.T)
+        if D.size == 0 or D.max() <= tol * s:
+            return P, None
+        i, j = (int(v) for v in np.unravel_index(np.argmax(D), D.shape))
+        a, b = P[i, j], P[j, i]
+    return None, (f"argument 'P' must be symmetric: P[{i}, {j}] = {_num(a)} but P[{j}, {i}] = "
+                  f"{_num(b)} (tolerance {tol:.3g} max|P_ij|)")
+
+
+def _psd_message(lam: float | None, tol: float) -> str:
+    got = "" if lam is None else f", got a smallest eigenvalue of {_num(lam)}"
+    return (f"argument 'P' must be positive semidefinite (a convex objective): expected "
+            f"eigenvalues >= -{tol:.3g} max|P_ij|{got}")
+
+
+def _psd_error(S, tol) -> str | None:
+    """None if symmetric S (dense or sparse) is PSD within tol (module docstring)."""
+    n = S.shape[0]
+    if n == 0:
+        return None
+    dense = not sp.issparse(S)
+    s = float(np.abs(S).max() if dense else abs(S).max())
+    if s == 0.0:
+        return None
+    d = np.asarray(S.diagonal(), np.float64)
+    if d.min() < -tol * s:
+        i = int(np.argmin(d))
+        return _psd_message(None, tol) + f", got P[{i}, {i}] = {_num(d[i])}"
+    G = sp.csr_matrix(S != 0) if dense else (S != 0).tocsr()
+    G.setdiag(False)
+    G.eliminate_zeros()
+    if G.nnz == 0:                      # diagonal: the diagonal test decides
+        return None
+    ncomp, labels = csgraph.connected_components(G, directed=False)
+    sizes = np.bincount(labels, minlength=ncomp)
+    for c in np.nonzero(sizes > 1)[0]:
+        idx = np.nonzero(labels == c)[0]
+        B = (S[np.ix_(idx, idx)] if dense else S[idx][:, idx].toarray()) / s
+        B = np.asarray(B, np.float64) + tol * np.eye(idx.size)
+        try:
+            np.linalg.cholesky(B)
+        except np.linalg.LinAlgError:
+            lam = None
+            if idx.size <= _EIG_REPORT_MAX:
+                lam = s * (float(np.linalg.eigvalsh(B - tol * np.eye(idx.size))[0]))
+            return _psd_message(lam, tol)
+    return None
+
+
+def p_error(P, dtype=None, psd: bool = True) -> str | None:
+    """The first problem with P [nz, nz] (dense or SciPy sparse), or None: not square,
+    non-finite, not symmetric, or (psd) not PSD, with the tolerance of `dtype` (default P's
+    own; module docstring)."""
+    if len(P.shape) != 2 or P.shape[0] != P.shape[1]:
+        return f"argument 'P' must be square, got shape {tuple(P.shape)}"
+    msg = nonfinite_error("P", P)
+    if msg:
+        return msg
+    tol = tolerance(P.dtype if dtype is None else dtype)
+    S, msg = _as_symmetric(P if sp.issparse(P) else np.asarray(P, np.float64), tol)
+    if msg or not psd:
+        return msg
+    return _psd_error(S, tol)
+
+
+def a_error(A) -> str | None:
+    """The first non-finite entry of A [nc, nz] (dense or SciPy sparse), or None."""
+    return nonfinite_error("A", A)
+
+
+def matrix_error(P, A, dtype=None) -> str | None:
+    """`p_error(P, dtype)` or `a_error(A)`."""
+    return p_error(P, dtype) or a_error(A)
+
+
+def vectors_ok(q, l, u) -> bool:
+    """The one cheap per-solve test of q [nz], l, u [nc] (any leading batch axes)."""
+    return bool(np.isfinite(q).all() and ((l <= u) & (l < INF) & (u > -INF)).all())
+
+
+def vector_error(q, l, u) -> str | None:
+    """The first problem with q [nz], l, u [nc] (module docstring), or None."""
+    q, l, u = np.asarray(q), np.asarray(l), np.asarray(u)
+    if vectors_ok(q, l, u):
+        return None
+    msg = nonfinite_error("q", q)
+    if msg:
+        return msg
+    for name, v, side in (("l", l, "-inf for a missing lower bound"),
+                          ("u", u, "+inf for a missing upper bound")):
+        if np.isnan(v).any():
+            return f"argument {name!r} has {_entry(name, np.argwhere(np.isnan(v))[0])} = nan: " \
+                   f"expected a number ({side})"
+    if (l >= INF).any():
+        i = np.argwhere(l >= INF)[0]
+        return f"{_entry('l', i)} = {_num(l[tuple(i)])}: a lower bound must be below +INF " \
+               f"({INF:g}); a row without a lower bound has l = -inf"
+    if (u <= -INF).any():
+        i = np.argwhere(u <= -INF)[0]
+        return f"{_entry('u', i)} = {_num(u[tuple(i)])}: an upper bound must be above -INF " \
+               f"(-{INF:g}); a row without an upper bound has u = +inf"
+    i = tuple(np.argwhere(l > u)[0])
+    return f"{_entry('l', i)} = {_num(l[i])} > {_entry('u', i)} = {_num(u[i])}: each lower " \
+           f"bound must not exceed its upper bound (l <= u)"
+
+
+def raise_if(msg: str | None, where: str, problem: int | None = None) -> None:
+    """ValueError `where: [problem b of the batch: ]msg` when msg is not None."""
+    if msg is not None:
+        batch = "" if problem is None else f"problem {problem} of the batch: "
+        raise ValueError(f"{where}: {batch}{msg}")
+
+
+def invalid_solution(nz: int, nc: int) -> Solution:
+    """The host solvers' result for an invalid problem (NumPy; never solved)."""
+    return Solution(np.full(nz, np.nan), np.full(nc, np.nan), np.nan,
+                    int(Status.INVALID_INPUT), Stats(0, np.nan, np.nan, np.nan))
+
+
+# ----------------------------------------------------------------------------- jnp
+
+def invalid_vectors(q, l, u):
+    """bool []: q [nz], l, u [nc] invalid (one problem; jnp, traceable)."""
+    return ~(jnp.all(jnp.isfinite(q)) & jnp.all((l <= u) & (l < INF) & (u > -INF)))
+
+
+def invalid_matrices(P, A):
+    """bool []: P [nz, nz], A [nc, nz] invalid: non-finite, asymmetric, or failing the
+    necessary PSD conditions (module docstring; jnp, traceable)."""
+    tol = tolerance(P.dtype)
+    finite = jnp.all(jnp.isfinite(P)) & jnp.all(jnp.isfinite(A))
+    Pf = jnp.where(jnp.isfinite(P), P, 0.0)
+    s = jnp.max(jnp.abs(Pf), initial=0.0)
+    Pn = Pf / jnp.where(s > 0, s, 1.0)
+    sym = jnp.max(jnp.abs(Pn - Pn.T), initial=0.0) <= tol
+    d = jnp.diag(Pn) + tol
+    minors = (Pn * Pn <= jnp.outer(d, d)) | jnp.eye(P.shape[0], dtype=bool)
+    return ~(finite & sym & jnp.all(d >= 0) & jnp.all(minors))
+
+
+def benign(bad, *vs):
+    """vs (q, l, u, warm starts; [n] or [B, n] for bad [] or [B]) with a bad problem's rows
+    zeroed: q = 0, l = u = 0 is solved by z = 0 at once, so an invalid problem costs no
+    iterations and poisons no batch (its result is discarded by `mark_invalid`)."""
+    def zero(v):
+        b = jnp.reshape(bad, bad.shape + (1,) * (v.ndim - bad.ndim))
+        return jnp.where(b, jnp.zeros_like(v), v)
+
+    return tuple(zero(v) for v in vs)
+
+
+def benign_matrices(bad, P, A):
+    """P, A of an invalid state replaced by finite ones (P = I where P is invalid, A's
+    non-finite entries 0): the solves then cost little; their results are discarded."""
+    P = jnp.where(bad, jnp.eye(P.shape[0], dtype=P.dtype), P)
+    return P, jnp.where(jnp.isfinite(A), A, 0.0)
+
+
+def valid_calibration(Q, L, U):
+    """Calibration problems Q [k, nz], L, U [k, nc] with the invalid ones replaced by the first
+    valid one (by zeros if none is), so one bad problem does not set rho or the row kinds."""
+    bad = jax.vmap(invalid_vectors)(Q, L, U)
+    first = jnp.argmin(bad)
+    none = jnp.all(bad)
+
+    def fix(V):
+        rep = jnp.where(none, jnp.zeros_like(V[first]), V[first])
+        return jnp.where(bad[:, None], rep[None], V)
+
+    return fix(Q), fix(L), fix(U)
+
+
+def mark_invalid(sol: Solution, bad) -> Solution:
+    """sol with status INVALID_INPUT, x, y, obj NaN, iterations 0 and NaN residuals where
+    `bad` (bool [] or [B], jnp)."""
+    nan = jnp.asarray(jnp.nan, sol.x.dtype)
+    bx = bad[..., None]
+    st = sol.stats
+    stats = Stats(jnp.where(bad, 0, st.iterations), jnp.where(bad, nan, st.prim_res),
+                  jnp.where(bad, nan, st.dual_res), jnp.where(bad, nan, st.gap))
+    return Solution(jnp.where(bx, nan, sol.x), jnp.where(bx, nan, sol.y),
+                    jnp.where(bad, nan, sol.obj),
+                    jnp.where(bad, jnp.int32(Status.INVALID_INPUT), sol.status), stats)
