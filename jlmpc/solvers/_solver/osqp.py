@@ -123,6 +123,20 @@ class OSQPSession:
         self.setups += 1
 
     def solve(self, P, q, A, l, u, x0=None, y0=None, warm_start: bool = True) -> Solution:
+        """One solve (class docstring). Where OSQP refuses the data (its own validation, a
+        failed KKT factorisation: `OSQPException`) the status is NUMERICAL_ERROR, never an
+        exception (under jit this runs inside a callback), and the next call sets up anew.
+        The front door validates the data first (`_validate`), so this is a safety net."""
+        try:
+            return self._solve(P, q, A, l, u, x0, y0, warm_start)
+        except osqp.OSQPException:
+            self._solver = None
+            self._P_in = self._A_in = self._P_obj = None
+            nz, nc = np.shape(q)[0], np.shape(l)[0]
+            return Solution(np.full(nz, np.nan), np.full(nc, np.nan), np.nan,
+                            int(Status.NUMERICAL_ERROR), Stats(0, np.nan, np.nan, np.nan))
+
+    def _solve(self, P, q, A, l, u, x0, y0, warm_start) -> Solution:
         q = np.asarray(q, dtype=np.float64)
         l, u = _clip_bounds(l), _clip_bounds(u)
         pending, self._pending = self._pending, None
