@@ -1,11 +1,11 @@
-"""The canonical QP of the solver layer (OSQP's form), its checks and its row kinds.
+"""The canonical QP of the solver layer (OSQP's form), its shape checks and its row kinds.
 
     minimise    1/2 z' P z + q' z
     subject to  l <= A z <= u
 
 with `P` symmetric positive semidefinite, `l[i] = u[i]` for an equality and +-inf (or
 +-`INF`) for a missing side. An LP is the case `P = 0`. Every problem builder emits this form
-and every solver accepts it.
+and every solver accepts it. What makes the values invalid, and the checks: `_validate`.
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ class QP(NamedTuple):
         return self.l.shape[-1]
 
 
-# ----------------------------------------------------------------------------- checks
+# ----------------------------------------------------------------------------- shapes
 
 _ARG_NDIM = {"P": 2, "q": 1, "A": 2, "l": 1, "u": 1, "x0": 1, "y0": 1}
 _ARG_SHAPE = {"P": "(nz, nz)", "q": "(nz,)", "A": "(nc, nz)", "l": "(nc,)", "u": "(nc,)",
@@ -92,32 +92,6 @@ def parse_batch(args: dict, where: str = "solve_qp") -> tuple[dict, int | None]:
     if len(sizes) > 1:
         raise ValueError(f"{where}: batch sizes differ between arguments: {batch}")
     return batch, (sizes.pop() if sizes else None)
-
-
-def check_qp_values(P, l, u, where: str = "solve_qp") -> None:
-    """Value checks done on concrete (numpy) data: P symmetric PSD, l <= u, no NaN."""
-    P = np.asarray(P, dtype=float)
-    l, u = np.asarray(l, dtype=float), np.asarray(u, dtype=float)
-    for name, arr in (("P", P), ("l", l), ("u", u)):
-        if np.isnan(arr).any():
-            raise ValueError(f"{where}: argument {name!r} contains NaN")
-    if not np.isfinite(P).all():
-        raise ValueError(f"{where}: argument 'P' must be finite")
-    if not np.allclose(P, P.T, rtol=1e-9, atol=1e-12 * max(1.0, np.abs(P).max(initial=0.0))):
-        raise ValueError(f"{where}: argument 'P' must be symmetric")
-    if P.size:
-        lam_min = np.linalg.eigvalsh(P).min()
-        scale = max(1.0, np.abs(P).max())
-        if lam_min < -1e-9 * scale:
-            raise ValueError(
-                f"{where}: argument 'P' must be positive semidefinite, smallest eigenvalue "
-                f"{lam_min:.3g}")
-    bad = np.nonzero(l > u)[0]
-    if bad.size:
-        i = int(bad[0])
-        raise ValueError(
-            f"{where}: arguments 'l' and 'u' must satisfy l <= u, but l[{i}] = {l[i]:.6g} > "
-            f"u[{i}] = {u[i]:.6g}")
 
 
 # ----------------------------------------------------------------------------- rows

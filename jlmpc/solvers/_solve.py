@@ -31,13 +31,9 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.sparse as sp
 
+from jlmpc.solvers import _validate as val
 from jlmpc.solvers._adjoint import ImplicitKKT
-from jlmpc.solvers._qp import (
-    check_qp_values,
-    float_dtype,
-    parse_batch,
-    validate_qp_shapes,
-)
+from jlmpc.solvers._qp import float_dtype, parse_batch, validate_qp_shapes
 from jlmpc.solvers._solution import Solution, Stats
 from jlmpc.solvers._solver.admm import ADMM, Eliminate, JaxQPSettings, RhoRule
 from jlmpc.solvers._solver.admm_structure import QPStructure, dense_structure, detect_structure
@@ -152,29 +148,34 @@ def _is_traced(*args) -> bool:
 
 # ----------------------------------------------------------------------------- states
 
-@functools.partial(jax.tree_util.register_dataclass, data_fields=["data"],
+@functools.partial(jax.tree_util.register_dataclass, data_fields=["data", "invalid"],
                    meta_fields=["solver", "nz", "nc"])
 @dataclasses.dataclass(frozen=True)
 class SolverState:
     """What `init` returns for a JAX solver: the solver object (static) and its state pytree
-    (`data`: the scaled matrices, factor and rho; the raw P, A the adjoint differentiates).
-    A pytree: pass it into `jit`/`vmap`/`scan` like any array argument."""
+    (`data`: the scaled matrices, factor and rho; the raw P, A the adjoint differentiates;
+    `invalid`: bool [], P or A failed the traced checks (`_validate.invalid_matrices`), so
+    every solve is INVALID_INPUT; None: not checked). A pytree: pass it into
+    `jit`/`vmap`/`scan` like any array argument."""
 
     solver: object
     nz: int
     nc: int
     data: object
+    invalid: object = None
 
 
 @dataclasses.dataclass(frozen=True)
 class HostState:
     """What `init` returns for a host solver: the solver object, its session (a persistent C
-    solver instance: a handle, updated in place by each solve) and the matrices."""
+    solver instance: a handle, updated in place by each solve) and the matrices (checked
+    once, at `init` / `update`; `error` says why the last `A_data` are invalid)."""
 
     solver: object
     session: object
     P: object
     A: object
+    error: str | None = None   # invalid values from `update(A_data=...)`: solves INVALID_INPUT
 
     @property
     def nz(self) -> int:
@@ -210,7 +211,9 @@ def init(backend, P, A, l=None, u=None, q=None, *, settings=None,
                 or np.shape(A)[1] != np.shape(P)[0]:
             raise ValueError(f"init: arguments 'P' [nz, nz] and 'A' [nc, nz] expected, got "
                              f"{np.shape(P)} and {np.shape(A)}")
-        return HostState(solver, solver.session(), _host_matrix(P), _host_matrix(A))
+        Ph, Ah = _host_matrix(P), _host_matrix(A)
+        val.raise_if(val.matrix_error(Ph, Ah, _dtype(P)), "init")
+        return HostState(solver, solver.session(), Ph, Ah)
     nz = np.shape(P)[0] if np.ndim(P) == 2 else -1
     if np.ndim(P) != 2 or np.shape(P) != (nz, nz):
         raise ValueError(f"init: argument 'P' must have shape (nz, nz), got {np.shape(P)}")
@@ -243,24 +246,71 @@ def init(backend, P, A, l=None, u=None, q=None, *, settings=None,
         else:
             structure = dense_structure(nz, nc)
     solver = solver if solver is not None else as_solver(backend, settings, structure)
+    batch = {n: k for n, v in (("l", l), ("u", u), ("q", q)) if np.ndim(v) == 2}
+    _raise_invalid("init", batch, k, P, A, *((q, l, u) if l is not None else ()))
     dt = float_dtype(P, A)
     P, A = jnp.asarray(P, dt), jnp.asarray(A, dt)
     if l is None:
-        return SolverState(solver, nz, nc, solver.init(P, A, None, None, None, structure))
+        return _jax_state(solver, P, A, None, None, None, structure)
     k = k or 1
     L = jnp.broadcast_to(jnp.asarray(l, dt), (k, nc))
     U = jnp.broadcast_to(jnp.asarray(u, dt), (k, nc))
     Q = jnp.broadcast_to(jnp.zeros((nz,), dt) if q is None else jnp.asarray(q, dt), (k, nz))
-    return SolverState(solver, nz, nc, solver.init(P, A, L, U, Q, structure))
+    return _jax_state(solver, P, A, L, U, Q, structure)
+
+
+def _jax_state(solver, P, A, L, U, Q, structure) -> SolverState:
+    """`solver.init` with the traced checks: invalid P, A flag the state (and are replaced by
+    benign matrices), invalid calibration problems are replaced (`_validate`); on valid data
+    every value passes through unchanged."""
+    bad = val.invalid_matrices(P, A)
+    Ps, As = val.benign_matrices(bad, P, A)
+    if L is not None:
+        Q, L, U = val.valid_calibration(Q, L, U)
+    data = solver.init(Ps, As, L, U, Q, structure)
+    return SolverState(solver, P.shape[0], A.shape[0], data, bad)
+
+
+def _dtype(M):
+    """The dtype of a (host) matrix or array-like, as given (the checks' tolerance)."""
+    return M.dtype if hasattr(M, "dtype") else np.asarray(M).dtype
+
+
+def _raise_invalid(where, batch, B, P, A, q=None, l=None, u=None) -> None:
+    """ValueError naming `where` (and the problem of a batch) for the first invalid value of
+    concrete data (`_validate`); traced arguments are not checked here. batch: the names
+    that carry a leading axis B."""
+    if not _is_traced(P, A):
+        Pn, An = np.asarray(P), np.asarray(A)
+        for name, M, err in (("P", Pn, val.p_error), ("A", An, val.a_error)):
+            if name in batch:
+                for b in range(B):
+                    val.raise_if(err(M[b]), where, b)
+            else:
+                val.raise_if(err(M), where)
+    if l is None or _is_traced(q, l, u):
+        return
+    qn = np.zeros(np.shape(P)[-1]) if q is None else np.asarray(q)
+    ln, un = np.asarray(l), np.asarray(u)
+    if val.vectors_ok(qn, ln, un):
+        return
+    if not batch.keys() & {"q", "l", "u"}:
+        val.raise_if(val.vector_error(qn, ln, un), where)
+    for b in range(B):
+        val.raise_if(val.vector_error(*(v[b] if n in batch else v
+                                        for n, v in (("q", qn), ("l", ln), ("u", un)))), where, b)
 
 
 def update(state, P=None, A=None, *, A_data=None):
     """A host state for new values of P and/or A. With the same sparsity pattern OSQP only
     updates its values (`Px`/`Ax`, no new set-up). The fixed-pattern path: `A_data` [nnz],
     new values for the CSC pattern of the state's sparse A; they go to the session (the
-    state, returned as is, keeps A as the pattern). JAX states depend on the values of P and
-    A (scaling, factor): call `init` again; refused here."""
+    state, returned as is, keeps A as the pattern). A new P or A is checked (ValueError on
+    invalid values); non-finite `A_data` (per-step values) are not sent: the returned state's
+    solves are INVALID_INPUT until finite values come. JAX states depend on the values of P
+    and A (scaling, factor): call `init` again; refused here."""
     if isinstance(state, HostState):
+        error = state.error
         if A_data is not None:
             if A is not None or not sp.issparse(state.A):
                 raise ValueError("update: argument 'A_data' needs a state whose A is a sparse "
@@ -268,12 +318,19 @@ def update(state, P=None, A=None, *, A_data=None):
             if np.shape(A_data) != (state.A.nnz,):
                 raise ValueError(f"update: argument 'A_data' must have shape "
                                  f"({state.A.nnz},), got {np.shape(A_data)}")
-            state.session.set_values(state.A, A_data)
+            error = None if np.isfinite(A_data).all() else \
+                val.nonfinite_error("A_data", np.asarray(A_data))
+            if error is None:
+                state.session.set_values(state.A, A_data)
             if P is None:
-                return state
-        return HostState(state.solver, state.session,
-                         state.P if P is None else _host_matrix(P),
-                         state.A if A is None else _host_matrix(A))
+                return state if error == state.error else dataclasses.replace(state, error=error)
+        Pn = state.P if P is None else _host_matrix(P)
+        An = state.A if A is None else _host_matrix(A)
+        if P is not None:
+            val.raise_if(val.p_error(Pn, _dtype(P)), "update")
+        if A is not None:
+            val.raise_if(val.a_error(An), "update")
+        return HostState(state.solver, state.session, Pn, An, error)
     raise ValueError("update: a JAX solver state depends on the values of P and A; call "
                      "init again (inside jit it is traced like any other computation)")
 
@@ -290,16 +347,36 @@ def solve(state, q, l, u, x0=None, y0=None, *, adjoint: ImplicitKKT = ImplicitKK
     """Solves one QP with the state's P, A: q [nz], l, u [nc]; warm start x0 [nz], y0 [nc]
     (OSQP sign convention; default zeros for JAX solvers, the last solution for OSQP).
     JAX states: pure, differentiable (`adjoint`), and `vmap` over (q, l, u, x0, y0) shares
-    the state. Returns `Solution` (x [nz], y [nc], obj [], status [] int32, stats)."""
+    the state. Invalid q, l, u (NaN, +-inf in q, l > u, l = +inf, u = -inf) give
+    `Status.INVALID_INPUT` (no exception: this is the per-step path of the closed loops; host
+    states: one vectorised NumPy test per call). Returns `Solution` (x [nz], y [nc], obj [],
+    status [] int32, stats)."""
     _check_vectors("solve", (("q", q, state.nz), ("l", l, state.nc), ("u", u, state.nc),
                              ("x0", x0, state.nz), ("y0", y0, state.nc)))
     if isinstance(state, HostState):
-        return state.session.solve(state.P, q, state.A, l, u, x0, y0)
+        return _host_solve(state.session, state.P, q, state.A, l, u, x0, y0, state.error)
     dt = state.data.P.dtype
     x0 = jnp.zeros((state.nz,), dt) if x0 is None else jnp.asarray(x0, dt)
     y0 = jnp.zeros((state.nc,), dt) if y0 is None else jnp.asarray(y0, dt)
-    return adjoint.apply(state.solver, False, state.data, jnp.asarray(q, dt),
-                         jnp.asarray(l, dt), jnp.asarray(u, dt), x0, y0)
+    q, l, u = (jnp.asarray(v, dt) for v in (q, l, u))
+    bad = _invalid(state, val.invalid_vectors(q, l, u))
+    q, l, u, x0, y0 = val.benign(bad, q, l, u, x0, y0)
+    return val.mark_invalid(adjoint.apply(state.solver, False, state.data, q, l, u, x0, y0),
+                            bad)
+
+
+def _invalid(state: SolverState, bad_vectors):
+    """Problems that are INVALID_INPUT: their vectors or the state's matrices."""
+    return bad_vectors if state.invalid is None else bad_vectors | state.invalid
+
+
+def _host_solve(session, P, q, A, l, u, x0=None, y0=None, error=None) -> Solution:
+    """session.solve, or INVALID_INPUT without solving when `error` (the matrices') is set or
+    the one vectorised test of q, l, u fails."""
+    q, l, u = (np.asarray(v, np.float64) for v in (q, l, u))
+    if error is not None or not val.vectors_ok(q, l, u):
+        return val.invalid_solution(q.shape[0], l.shape[0])
+    return session.solve(P, q, A, l, u, x0, y0)
 
 
 def _stack(sols) -> Solution:
@@ -319,6 +396,7 @@ def solve_batch(state, Q, L, U, X0=None, Y0=None, *,
     cost B x its slowest problem); results equal `vmap(solve)` problem by problem (same
     iterations and statuses). Differentiable (per-problem KKT, P and A cotangents summed).
     Not for use under an outer `vmap` over problems (use `solve` there). Host states: a loop.
+    Invalid problems are INVALID_INPUT (as in `solve`), the others solved as without them.
     Returns a Solution with a leading axis B."""
     nz, nc = state.nz, state.nc
     shapes = {"Q": (Q, nz), "L": (L, nc), "U": (U, nc), "X0": (X0, nz), "Y0": (Y0, nc)}
@@ -342,35 +420,53 @@ def solve_batch(state, Q, L, U, X0=None, Y0=None, *,
         def row(v, b):
             return None if v is None else (v if np.ndim(v) == 1 else v[b])
 
-        return _stack([state.session.solve(state.P, row(Q, b), state.A, row(L, b), row(U, b),
-                                           row(X0, b), row(Y0, b)) for b in range(B)])
+        return _stack([_host_solve(state.session, state.P, row(Q, b), state.A, row(L, b),
+                                   row(U, b), row(X0, b), row(Y0, b), state.error)
+                       for b in range(B)])
     dt = state.data.P.dtype
 
     def full(v, n):
         v = jnp.zeros((n,), dt) if v is None else jnp.asarray(v, dt)
         return jnp.broadcast_to(v, (B, n))
 
-    return adjoint.apply(state.solver, True, state.data, full(Q, nz), full(L, nc), full(U, nc),
-                         full(X0, nz), full(Y0, nc))
+    Q, L, U, X0, Y0 = full(Q, nz), full(L, nc), full(U, nc), full(X0, nz), full(Y0, nc)
+    bad = _invalid(state, jax.vmap(val.invalid_vectors)(Q, L, U))
+    Q, L, U, X0, Y0 = val.benign(bad, Q, L, U, X0, Y0)
+    return val.mark_invalid(adjoint.apply(state.solver, True, state.data, Q, L, U, X0, Y0), bad)
 
 
 # ----------------------------------------------------------------------------- solve_qp
 
-def _host_loop(solver, P, q, A, l, u, x0=None, y0=None) -> Solution:
+def _host_loop(solver, P, q, A, l, u, x0=None, y0=None, dtype=None, where=None) -> Solution:
     """Solves a batch [B, ...] (P and A may be shared [nz, nz]/[nc, nz]) one by one, sharing
-    one session (set up once when P and A are shared)."""
+    one session (set up once when P and A are shared). P and A are checked once each when
+    shared (tolerance of `dtype`); invalid problems are INVALID_INPUT, or with `where` a
+    ValueError naming it and the problem, before anything is solved."""
+    B = q.shape[0]
+
+    def each(M, check):
+        return [check(M)] * B if M.ndim == 2 else [check(M[b]) for b in range(B)]
+
+    errors = [pe or ae for pe, ae in zip(each(P, lambda M: val.p_error(M, dtype)),
+                                         each(A, val.a_error))]
+    if where is not None:
+        for b in range(B):
+            val.raise_if(errors[b] or val.vector_error(q[b], l[b], u[b]), where, b)
     session = solver.session()
     out = []
-    for b in range(q.shape[0]):
+    for b in range(B):
         Pb = P if P.ndim == 2 else P[b]
         Ab = A if A.ndim == 2 else A[b]
-        out.append(session.solve(Pb, q[b], Ab, l[b], u[b],
-                                 None if x0 is None else x0[b], None if y0 is None else y0[b]))
+        out.append(_host_solve(session, Pb, q[b], Ab, l[b], u[b],
+                               None if x0 is None else x0[b], None if y0 is None else y0[b],
+                               errors[b]))
     return _stack(out)
 
 
 def _callback(solver, P, q, A, l, u, *warm):
-    """Host side of the pure_callback; inputs carry leading batch axes (size 1 if unbatched)."""
+    """Host side of the pure_callback; inputs carry leading batch axes (size 1 if unbatched).
+    Invalid problems come back INVALID_INPUT: nothing here raises on values."""
+    dtype = np.asarray(P).dtype
     P, q, A, l, u = (np.asarray(a, dtype=np.float64) for a in (P, q, A, l, u))
     batch = np.broadcast_shapes(P.shape[:-2], q.shape[:-1], A.shape[:-2], l.shape[:-1],
                                 u.shape[:-1], *(w.shape[:-1] for w in warm))
@@ -385,7 +481,7 @@ def _callback(solver, P, q, A, l, u, *warm):
         return np.broadcast_to(v, (*batch, n)).reshape(B, n)
 
     ws = [flat(np.asarray(w, np.float64), w.shape[-1]) for w in warm]
-    res = _host_loop(solver, Pf, flat(q, nz), Af, flat(l, nc), flat(u, nc), *ws)
+    res = _host_loop(solver, Pf, flat(q, nz), Af, flat(l, nc), flat(u, nc), *ws, dtype=dtype)
     return jax.tree_util.tree_map(lambda a: np.asarray(a).reshape(tuple(batch) + a.shape[1:]),
                                   res)
 
@@ -398,19 +494,19 @@ def _host_solve_qp(solver, P, q, A, l, u, x0, y0, check: bool) -> Solution:
            {"P": P, "q": q, "A": A, "l": l, "u": u}.items()}
     validate_qp_shapes(one["P"], one["q"], one["A"], one["l"], one["u"])
     if not _is_traced(P, q, A, l, u, x0, y0):
+        dtype = _dtype(P)
         Pn, qn, An, ln, un = (np.asarray(a, dtype=np.float64) for a in (P, q, A, l, u))
         warm = [None if w is None else np.asarray(w, np.float64) for w in (x0, y0)]
         if B is None:
+            error = val.matrix_error(Pn, An, dtype)
             if check:
-                check_qp_values(Pn, ln, un)
-            return solver.session().solve(Pn, qn, An, ln, un, *warm)
+                val.raise_if(error or val.vector_error(qn, ln, un), "solve_qp")
+            return _host_solve(solver.session(), Pn, qn, An, ln, un, *warm, error)
         ln = np.broadcast_to(ln, qn.shape[:1] + ln.shape[-1:])
         un = np.broadcast_to(un, qn.shape[:1] + un.shape[-1:])
-        if check:
-            for b in range(B):
-                check_qp_values(Pn if Pn.ndim == 2 else Pn[b], ln[b], un[b])
         warm = [None if w is None else np.broadcast_to(w, (B, w.shape[-1])) for w in warm]
-        return _host_loop(solver, Pn, qn, An, ln, un, *warm)
+        return _host_loop(solver, Pn, qn, An, ln, un, *warm, dtype=dtype,
+                          where="solve_qp" if check else None)
     if B is not None:
         raise ValueError("solve_qp: under jit, pass one problem and use jax.vmap for batches")
     dtype = jnp.result_type(q)
@@ -433,9 +529,7 @@ def _host_solve_qp(solver, P, q, A, l, u, x0, y0, check: bool) -> Solution:
 @functools.partial(jax.jit, static_argnames=("solver", "structure"))
 def _solve_qp_jit(P, q, A, l, u, x0, y0, solver, structure):
     """One problem (or a vmap of single problems whose P, A differ)."""
-    solver = _single_problem(solver)
-    data = solver.init(P, A, l[None], u[None], q[None], structure)
-    state = SolverState(solver, q.shape[0], l.shape[0], data)
+    state = _jax_state(_single_problem(solver), P, A, l[None], u[None], q[None], structure)
     return solve(state, q, l, u, x0, y0)
 
 
@@ -443,8 +537,8 @@ def _solve_qp_jit(P, q, A, l, u, x0, y0, solver, structure):
 def _solve_batch_shared_jit(P, Q, A, L, U, X0, Y0, solver, structure):
     """A batch sharing P, A: one state (rho calibrated on the first few problems)."""
     k = min(CALIBRATION_PROBLEMS, Q.shape[0])
-    data = solver.init(P, A, L[:k], U[:k], Q[:k], structure)
-    return solve_batch(SolverState(solver, Q.shape[1], L.shape[1], data), Q, L, U, X0, Y0)
+    state = _jax_state(solver, P, A, L[:k], U[:k], Q[:k], structure)
+    return solve_batch(state, Q, L, U, X0, Y0)
 
 
 def _jax_solve_qp(solver, backend, settings, P, q, A, l, u, x0, y0, check, structure
@@ -457,11 +551,8 @@ def _jax_solve_qp(solver, backend, settings, P, q, A, l, u, x0, y0, check, struc
     if structure is not None and (structure.nz, structure.nc) != (nz, nc):
         raise ValueError(f"solve_qp: argument 'structure' is for (nz, nc) = "
                          f"{(structure.nz, structure.nc)}, got {(nz, nc)}")
-    if check and not _is_traced(P, q, A, l, u):
-        Pn, ln, un = np.asarray(P), np.asarray(l), np.asarray(u)
-        for b in range(B or 1):
-            check_qp_values(Pn[b] if "P" in batch else Pn, ln[b] if "l" in batch else ln,
-                            un[b] if "u" in batch else un)
+    if check:
+        _raise_invalid("solve_qp", batch, B, P, A, q, l, u)
     if structure is None and _needs_structure(solver) and _is_host_array(P) \
             and _is_host_array(A):
         Pn, An = np.asarray(P), np.asarray(A)
