@@ -18,7 +18,13 @@ algorithm never depends on whether the arrays are traced:
   (`vmap_method="expand_dims"`: a vmapped call reaches the host once with the whole batch,
   solved in a loop that shares one session when P and A are shared). They are not
   differentiable (a callback has no derivative rule) and stay on the host inside a GPU
-  program: the JAX solvers are for that, differentiable through `ImplicitKKT`.
+  program: the JAX solvers are for that, differentiable through `ImplicitKKT`;
+* invalid input (`_validate`) is a named ValueError where the values are concrete
+  (`solve_qp` with `check=True`, `init`, `update`) and `Status.INVALID_INPUT` (x, y, obj
+  NaN) under tracing, inside a host callback, and from `solve`/`solve_batch` on a state (the
+  per-step path). P is checked once per state; a solve tests only q, l, u (one vectorised
+  test); an invalid member of a batch is replaced by a trivial problem before the solver
+  sees it, so the others are solved exactly as without it.
 """
 
 from __future__ import annotations
@@ -201,7 +207,11 @@ def init(backend, P, A, l=None, u=None, q=None, *, settings=None,
     chosen on (without l, u: rho = settings.rho); later solves may pass other q, l, u.
     structure: as from `qp_structure`; default: read from NumPy P and A (with the row kinds
     of the first l, u), dense for JAX arrays (module docstring). Host solvers take dense or
-    SciPy sparse matrices. Returns a `SolverState` (JAX) or `HostState` (host)."""
+    SciPy sparse matrices (a sparse P without entries below the diagonal is its upper
+    triangle). Concrete invalid P, A (and l, u, q of the JAX solvers) raise a ValueError
+    naming the argument (`_validate`; P's PSD test is done here, once per state); traced
+    ones flag the state: its solves are INVALID_INPUT. Returns a `SolverState` (JAX) or
+    `HostState` (host)."""
     solver = _resolve(backend, settings)
     if solver is not None and is_host(solver):
         if structure is not None:
@@ -234,6 +244,8 @@ def init(backend, P, A, l=None, u=None, q=None, *, settings=None,
         elif np.shape(v) != (n,):
             raise ValueError(f"init: argument {name!r} must have shape ({n},) or (k, {n}), "
                              f"got {np.shape(v)}")
+    batch = {n: k for n, v in (("l", l), ("u", u), ("q", q)) if np.ndim(v) == 2}
+    _raise_invalid("init", batch, k, P, A, *((q, l, u) if l is not None else ()))
     if structure is not None and (structure.nz, structure.nc) != (nz, nc):
         raise ValueError(f"init: argument 'structure' is for (nz, nc) = "
                          f"{(structure.nz, structure.nc)}, got {(nz, nc)}")
@@ -246,8 +258,6 @@ def init(backend, P, A, l=None, u=None, q=None, *, settings=None,
         else:
             structure = dense_structure(nz, nc)
     solver = solver if solver is not None else as_solver(backend, settings, structure)
-    batch = {n: k for n, v in (("l", l), ("u", u), ("q", q)) if np.ndim(v) == 2}
-    _raise_invalid("init", batch, k, P, A, *((q, l, u) if l is not None else ()))
     dt = float_dtype(P, A)
     P, A = jnp.asarray(P, dt), jnp.asarray(A, dt)
     if l is None:
@@ -599,14 +609,20 @@ def solve_qp(P, q, A, l, u, *, backend="osqp", settings=None, check: bool = True
         `IPM(...)`, `EqualityEliminated(...)`).
       settings: the settings object of a backend string (`OSQPSettings`,
         `ClarabelSettings`, `JaxQPSettings`, `IPMSettings`).
-      check: validate values (PSD, l <= u, no NaN) when the arrays are concrete.
+      check: concrete arrays with invalid values (`_validate`: NaN anywhere, +-inf in P, q
+        or A, l > u, l = +inf, u = -inf, P not symmetric PSD) raise a ValueError naming the
+        argument, the entry, what was expected and what came, before any solve or tracing.
+        False: no exception; an invalid problem is `Status.INVALID_INPUT`, as it always is
+        under tracing (the JAX backends then test only the traced conditions: P's PSD test is
+        the necessary one, see `_validate`).
       x0, y0: warm start (OSQP and the ADMM; ignored by the interior points).
       structure: the QP structure for the ADMM (`qp_structure`); default as in `init`.
 
     Returns:
       `Solution(x, y, obj, status, stats)`; `x`, `y`, `obj` are NaN unless
-      `usable(status)`. A failure is a status, never an exception. JAX solvers work under
-      jit, vmap and grad (implicit adjoint)."""
+      `usable(status)`. A failure is a status, never an exception (invalid input: an
+      exception only when concrete and `check`). JAX solvers work under jit, vmap and grad
+      (implicit adjoint)."""
     solver = _resolve(backend, settings)
     if solver is not None and is_host(solver):
         if structure is not None:

@@ -110,37 +110,64 @@ def _psd_message(lam: float | None, tol: float) -> str:
             f"eigenvalues >= -{tol:.3g} max|P_ij|{got}")
 
 
+def _cholesky_error(blocks, scale, tol) -> str | None:
+    """None if every block [k, b, b] (already divided by scale) + tol I has a Cholesky factor."""
+    try:
+        np.linalg.cholesky(blocks + tol * np.eye(blocks.shape[-1]))
+        return None
+    except np.linalg.LinAlgError:
+        lam = None
+        if blocks.shape[-1] <= _EIG_REPORT_MAX:
+            lam = scale * float(np.linalg.eigvalsh(blocks).min())
+        return _psd_message(lam, tol)
+
+
 def _psd_error(S, tol) -> str | None:
-    """None if symmetric S (dense or sparse) is PSD within tol (module docstring)."""
+    """None if symmetric S (dense or sparse) is PSD within tol (module docstring): the
+    diagonal test, then one batched Cholesky per block size of the connected blocks of S's
+    pattern (MPC costs: small blocks, or a diagonal and no factorisation at all); a dense S
+    with more than 10% nonzeros is factorised whole."""
     n = S.shape[0]
     if n == 0:
         return None
-    dense = not sp.issparse(S)
-    s = float(np.abs(S).max() if dense else abs(S).max())
-    if s == 0.0:
+    if not sp.issparse(S) and np.count_nonzero(S) > 0.1 * n * n:
+        scale = float(np.abs(S).max())
+        d = np.diagonal(S)
+        if d.min() < -tol * scale:
+            i = int(np.argmin(d))
+            return _psd_message(None, tol) + f", got P[{i}, {i}] = {_num(d[i])}"
+        return _cholesky_error((S / scale)[None], scale, tol)
+    C = sp.coo_matrix(S)
+    nonzero = C.data != 0
+    C = sp.coo_matrix((C.data[nonzero], (C.row[nonzero], C.col[nonzero])), shape=S.shape)
+    if C.nnz == 0:
         return None
-    d = np.asarray(S.diagonal(), np.float64)
-    if d.min() < -tol * s:
+    scale = float(np.abs(C.data).max())
+    d = np.asarray(C.diagonal(), np.float64)
+    if d.min() < -tol * scale:
         i = int(np.argmin(d))
         return _psd_message(None, tol) + f", got P[{i}, {i}] = {_num(d[i])}"
-    G = sp.csr_matrix(S != 0) if dense else (S != 0).tocsr()
-    G.setdiag(False)
-    G.eliminate_zeros()
-    if G.nnz == 0:                      # diagonal: the diagonal test decides
+    off = C.row != C.col
+    if not off.any():                  # diagonal: the diagonal test decides
         return None
-    ncomp, labels = csgraph.connected_components(G, directed=False)
-    sizes = np.bincount(labels, minlength=ncomp)
-    for c in np.nonzero(sizes > 1)[0]:
-        idx = np.nonzero(labels == c)[0]
-        B = (S[np.ix_(idx, idx)] if dense else S[idx][:, idx].toarray()) / s
-        B = np.asarray(B, np.float64) + tol * np.eye(idx.size)
-        try:
-            np.linalg.cholesky(B)
-        except np.linalg.LinAlgError:
-            lam = None
-            if idx.size <= _EIG_REPORT_MAX:
-                lam = s * (float(np.linalg.eigvalsh(B - tol * np.eye(idx.size))[0]))
-            return _psd_message(lam, tol)
+    G = sp.coo_matrix((np.ones(int(off.sum())), (C.row[off], C.col[off])), shape=S.shape)
+    _, labels = csgraph.connected_components(G.tocsr(), directed=False)
+    sizes = np.bincount(labels)
+    order = np.argsort(labels, kind="stable")
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    pos = np.empty(n, np.int64)
+    pos[order] = np.arange(n) - starts[labels[order]]   # rank inside its block
+    for b in np.unique(sizes[sizes > 1]):
+        comps = np.nonzero(sizes == b)[0]
+        slot = np.full(sizes.size, -1, np.int64)
+        slot[comps] = np.arange(comps.size)
+        k = slot[labels[C.row]]
+        keep = k >= 0
+        blocks = np.zeros((comps.size, b, b))
+        blocks[k[keep], pos[C.row[keep]], pos[C.col[keep]]] = C.data[keep] / scale
+        msg = _cholesky_error(blocks, scale, tol)
+        if msg:
+            return msg
     return None
 
 
