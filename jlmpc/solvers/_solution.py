@@ -56,7 +56,8 @@ Status.describe({
     Status.DUAL_INFEASIBLE: "the objective is unbounded below (a certificate was found)",
     Status.MAX_ITER: "the iteration limit was reached without a solution",
     Status.NUMERICAL_ERROR: "a numerical failure (non-finite iterates, a failed factorisation, "
-                            "or data that changed rows fixed at set-up)",
+                            "data the solver refused, or data that changed rows fixed at "
+                            "set-up)",
     Status.NOT_RUN: "not solved (e.g. a closed-loop step after arrival)",
     Status.INVALID_INPUT: "not solved: invalid input (NaN, +-inf in P, q or A, l > u, "
                           "l = +inf or u = -inf, or P not symmetric positive semidefinite)",

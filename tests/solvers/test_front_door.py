@@ -95,9 +95,10 @@ def test_usable_rule():
     good = [Status.SOLVED, Status.SOLVED_INACCURATE]
     assert all(usable(s) for s in good) and usable(0) and usable(np.int32(1))
     assert not any(usable(s) for s in Status if s not in good)
-    arr = jnp.arange(7, dtype=jnp.int32)
-    np.testing.assert_array_equal(np.asarray(usable(arr)), [True, True] + [False] * 5)
-    np.testing.assert_array_equal(usable(np.arange(7)), [True, True] + [False] * 5)
+    n = len(Status)
+    arr = jnp.arange(n, dtype=jnp.int32)
+    np.testing.assert_array_equal(np.asarray(usable(arr)), [True, True] + [False] * (n - 2))
+    np.testing.assert_array_equal(usable(np.arange(n)), [True, True] + [False] * (n - 2))
 
 
 SOLVER_OBJECTS = {
