@@ -213,19 +213,19 @@ def vector_error(q, l, u) -> str | None:
     for name, v, side in (("l", l, "-inf for a missing lower bound"),
                           ("u", u, "+inf for a missing upper bound")):
         if np.isnan(v).any():
-            return f"argument {name!r} has {_entry(name, np.argwhere(np.isnan(v))[0])} = nan: " \
-                   f"expected a number ({side})"
+            i = np.argwhere(np.isnan(v))[0]
+            return f"argument {name!r} has {_entry(name, i)} = nan: expected a number ({side})"
     if (l >= INF).any():
-        i = np.argwhere(l >= INF)[0]
-        return f"{_entry('l', i)} = {_num(l[tuple(i)])}: a lower bound must be below +INF " \
-               f"({INF:g}); a row without a lower bound has l = -inf"
+        i = tuple(np.argwhere(l >= INF)[0])
+        return (f"argument 'l' has {_entry('l', i)} = {_num(l[i])}: a lower bound must be "
+                f"below +INF ({INF:g}); a row without a lower bound has l = -inf")
     if (u <= -INF).any():
-        i = np.argwhere(u <= -INF)[0]
-        return f"{_entry('u', i)} = {_num(u[tuple(i)])}: an upper bound must be above -INF " \
-               f"(-{INF:g}); a row without an upper bound has u = +inf"
+        i = tuple(np.argwhere(u <= -INF)[0])
+        return (f"argument 'u' has {_entry('u', i)} = {_num(u[i])}: an upper bound must be "
+                f"above -INF (-{INF:g}); a row without an upper bound has u = +inf")
     i = tuple(np.argwhere(l > u)[0])
-    return f"{_entry('l', i)} = {_num(l[i])} > {_entry('u', i)} = {_num(u[i])}: each lower " \
-           f"bound must not exceed its upper bound (l <= u)"
+    return (f"arguments 'l' and 'u' have {_entry('l', i)} = {_num(l[i])} > {_entry('u', i)} = "
+            f"{_num(u[i])}: each lower bound must not exceed its upper bound (l <= u)")
 
 
 def raise_if(msg: str | None, where: str, problem: int | None = None) -> None:

@@ -47,8 +47,8 @@ def _set(arr, idx, v):
 #: name -> (changes to the valid QP, the eager message).
 CASES = {
     "l>u": (dict(l=_set(L0, 1, 2.0)),
-            r"solve_qp: l\[1\] = 2\.0 > u\[1\] = 1\.0: each lower bound must not exceed its "
-            r"upper bound"),
+            r"solve_qp: arguments 'l' and 'u' have l\[1\] = 2\.0 > u\[1\] = 1\.0: each lower "
+            r"bound must not exceed its upper bound"),
     "nan P": (dict(P=_set(P0, (0, 0), np.nan)), r"argument 'P' has P\[0, 0\] = nan: expected"),
     "inf P": (dict(P=_set(_set(P0, (1, 2), np.inf), (2, 1), np.inf)),
               r"argument 'P' has P\[1, 2\] = inf: expected finite"),
@@ -59,10 +59,10 @@ CASES = {
     "nan l": (dict(l=_set(L0, 2, np.nan)), r"argument 'l' has l\[2\] = nan"),
     "nan u": (dict(u=_set(U0, 3, np.nan)), r"argument 'u' has u\[3\] = nan"),
     "l=+inf": (dict(l=_set(L0, 3, np.inf), u=_set(U0, 3, np.inf)),
-               r"l\[3\] = inf: a lower bound must be below \+INF"),
-    "l=INF": (dict(l=_set(L0, 3, 1e20), u=_set(U0, 3, 1e20)), r"l\[3\] = 1e\+20"),
+               r"argument 'l' has l\[3\] = inf: a lower bound must be below \+INF"),
+    "l=INF": (dict(l=_set(L0, 3, 1e20), u=_set(U0, 3, 1e20)), r"'l' has l\[3\] = 1e\+20"),
     "u=-inf": (dict(l=_set(L0, 2, -np.inf), u=_set(U0, 2, -np.inf)),
-               r"u\[2\] = -inf: an upper bound must be above -INF"),
+               r"argument 'u' has u\[2\] = -inf: an upper bound must be above -INF"),
     "asymmetric P": (dict(P=_set(P0, (0, 1), 1.0)),
                      r"argument 'P' must be symmetric: P\[0, 1\] = 1\.0 but P\[1, 0\] = 0\.5"),
     "P = -P0": (dict(P=-P0), r"'P' must be positive semidefinite.*got P\[0, 0\] = -2\.0"),
@@ -189,7 +189,8 @@ def test_batched_solve_qp_names_the_problem_or_gives_statuses(backend):
     same batch with the bad member replaced by a valid one (member 0: the problem the
     calibration puts in its place), so every other member must come out bit for bit."""
     Q, L, U, Lbad = _batch()
-    with pytest.raises(ValueError, match=r"problem 2 of the batch: l\[1\] = 2\.0 > u\[1\]"):
+    msg = r"solve_qp: problem 2 of the batch: arguments 'l' and 'u' have l\[1\] = 2\.0 >"
+    with pytest.raises(ValueError, match=msg):
         solve_qp(P0, Q, A0, Lbad, U, backend=backend)
     sol = solve_qp(P0, Q, A0, Lbad, U, backend=backend, check=False)
     _assert_invalid(sol, BAD)
