@@ -184,8 +184,9 @@ def test_host_solve_batch_with_one_bad_member(backend):
 @pytest.mark.parametrize("backend", ["osqp", "clarabel", "jax"])
 def test_batched_solve_qp_names_the_problem_or_gives_statuses(backend):
     """Eagerly with check=True: the error names the problem. With check=False the batch is
-    solved, for "jax" by the jitted shared-state batch (calibration on the first problems,
-    then `solve_batch`), the bad member among the calibration problems. The reference is the
+    solved, for "jax" by the jitted shared-state batch of `EqualityEliminated(ADMM)` (the
+    structure read from NumPy P, A; calibration on the first problems, then `solve_batch`),
+    the bad member among the calibration problems. The reference is the
     same batch with the bad member replaced by a valid one (member 0: the problem the
     calibration puts in its place), so every other member must come out bit for bit."""
     Q, L, U, Lbad = _batch()
@@ -264,7 +265,7 @@ def test_host_state_checks_p_once_and_vectors_per_call(backend, monkeypatch):
     assert solve(good, Q0, L0, U0).status == Status.SOLVED and len(calls) == 1
 
 
-# ----------------------------------------------------------------------------- the tests
+# ----------------------------------------------------------------------------- P's tests
 
 @pytest.mark.parametrize("P,ok", [
     (np.diag([1.0, -1e-12]), True),               # within 1e-9 max|P_ij|
