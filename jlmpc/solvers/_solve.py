@@ -613,8 +613,7 @@ def solve_qp(P, q, A, l, u, *, backend="osqp", settings=None, check: bool = True
         or A, l > u, l = +inf, u = -inf, P not symmetric PSD) raise a ValueError naming the
         argument, the entry, what was expected and what came, before any solve or tracing.
         False: no exception; an invalid problem is `Status.INVALID_INPUT`, as it always is
-        under tracing (the JAX backends then test only the traced conditions: P's PSD test is
-        the necessary one, see `_validate`).
+        under tracing (the JAX backends then run only the traced tests, the same ones).
       x0, y0: warm start (OSQP and the ADMM; ignored by the interior points).
       structure: the QP structure for the ADMM (`qp_structure`); default as in `init`.
 

@@ -18,12 +18,10 @@ NumPy (concrete data): `p_error(P)` (square, finite, symmetric, PSD: a Cholesky 
 connected block of P's sparsity pattern, none for a diagonal P; done once per P: at `init` /
 `update` of a host state, once per `solve_qp` call), `a_error(A)` and `vector_error(q, l, u)`
 (after the one vectorised test `vectors_ok`, the only per-solve cost on the host hot path)
-return a message or None. jnp (traced data): `invalid_matrices(P, A)` and
-`invalid_vectors(q, l, u)` are a few reductions. The PSD part of `invalid_matrices` is the
-necessary conditions only (diag(P) >= -t and every 2x2 principal minor >= -t,
-t = tol * max|P_ij|): P = -I and most indefinite P are caught, a P whose indefiniteness shows
-only in larger minors is not. P is usually static: concrete P is checked in full (`init`,
-`solve_qp` with `check=True`).
+return a message or None. jnp (traced data): `invalid_matrices(P, A)` (once per state, at
+`init`: a few reductions and one Cholesky of P, skipped for a diagonal P; cheaper than the
+set-up it guards: the ADMM's KKT factor, one of the interior point's ~50 factorisations)
+and `invalid_vectors(q, l, u)` (per solve: a few reductions) return a bool.
 """
 
 from __future__ import annotations
@@ -34,6 +32,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse import csgraph
 
+from jlmpc.solvers._linalg.precision import highest
 from jlmpc.solvers._qp import INF
 from jlmpc.solvers._solution import Solution, Stats, Status
 
@@ -248,18 +247,30 @@ def invalid_vectors(q, l, u):
     return ~(jnp.all(jnp.isfinite(q)) & jnp.all((l <= u) & (l < INF) & (u > -INF)))
 
 
+def _cholesky_ok(Pn, tol):
+    """bool []: Pn + tol I has a Cholesky factor (jnp: NaN entries where it has none)."""
+    L = jnp.linalg.cholesky(Pn + tol * jnp.eye(Pn.shape[0], dtype=Pn.dtype))
+    return jnp.all(jnp.isfinite(L))
+
+
+@highest
 def invalid_matrices(P, A):
-    """bool []: P [nz, nz], A [nc, nz] invalid: non-finite, asymmetric, or failing the
-    necessary PSD conditions (module docstring; jnp, traceable)."""
+    """bool []: P [nz, nz], A [nc, nz] invalid (module docstring; jnp, traceable): the same
+    tests as for concrete data, P's PSD test as one Cholesky of P / max|P_ij| + tol I
+    (skipped by a `cond` when P is diagonal)."""
+    P, A = jax.lax.stop_gradient(P), jax.lax.stop_gradient(A)
     tol = tolerance(P.dtype)
     finite = jnp.all(jnp.isfinite(P)) & jnp.all(jnp.isfinite(A))
     Pf = jnp.where(jnp.isfinite(P), P, 0.0)
     s = jnp.max(jnp.abs(Pf), initial=0.0)
     Pn = Pf / jnp.where(s > 0, s, 1.0)
     sym = jnp.max(jnp.abs(Pn - Pn.T), initial=0.0) <= tol
-    d = jnp.diag(Pn) + tol
-    minors = (Pn * Pn <= jnp.outer(d, d)) | jnp.eye(P.shape[0], dtype=bool)
-    return ~(finite & sym & jnp.all(d >= 0) & jnp.all(minors))
+    ok = finite & sym & jnp.all(jnp.diag(Pn) >= -tol)
+    if P.shape[0] == 0:
+        return ~ok
+    coupled = jnp.any((Pn != 0) & ~jnp.eye(P.shape[0], dtype=bool))
+    psd = jax.lax.cond(coupled, lambda M: _cholesky_ok(M, tol), lambda M: jnp.array(True), Pn)
+    return ~(ok & psd)
 
 
 def benign(bad, *vs):

@@ -68,6 +68,10 @@ CASES = {
     "P = -P0": (dict(P=-P0), r"'P' must be positive semidefinite.*got P\[0, 0\] = -2\.0"),
     "indefinite P": (dict(P=np.array([[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]])),
                      r"'P' must be positive semidefinite.*smallest eigenvalue of -(1\.0|0\.99)"),
+    # every 2x2 principal minor >= 0, indefinite all the same (the jax-ipm reported SOLVED)
+    "indefinite P, 3x3": (dict(P=np.array([[1.0, 0.9, -0.9], [0.9, 1.0, 0.9],
+                                           [-0.9, 0.9, 1.0]])),
+                          r"'P' must be positive semidefinite.*smallest eigenvalue of -0\.8"),
 }
 
 
@@ -290,14 +294,15 @@ def test_float32_p_gets_a_float32_tolerance():
     assert val.tolerance(np.float64) == val.RTOL
 
 
-def test_traced_p_check_is_the_necessary_conditions():
-    """-I and 2x2-indefinite P are caught under tracing; the 3x3 indefinite P whose 2x2
-    minors are all >= 0 is not (documented: checked in full only when concrete)."""
+def test_traced_p_check_matches_the_numpy_one():
+    """The traced test (one Cholesky, skipped for a diagonal P) agrees with the NumPy one."""
     f = jax.jit(val.invalid_matrices)
     A = jnp.asarray(A0)
-    assert not bool(f(jnp.asarray(P0), A))
-    assert bool(f(jnp.asarray(-P0), A))
-    assert bool(f(jnp.asarray(CASES["indefinite P"][0]["P"]), A))
-    subtle = jnp.asarray([[1.0, 0.9, -0.9], [0.9, 1.0, 0.9], [-0.9, 0.9, 1.0]])
-    assert not bool(f(subtle, A))
-    assert val.p_error(np.asarray(subtle)) is not None
+    for P in [P0, -P0, CASES["indefinite P"][0]["P"], CASES["indefinite P, 3x3"][0]["P"],
+              np.outer([1.0, 2.0, 3.0], [1.0, 2.0, 3.0]), np.zeros((3, 3)),
+              np.diag([1.0, -1e-12, 2.0]), np.diag([1.0, -1e-6, 2.0]),
+              CASES["asymmetric P"][0]["P"], CASES["inf P"][0]["P"]]:
+        assert bool(f(jnp.asarray(P), A)) == (val.p_error(P) is not None), P
+    assert bool(f(jnp.asarray(P0), jnp.asarray(CASES["nan A"][0]["A"])))
+    P32 = jnp.asarray(np.outer([1.0, 2.0, 3.0], [1.0, 2.0, 3.0]), jnp.float32)
+    assert not bool(f(P32, jnp.asarray(A0, jnp.float32)))
