@@ -37,9 +37,9 @@ RUNS = {
                  ["path_following_oval.png", "path_following_l_shape.png",
                   "bicycle_comparison.png"], True),
 }
-# written into the parking run's folder before it runs: save_figure must keep the first
-# (another run's figure) and replace the second
-SEEDED = [{"file": "from_another_run.png", "title": "kept", "axes": []},
+# written into the parking run's folder before it runs (an earlier run's outputs): a fresh
+# run removes them, the figures they list included
+SEEDED = [{"file": "from_an_earlier_run.png", "title": "stale", "axes": []},
           {"file": "fig6_9_data_points.png", "title": "stale", "axes": []}]
 
 
@@ -50,6 +50,7 @@ def _run(name, out):
         out.mkdir(parents=True, exist_ok=True)
         if name == "ch6-parking":
             (out / "figures.json").write_text(json.dumps({"figures": SEEDED}))
+            (out / "from_an_earlier_run.png").write_bytes(b"stale")
         proc = subprocess.run([sys.executable, "-m", "experiments.cli", "run", name,
                                *RUNS[name][0], "--out", str(out)],
                               capture_output=True, text=True, timeout=600)
@@ -99,14 +100,16 @@ def test_figures_json_lists_every_figure(experiment_out, name):
     assert {p.name for p in out.glob("*.png")} == set(RUNS[name][1])
 
 
-def test_figures_json_merges_with_the_entries_there(experiment_out):
-    """save_figure keeps another run's entry and replaces the stale one of a figure it saves,
-    in place; the entry carries the caption and per-axes fields the report reads."""
-    entries = json.loads((experiment_out("ch6-parking") / "figures.json").read_text())["figures"]
-    assert [e["file"] for e in entries] == ["from_another_run.png", "fig6_9_data_points.png",
-                                            "fig6_8_policy_value.png"]
-    assert entries[0] == SEEDED[0]
-    new = entries[1]
+def test_a_fresh_run_replaces_an_earlier_runs_figures(experiment_out):
+    """The earlier run's figures.json and the figures it lists are removed at the start of a
+    fresh run (`jlmpc run` without --resume); the entries carry the caption and per-axes
+    fields the report reads. (Merging with entries already there, the --resume case, is
+    tested in tests/experiments/test_output.py.)"""
+    out = experiment_out("ch6-parking")
+    entries = json.loads((out / "figures.json").read_text())["figures"]
+    assert sorted(e["file"] for e in entries) == sorted(RUNS["ch6-parking"][1])
+    assert not (out / "from_an_earlier_run.png").exists()
+    new = next(e for e in entries if e["file"] == "fig6_9_data_points.png")
     assert new["title"] != "stale" and "Fig. 6.9" in new["title"]
     assert set(new) == {"file", "title", "suptitle", "axes"}
     assert set(new["axes"][0]) == {"title", "xlabel", "ylabel", "colorbar", "xticks", "yticks",
