@@ -7,51 +7,26 @@ import argparse
 import math
 
 
-def _number(kind, text: str):
-    try:
-        v = kind(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected {'an integer' if kind is int else 'a number'}"
-                                         f", got {text!r}") from None
-    if kind is float and not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
-    return v
+def _typed(kind, ok, expected: str):
+    """An argparse type: kind(text), finite for floats, accepted by ok(v)."""
+    def parse(text: str):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected {'an integer' if kind is int else 'a number'}, got {text!r}") from None
+        if kind is float and not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+        if not ok(v):
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
+        return v
+    parse.__name__ = expected
+    return parse
 
 
-def positive_int(text: str) -> int:
-    v = _number(int, text)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return v
-
-
-def nonneg_int(text: str) -> int:
-    v = _number(int, text)
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
-    return v
-
-
-def finite_float(text: str) -> float:
-    return _number(float, text)
-
-
-def positive_float(text: str) -> float:
-    v = _number(float, text)
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
-    return v
-
-
-def nonneg_float(text: str) -> float:
-    v = _number(float, text)
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
-    return v
-
-
-def probability(text: str) -> float:
-    v = _number(float, text)
-    if not 0.0 < v < 1.0:
-        raise argparse.ArgumentTypeError(f"expected a probability in (0, 1), got {text!r}")
-    return v
+positive_int = _typed(int, lambda v: v >= 1, "a positive integer")
+nonneg_int = _typed(int, lambda v: v >= 0, "an integer >= 0")
+finite_float = _typed(float, lambda v: True, "a finite number")
+positive_float = _typed(float, lambda v: v > 0, "a number > 0")
+nonneg_float = _typed(float, lambda v: v >= 0, "a number >= 0")
+probability = _typed(float, lambda v: 0.0 < v < 1.0, "a probability in (0, 1)")
