@@ -285,8 +285,8 @@ def run_track(args, name: str) -> dict:
                 note="Fig. 9.2 (read off: falls until lap ~29)"),
             row(f"{plant}: converged lap time [s]",
                 summ["converged_lap_time_s"] if converged else None,
-                note=why or "median of the last 5 LMPC laps, each within 3% of it; public "
-                            "code (bicycle, N=14, 4 laps in SS, L-shape): ~6.7 s after 40 laps"),
+                note=why or "median of the last 5 LMPC laps, each within 3% of it (the "
+                            "authors' RacingLMPC run side by side is issue 19's benchmark)"),
             row(f"{plant}: converged at LMPC lap", summ["converged_at_lmpc_lap"], 29,
                 Close(atol=2),
                 why or "first LMPC lap after which all are within 3% of the converged time; "
