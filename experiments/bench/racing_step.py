@@ -25,6 +25,29 @@ REFERENCE = {"thesis_qp_ms": "< 10 (average, Fig. 9.6)",
              "public_code_qp_ms": 2.8, "target_ms_per_step": 5.0}
 
 
+def record_steps(track, cfg, laps: int):
+    """Races the bicycle plant with the racing LMPC for `laps` LMPC laps and records every
+    step's `StepData`: (the recorded steps, the RaceResult), for replaying the same QPs."""
+    import jax.numpy as jnp
+
+    from jlmpc.racing import RacingLMPC, race
+    from rollouts.envs import bicycle as bic
+
+    bp = bic.BicycleParams()
+    f = jax.jit(lambda x, u: bic.step(bp, track, x, u))
+    rec = []
+    ctrl = RacingLMPC(cfg, track)
+    plain = ctrl.solve
+
+    def recording(d):
+        rec.append(d)
+        return plain(d)
+
+    ctrl.solve = recording
+    res = race(lambda x, u: np.asarray(f(jnp.asarray(x), jnp.asarray(u))), track, cfg,
+               n_lmpc_laps=laps, controller=ctrl)
+    return rec, res
+
 
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__)
@@ -38,30 +61,16 @@ def main(argv=None) -> dict:
     p.add_argument("--mu", type=float, default=0.8)
     args = p.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
-    import jax.numpy as jnp
 
-    from jlmpc.racing import RacingConfig, RacingLMPC, race
+    from jlmpc.racing import RacingConfig, RacingLMPC
     from jlmpc.racing.atv import atv_model
     from jlmpc.racing.sysid import velocity_models
     from jlmpc.solvers import usable
-    from rollouts.envs import bicycle as bic
     from rollouts.envs import track as trk
 
     track = trk.get_track(args.track)
     cfg = RacingConfig(lateral_accel_max=args.ay_margin * args.mu * 9.81)
-    bp = bic.BicycleParams()
-    f = jax.jit(lambda x, u: bic.step(bp, track, x, u))
-    rec = []
-    ctrl = RacingLMPC(cfg, track)
-    orig = ctrl.solve
-
-    def recording(d):
-        rec.append(d)
-        return orig(d)
-
-    ctrl.solve = recording
-    res = race(lambda x, u: np.asarray(f(jnp.asarray(x), jnp.asarray(u))), track, cfg,
-               n_lmpc_laps=args.laps, controller=ctrl)
+    rec, res = record_steps(track, cfg, args.laps)
     out = {"machine": machine(), "reference": REFERENCE, "track": args.track,
            "steps": len(rec), "lap_times": res.lap_times, "config": vars(cfg), "backends": {}}
 

@@ -185,24 +185,13 @@ def closed_loop_batch(out, reps, rounds):
 def racing_step(out, reps, rounds):
     import jlmpc_old.racing as ro
 
-    from jlmpc.racing import RacingConfig, RacingLMPC, race
-    from rollouts.envs import bicycle as bic
+    from experiments.bench.racing_step import record_steps
+    from jlmpc.racing import RacingConfig, RacingLMPC
     from rollouts.envs import track as trk
 
     track = trk.get_track("oval")
     cfg = RacingConfig(lateral_accel_max=0.9 * 0.8 * 9.81)
-    f = jax.jit(lambda x, u: bic.step(bic.BicycleParams(), track, x, u))
-    rec = []
-    ctrl = RacingLMPC(cfg, track)
-    plain = ctrl.solve
-
-    def recording(d):
-        rec.append(d)
-        return plain(d)
-
-    ctrl.solve = recording
-    race(lambda x, u: np.asarray(f(jnp.asarray(x), jnp.asarray(u))), track, cfg,
-         n_lmpc_laps=2, controller=ctrl)
+    rec, _ = record_steps(track, cfg, 2)
     old_c = ro.LocalLMPC(cfg, track, backend="osqp", clarabel_fallback=False)
     new_c = RacingLMPC(cfg, track, backend="osqp", clarabel_fallback=False)
     old_c.solve(rec[0]), new_c.solve(rec[0])
