@@ -28,7 +28,8 @@ PUBLIC = {
         "terminals", "timevarying", "usable", "with_initial_state",
     },
     "jlmpc.solvers": {
-        "ADMM", "BACKENDS", "Clarabel", "ClarabelSettings", "Eliminate", "EqualityEliminated",
+        "ADMM", "BACKENDS", "Clarabel", "ClarabelSettings", "DAQP", "DAQPSettings", "Eliminate",
+        "EqualityEliminated",
         "Fallback", "HostState", "INF", "IPM", "IPMSettings", "ImplicitKKT", "JaxQPSettings",
         "OSQP", "OSQPSettings", "OpForm", "QP", "QPStructure", "Result", "RhoRule", "Solution",
         "SolverState", "Stats", "Status", "as_solver", "init", "qp_structure", "row_kinds",

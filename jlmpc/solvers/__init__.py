@@ -38,6 +38,8 @@ from jlmpc.solvers._solver.admm import RhoRule as RhoRule
 from jlmpc.solvers._solver.admm_structure import QPStructure as QPStructure
 from jlmpc.solvers._solver.clarabel import Clarabel as Clarabel
 from jlmpc.solvers._solver.clarabel import ClarabelSettings as ClarabelSettings
+from jlmpc.solvers._solver.daqp import DAQP as DAQP
+from jlmpc.solvers._solver.daqp import DAQPSettings as DAQPSettings
 from jlmpc.solvers._solver.fallback import Fallback as Fallback
 from jlmpc.solvers._solver.ipm import IPM as IPM
 from jlmpc.solvers._solver.ipm import IPMSettings as IPMSettings
@@ -46,7 +48,8 @@ from jlmpc.solvers._solver.osqp import OSQPSettings as OSQPSettings
 from jlmpc.solvers._transforms.eq_elim import EqualityEliminated as EqualityEliminated
 
 __all__ = [
-    "ADMM", "BACKENDS", "INF", "IPM", "QP", "Clarabel", "ClarabelSettings", "Eliminate",
+    "ADMM", "BACKENDS", "DAQP", "DAQPSettings", "INF", "IPM", "QP", "Clarabel",
+    "ClarabelSettings", "Eliminate",
     "EqualityEliminated", "Fallback", "HostState", "IPMSettings", "ImplicitKKT",
     "JaxQPSettings", "OSQP", "OSQPSettings", "OpForm", "QPStructure", "Result", "RhoRule",
     "Solution", "SolverState", "Stats", "Status", "as_solver", "init", "qp_structure",

@@ -1,11 +1,11 @@
 """The front door of the solver layer: one canonical QP, solver objects, one state type.
 
-    solve_qp(P, q, A, l, u, backend="osqp" | "clarabel" | "jax" | "jax-ipm" | <solver>)
+    solve_qp(P, q, A, l, u, backend="osqp" | "clarabel" | "daqp" | "jax" | "jax-ipm" | <solver>)
     state = init(solver, P, A, l, u)       # set up once (scaling, factor, rho; host: session)
     solve(state, q, l, u, x0, y0)          # many times: only the vectors change
     solve_batch(state, Q, L, U)            # B problems sharing the state
 
-Solver objects (`OSQP`, `Clarabel`, `Fallback`: host; `ADMM`, `IPM`, `EqualityEliminated`:
+Solver objects (`OSQP`, `Clarabel`, `DAQP`, `Fallback`: host; `ADMM`, `IPM`, `EqualityEliminated`:
 JAX) decide the algorithm; a backend string is shorthand for one of them (`as_solver`). The
 algorithm never depends on whether the arrays are traced:
 
@@ -44,13 +44,14 @@ from jlmpc.solvers._solution import Solution, Stats
 from jlmpc.solvers._solver.admm import ADMM, Eliminate, JaxQPSettings, RhoRule
 from jlmpc.solvers._solver.admm_structure import QPStructure, dense_structure, detect_structure
 from jlmpc.solvers._solver.clarabel import Clarabel, ClarabelSettings
+from jlmpc.solvers._solver.daqp import DAQP, DAQPSettings
 from jlmpc.solvers._solver.ipm import IPM, IPMSettings
 from jlmpc.solvers._solver.osqp import OSQP, OSQPSettings
 from jlmpc.solvers._transforms import eq_elim
 
-BACKENDS = ("osqp", "clarabel", "jax", "jax-ipm")
-_SETTINGS = {"osqp": OSQPSettings, "clarabel": ClarabelSettings, "jax": JaxQPSettings,
-             "jax-ipm": IPMSettings}
+BACKENDS = ("osqp", "clarabel", "daqp", "jax", "jax-ipm")
+_SETTINGS = {"osqp": OSQPSettings, "clarabel": ClarabelSettings, "daqp": DAQPSettings,
+             "jax": JaxQPSettings, "jax-ipm": IPMSettings}
 _JAX_SOLVERS = (ADMM, IPM, eq_elim.EqualityEliminated)
 
 #: Problems of a shared-P, A batch on which `solve_qp` calibrates the ADMM's rho.
@@ -60,7 +61,7 @@ CALIBRATION_PROBLEMS = 8
 # ----------------------------------------------------------------------------- solvers
 
 def is_host(solver) -> bool:
-    """Whether a solver object runs on the host (OSQP, Clarabel, Fallback)."""
+    """Whether a solver object runs on the host (OSQP, Clarabel, DAQP, Fallback)."""
     return bool(getattr(solver, "host", False))
 
 
@@ -82,7 +83,7 @@ def as_solver(backend, settings=None, structure: QPStructure | None = None):
     if not isinstance(backend, str):
         if not (is_host(backend) or isinstance(backend, _JAX_SOLVERS)):
             raise ValueError(f"argument 'backend' must be one of {list(BACKENDS)} or a solver "
-                             f"object (OSQP, Clarabel, Fallback, ADMM, IPM, "
+                             f"object (OSQP, Clarabel, DAQP, Fallback, ADMM, IPM, "
                              f"EqualityEliminated), got {type(backend).__name__}")
         if settings is not None:
             raise ValueError("argument 'settings' is for backend strings; a solver object "
@@ -100,6 +101,8 @@ def as_solver(backend, settings=None, structure: QPStructure | None = None):
         return OSQP(settings)
     if backend == "clarabel":
         return Clarabel(settings)
+    if backend == "daqp":
+        return DAQP(settings)
     if backend == "jax-ipm":
         return IPM(settings)
     if structure is not None and _eliminates(settings, structure):
@@ -603,18 +606,19 @@ def solve_qp(P, q, A, l, u, *, backend="osqp", settings=None, check: bool = True
         +-INF, or +-inf, are infinite); any of them may carry ONE leading batch axis B
         (q must, for host solvers): batched on the JAX solvers (one shared set-up when P and
         A are unbatched), a loop on the host ones.
-      backend: "osqp" (default), "clarabel" (the reference), "jax" (the ADMM, with the
-        equality rows eliminated where that is cheaper), "jax-ipm" (the interior point), or
-        a solver object (`OSQP(...)`, `Clarabel(...)`, `Fallback(...)`, `ADMM(...)`,
-        `IPM(...)`, `EqualityEliminated(...)`).
+      backend: "osqp" (default), "clarabel" (the reference), "daqp" (dual active set, dense),
+        "jax" (the ADMM, with the equality rows eliminated where that is cheaper), "jax-ipm"
+        (the interior point), or a solver object (`OSQP(...)`, `Clarabel(...)`, `DAQP(...)`,
+        `Fallback(...)`, `ADMM(...)`, `IPM(...)`, `EqualityEliminated(...)`).
       settings: the settings object of a backend string (`OSQPSettings`,
-        `ClarabelSettings`, `JaxQPSettings`, `IPMSettings`).
+        `ClarabelSettings`, `DAQPSettings`, `JaxQPSettings`, `IPMSettings`).
       check: concrete arrays with invalid values (`_validate`: NaN anywhere, +-inf in P, q
         or A, l > u, l = +inf, u = -inf, P not symmetric PSD) raise a ValueError naming the
         argument, the entry, what was expected and what came, before any solve or tracing.
         False: no exception; an invalid problem is `Status.INVALID_INPUT`, as it always is
         under tracing (the JAX backends then run only the traced tests, the same ones).
-      x0, y0: warm start (OSQP and the ADMM; ignored by the interior points).
+      x0, y0: warm start (OSQP and the ADMM; ignored by the interior points and DAQP, which
+        warm-starts from its own working set).
       structure: the QP structure for the ADMM (`qp_structure`); default as in `init`.
 
     Returns:
