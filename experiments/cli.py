@@ -34,6 +34,9 @@ EXPERIMENTS: dict[str, tuple[str, str | None]] = {
     "car-demo": ("experiments.car_demo", "mjx"),
     "ch9-racing-oval": ("experiments.ch9_racing_oval", "mjx"),
     "ch9-racing-lshape": ("experiments.ch9_racing_lshape", "mjx"),
+    "ch10-double-integrator": ("experiments.ch10_double_integrator", None),
+    "ch10-racing-oval": ("experiments.ch10_racing_oval", "mjx"),
+    "ch10-racing-lshape": ("experiments.ch10_racing_lshape", "mjx"),
 }
 EXTRAS = {"mjx": ("mujoco", "mujoco-mjx", "brax")}  # distributions (pyproject's [mjx] extra)
 COMMANDS = ("run", "list", "report")

@@ -2,7 +2,8 @@
 
 The declared public API: the names below, and the public names of the subpackages
 (`jlmpc.solvers`, `jlmpc.policies`, `jlmpc.robust`, `jlmpc.timevarying`, `jlmpc.racing`,
-`jlmpc.nlp`) and of the modules imported here (`jlmpc.closed_loop`, `jlmpc.examples`,
+`jlmpc.nlp`, `jlmpc.databased`) and of the modules imported here (`jlmpc.closed_loop`,
+`jlmpc.examples`,
 `jlmpc.polytopes`, `jlmpc.terminals`, ...). Names starting with an underscore, and modules
 whose name does, are private. tests/test_api.py pins this list.
 """
@@ -10,6 +11,7 @@ whose name does, are private. tests/test_api.py pins this list.
 __version__ = "0.1.0"
 
 from jlmpc import closed_loop as closed_loop
+from jlmpc import databased as databased
 from jlmpc import examples as examples
 from jlmpc import nlp as nlp
 from jlmpc import policies as policies
@@ -72,7 +74,8 @@ __all__ = [
     "MPC", "Memory", "MixedIntegerLMPC", "NoTerminal", "NonlinearSystem", "NonlinearTask",
     "PolyhedralTerminal", "Polytope", "QP", "QuadraticCost", "Solution", "Status",
     "TerminalEpigraph", "TerminalHull", "TerminalPoint", "TerminalSet", "Trajectory",
-    "add_iteration", "box", "build_ftocp", "closed_loop", "convex_q", "cost_to_go", "empty_memory",
+    "add_iteration", "box", "build_ftocp", "closed_loop", "convex_q", "cost_to_go", "databased",
+    "empty_memory",
     "examples", "in_sampled_safe_set", "learn", "learn_local", "linear_system", "local_q",
     "local_safe_set", "nlp", "policies", "polyhedral_terminal", "polytope", "polytopes",
     "quadratic_cost", "racing", "robust", "run_closed_loop", "sampled_q", "set_initial_state",

@@ -35,9 +35,10 @@ from jlmpc.timevarying.goal import box_goal, point_goal
 from jlmpc.timevarying.problem import MinTimeProblem
 
 __all__ = [
-    "CLQR_START", "DUBINS_GOAL", "DUBINS_OBSTACLE", "RACING_R", "ROBUST_U_BOUND",
-    "ROBUST_W_BOUND", "ROBUST_X_BOUND", "clqr_first_trajectory", "clqr_optimum",
-    "clqr_problem", "double_integrator", "dubins_first_trajectory", "dubins_obstacle",
+    "CLQR_START", "DATABASED_START", "DATABASED_STARTS", "DUBINS_GOAL", "DUBINS_OBSTACLE",
+    "RACING_R", "ROBUST_U_BOUND", "ROBUST_W_BOUND", "ROBUST_X_BOUND", "clqr_first_trajectory",
+    "clqr_optimum", "clqr_problem", "clqr_trajectory", "databased_problem", "double_integrator",
+    "dubins_first_trajectory", "dubins_obstacle",
     "dubins_racing", "dubins_task", "min_time_double_integrator",
     "min_time_double_integrator_first_trajectory", "racing_first_trajectory",
     "robust_double_integrator", "tv_dubins_first_trajectory",
@@ -99,7 +100,37 @@ def clqr_optimum(problem: LinearProblem, x0=CLQR_START, N: int = 100) -> dict:
         out[name] = float(res.obj)
         if name == "dare_terminal":
             out["x"] = lay.states(res.x)
+            out["u"] = lay.inputs(res.x)
     return out
+
+
+# ----------------------------------------------------------------------------- Ch. 10
+
+DATABASED_START = np.array([-1.0, 3.0])        # (10.18)
+#: the 10 initial states of Table 10.1 ("randomly picked inside CS^M"), as printed
+DATABASED_STARTS = np.array([
+    [2.9033, 1.2959], [3.9495, 0.3921], [3.3673, 0.8315], [3.4349, 0.7243], [3.9253, 0.0874],
+    [3.1189, 0.9013], [3.8963, 0.1645], [2.5449, 1.0898], [3.4751, 0.6212], [2.5770, 1.1763]])
+
+
+def databased_problem() -> LinearProblem:
+    """The CLQR (10.18): h = |x|^2 + |u|^2, |x|_inf <= 10, |u| <= 1, x_F = 0."""
+    return LinearProblem(double_integrator(), quadratic_cost(np.eye(2), np.eye(1)),
+                         box(-10.0, 10.0, dim=2), box(-1.0, 1.0, dim=1))
+
+
+def clqr_trajectory(problem: LinearProblem, x0, N: int = 100, eps: float = 1e-10):
+    """The optimal trajectory (10.19) of a CLQR from x0 (`clqr_optimum`'s horizon-N QP with
+    the DARE terminal cost), cut at the first T with |x_T|^2 <= eps, with the terminal input
+    u_T = 0 (Assumption 17). Returns (x [T+1, n], u [T, m], the optimal cost); raises if
+    |x|^2 does not reach eps within N steps."""
+    opt = clqr_optimum(problem, x0, N)
+    x, u = np.asarray(opt["x"]), np.asarray(opt["u"])
+    small = np.nonzero(np.sum(x ** 2, axis=1) <= eps)[0]
+    if small.size == 0:
+        raise RuntimeError(f"clqr_trajectory: |x|^2 > {eps:g} after {N} steps; raise N")
+    T = int(small[0])
+    return x[: T + 1], u[:T], opt["dare_terminal"]
 
 
 # ----------------------------------------------------------------------------- Ch. 4 Dubins

@@ -1,12 +1,16 @@
 """Racing LMPC (Chapter 9): local convex safe set and Q-function in s (9.5)-(9.7), system
 identification (9.12)-(9.14), the affine time-varying model (9.15)-(9.17), the local LMPC
-QP (9.8)-(9.11) through the solver layer and the racing loop (Section 9.4). See
-docs/RACING.md.
+QP (9.8)-(9.11) through the solver layer, the racing loop (Section 9.4) and its data-based
+laps (the local data-based policy (10.11)-(10.12), Section 10.4.2). See docs/RACING.md and
+docs/DATABASED.md.
 """
 
 from jlmpc.racing.atv import ATVModel as ATVModel
 from jlmpc.racing.atv import atv_model as atv_model
 from jlmpc.racing.config import RacingConfig as RacingConfig
+from jlmpc.racing.databased import DataBasedConfig as DataBasedConfig
+from jlmpc.racing.databased import DataBasedRacer as DataBasedRacer
+from jlmpc.racing.databased import stored_lap as stored_lap
 from jlmpc.racing.lmpc import RACING_OSQP as RACING_OSQP
 from jlmpc.racing.lmpc import QPLayout as QPLayout
 from jlmpc.racing.lmpc import RacingLMPC as RacingLMPC
@@ -26,8 +30,9 @@ from jlmpc.racing.sysid import local_linear_regression as local_linear_regressio
 from jlmpc.racing.sysid import velocity_models as velocity_models
 
 __all__ = [
-    "ATVModel", "LocalConvexSafeSet", "QPLayout", "RACING_OSQP", "RaceResult", "RaceState",
+    "ATVModel", "DataBasedConfig", "DataBasedRacer", "LocalConvexSafeSet", "QPLayout",
+    "RACING_OSQP", "RaceResult", "RaceState",
     "RacingConfig", "RacingLMPC", "StepData", "StepSolution", "atv_model", "crossing_times",
     "epanechnikov", "kinematics", "kinematics_jacobian", "local_convex_safe_set",
-    "local_linear_regression", "qp_layout", "race", "velocity_models",
+    "local_linear_regression", "qp_layout", "race", "stored_lap", "velocity_models",
 ]

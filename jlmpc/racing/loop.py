@@ -23,6 +23,7 @@ from typing import NamedTuple
 import numpy as np
 
 from jlmpc.racing.config import RacingConfig
+from jlmpc.racing.databased import DataBasedConfig, DataBasedRacer
 from jlmpc.racing.lmpc import RacingLMPC, StepData
 from jlmpc.solvers import Status, usable
 from rollouts.envs import track as trk
@@ -34,7 +35,9 @@ class RaceResult(NamedTuple):
     lap_times [laps] (interpolated finish-line crossings) [s]; lap_kind [laps] ('path' or
     'lmpc'); lap_violations [laps] (states with |e_y| > half width); steps: per LMPC step
     dicts (lap, status, times, slacks, iterations); points_used [laps] stored states in the
-    iterations that defined each LMPC lap's safe set (Figure 9.5); messages; completed."""
+    iterations that defined each LMPC lap's safe set (Figure 9.5; a data-based lap: its M K
+    samples); messages; completed; data_steps: per data-based step dicts (lap, step, status of
+    (10.11), lmpc: the LMPC's step was taken instead, value, times)."""
 
     states: np.ndarray
     inputs: np.ndarray
@@ -46,6 +49,7 @@ class RaceResult(NamedTuple):
     points_used: list
     messages: list
     completed: bool
+    data_steps: list = []
 
 
 class RaceState(NamedTuple):
@@ -54,8 +58,8 @@ class RaceState(NamedTuple):
     `RaceResult`); the path follower's random generator (`bit_generator.state`); the LMPC's
     candidate trajectory plan [N+1, 6] and inputs plan_u [N, 2] (in the next lap's
     coordinates), the last input u_prev [2] (None before the first LMPC lap) and the count of
-    consecutive QP fallbacks. Every LMPC lap starts from a reset controller, so this is all
-    that a lap depends on."""
+    consecutive QP fallbacks; the data-based steps so far. Every LMPC lap starts from a reset
+    controller, so this is all that a lap depends on."""
 
     states: np.ndarray
     inputs: np.ndarray
@@ -70,6 +74,7 @@ class RaceState(NamedTuple):
     plan_u: np.ndarray | None
     u_prev: np.ndarray | None
     fallbacks: int
+    data_steps: list = []
 
 
 def crossing_times(s, length, n_laps, dt):
@@ -126,9 +131,12 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
          path_params: PathFollowerParams = PathFollowerParams(), dither=(0.05, 0.1),
          seed: int = 0, t_cap: int = 256, w_cap: int = 640, max_fallbacks: int | None = None,
          max_lap_steps: int = 600, controller: RacingLMPC | None = None,
+         n_data_laps: int = 0, data_config: DataBasedConfig = DataBasedConfig(),
          progress: Callable | None = None, start: RaceState | None = None,
          checkpoint: Callable | None = None) -> RaceResult:
-    """Runs `n_path_laps` path-following laps, then `n_lmpc_laps` LMPC laps.
+    """Runs `n_path_laps` path-following laps, then `n_lmpc_laps` LMPC laps, then
+    `n_data_laps` laps of the local data-based policy (10.11)-(10.12) on the latest
+    `data_config.laps` laps (`jlmpc.racing.databased`; where it has no input, the LMPC's step).
 
     plant: (x [6], u [2]) -> x_next [6], s unwrapped (e.g. a jitted bicycle or MJX step bound
     to the track); dither: std of the (delta, a) excitation added to the path follower (the
@@ -144,6 +152,14 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
                          f"({config.num_iterations}), got {n_path_laps!r}")
     if not isinstance(n_lmpc_laps, int) or n_lmpc_laps < 0:
         raise ValueError(f"race: argument 'n_lmpc_laps' must be an int >= 0, got {n_lmpc_laps!r}")
+    if not isinstance(n_data_laps, int) or n_data_laps < 0:
+        raise ValueError(f"race: argument 'n_data_laps' must be an int >= 0, got {n_data_laps!r}")
+    if n_data_laps and n_path_laps + n_lmpc_laps < data_config.laps:
+        raise ValueError(f"race: the data-based laps use the latest {data_config.laps} laps "
+                         f"(data_config.laps), but only {n_path_laps + n_lmpc_laps} come before")
+    if n_data_laps and n_lmpc_laps < 1:
+        raise ValueError("race: the data-based laps need at least one LMPC lap before them "
+                         "(argument 'n_lmpc_laps'; the LMPC is their fallback)")
     N = config.horizon
     max_fallbacks = N - 1 if max_fallbacks is None else max_fallbacks
     L = float(track.length)
@@ -155,10 +171,11 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
         hist = _History(x0, 4096)
         lap_starts = [0]
         messages, steps, points_used, lap_kind, violations = [], [], [], [], []
+        data_steps = []
         plan = plan_u = u_prev = None
         fallbacks = 0
     else:
-        if len(start.lap_kind) > n_path_laps + n_lmpc_laps or \
+        if len(start.lap_kind) > n_path_laps + n_lmpc_laps + n_data_laps or \
                 (start.plan is None) != (len(start.lap_kind) <= n_path_laps):
             raise ValueError(f"race: argument 'start' ({len(start.lap_kind)} laps) is not a "
                              f"state of a race with {n_path_laps} + {n_lmpc_laps} laps")
@@ -170,6 +187,7 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
         rng.bit_generator.state = start.rng
         plan, plan_u, u_prev = start.plan, start.plan_u, start.u_prev
         fallbacks = int(start.fallbacks)
+        data_steps = list(start.data_steps)
 
     import jax
 
@@ -183,7 +201,7 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
     def stop():
         """Ends the race early (the reason is the last message); returns what was stored."""
         return _result(hist, lap_starts, L, dt, lap_kind, violations, steps, points_used,
-                       messages, False)
+                       messages, False, data_steps)
 
     def close_lap(j, kind):
         lap_starts.append(hist.n - 1)
@@ -202,7 +220,8 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
                                  list(points_used), list(messages), rng.bit_generator.state,
                                  None if plan is None else plan.copy(),
                                  None if plan_u is None else plan_u.copy(),
-                                 None if u_prev is None else u_prev.copy(), fallbacks))
+                                 None if u_prev is None else u_prev.copy(), fallbacks,
+                                 list(data_steps)))
 
     completed = True
     # --- path following laps (iteration 0 .. n_path_laps-1) -------------------------------
@@ -237,61 +256,70 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
         plan = st[: N + 1].copy()        # candidate trajectory x_bar_{t..t+N} (9.10): z_0 = x_N
         plan_u = hist.u[lap_starts[j0 - 1]: lap_starts[j0 - 1] + N].copy()
         u_prev = hist.u[hist.n - 2].copy()
+    def lmpc_step(j, k, x):
+        """One LMPC step at state x (unwrapped) in lap j: the input to apply, or None when
+        the race must stop (too many consecutive QP failures; the reason is a message)."""
+        nonlocal plan, plan_u, fallbacks
+        t_start = time.perf_counter()
+        x_loc = x.copy()
+        x_loc[4] -= j * L
+        its = [_iteration(hist, lap_starts, i, L, t_cap) for i in range(j - I, j)]
+        a = lap_starts[j - I]
+        b = hist.n - 1                            # transitions a..b-1
+        a = max(a, b - w_cap)
+        W = b - a
+        sx = np.zeros((w_cap, 6))
+        su = np.zeros((w_cap, 2))
+        sxn = np.zeros((w_cap, 6))
+        sx[:W], su[:W], sxn[:W] = hist.x[a:b], hist.u[a:b], hist.x[a + 1:b + 1]
+        mask = np.arange(w_cap) < W
+        x_lin = plan[:N].copy()
+        x_lin[0] = x_loc
+        d = StepData(x=x_loc, x_lin=x_lin, z=plan[N], u_prev=u_prev,
+                     ss_states=np.stack([i[0] for i in its]),
+                     ss_ctg=np.stack([i[1] for i in its]),
+                     ss_len=np.asarray([i[2] for i in its], np.int32),
+                     sid_x=sx, sid_u=su, sid_xn=sxn, sid_mask=mask)
+        t_prep = time.perf_counter() - t_start
+        sol, _ = ctrl.solve(d)
+        ok = bool(usable(sol.status))
+        if ok:
+            fallbacks = 0
+            u = np.clip(sol.U[0], [-config.steer_max, config.accel_min],
+                        [config.steer_max, config.accel_max])
+            plan = np.concatenate([sol.X[1:], sol.z_next[None]])
+            plan_u = np.concatenate([sol.U[1:], sol.U[-1:]])
+        else:
+            fallbacks += 1
+            messages.append(f"lap {j}, step {k}: QP status {Status(sol.status).name}; "
+                            f"fell back to the shifted previous plan")
+            u = plan_u[0].copy()
+            plan = np.concatenate([plan[1:], plan[-1:]])
+            plan_u = np.concatenate([plan_u[1:], plan_u[-1:]])
+        steps.append(dict(lap=j, step=k, status=int(sol.status), fallback=not ok,
+                          time_prep=t_prep, time_build=sol.time_build,
+                          time_solve=sol.time_solve, iterations=sol.iterations,
+                          lane_slack=float(np.nanmax(sol.sigma_lane)) if ok else np.nan,
+                          terminal_slack=float(np.nanmax(np.abs(sol.sigma_term)))
+                          if ok else np.nan,
+                          pred_next=sol.X[1].copy() if ok else np.full(6, np.nan),
+                          ay_slack=float(np.max(sol.sigma_ay)) if ok and sol.sigma_ay
+                          is not None and sol.sigma_ay.size else 0.0,
+                          time_total=time.perf_counter() - t_start))
+        if fallbacks > max_fallbacks:
+            messages.append(f"lap {j}, step {k}: {fallbacks} consecutive QP failures at "
+                            f"state {np.round(x, 3).tolist()}; stopping")
+            return None
+        return u
+
     for j in range(len(lap_kind), j0 + n_lmpc_laps):
         used = [lap_starts[i + 1] - lap_starts[i] for i in range(j - I, j)]
         points_used.append(int(sum(used)))
         k = 0
         while not lap_done(j):
-            t_start = time.perf_counter()
             x = hist.x[hist.n - 1].copy()
-            x_loc = x.copy()
-            x_loc[4] -= j * L
-            its = [_iteration(hist, lap_starts, i, L, t_cap) for i in range(j - I, j)]
-            a = lap_starts[j - I]
-            b = hist.n - 1                            # transitions a..b-1
-            a = max(a, b - w_cap)
-            W = b - a
-            sx = np.zeros((w_cap, 6))
-            su = np.zeros((w_cap, 2))
-            sxn = np.zeros((w_cap, 6))
-            sx[:W], su[:W], sxn[:W] = hist.x[a:b], hist.u[a:b], hist.x[a + 1:b + 1]
-            mask = np.arange(w_cap) < W
-            x_lin = plan[:N].copy()
-            x_lin[0] = x_loc
-            d = StepData(x=x_loc, x_lin=x_lin, z=plan[N], u_prev=u_prev,
-                         ss_states=np.stack([i[0] for i in its]),
-                         ss_ctg=np.stack([i[1] for i in its]),
-                         ss_len=np.asarray([i[2] for i in its], np.int32),
-                         sid_x=sx, sid_u=su, sid_xn=sxn, sid_mask=mask)
-            t_prep = time.perf_counter() - t_start
-            sol, _ = ctrl.solve(d)
-            ok = bool(usable(sol.status))
-            if ok:
-                fallbacks = 0
-                u = np.clip(sol.U[0], [-config.steer_max, config.accel_min],
-                            [config.steer_max, config.accel_max])
-                plan = np.concatenate([sol.X[1:], sol.z_next[None]])
-                plan_u = np.concatenate([sol.U[1:], sol.U[-1:]])
-            else:
-                fallbacks += 1
-                messages.append(f"lap {j}, step {k}: QP status {Status(sol.status).name}; "
-                                f"fell back to the shifted previous plan")
-                u = plan_u[0].copy()
-                plan = np.concatenate([plan[1:], plan[-1:]])
-                plan_u = np.concatenate([plan_u[1:], plan_u[-1:]])
-            steps.append(dict(lap=j, step=k, status=int(sol.status), fallback=not ok,
-                              time_prep=t_prep, time_build=sol.time_build,
-                              time_solve=sol.time_solve, iterations=sol.iterations,
-                              lane_slack=float(np.nanmax(sol.sigma_lane)) if ok else np.nan,
-                              terminal_slack=float(np.nanmax(np.abs(sol.sigma_term)))
-                              if ok else np.nan,
-                              pred_next=sol.X[1].copy() if ok else np.full(6, np.nan),
-                              ay_slack=float(np.max(sol.sigma_ay)) if ok and sol.sigma_ay
-                              is not None and sol.sigma_ay.size else 0.0,
-                              time_total=time.perf_counter() - t_start))
-            if fallbacks > max_fallbacks:
-                messages.append(f"lap {j}, step {k}: {fallbacks} consecutive QP failures at "
-                                f"state {np.round(x, 3).tolist()}; stopping")
+            u = lmpc_step(j, k, x)
+            if u is None:
                 return stop()
             u_prev = u
             hist.append(u, np.asarray(plant(x, u)))
@@ -306,15 +334,64 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
         plan[:, 4] -= L
         ctrl.reset_warm_start()
         save()
+
+    # --- data-based laps (Section 10.4.2): the local data-based policy (10.11)-(10.12) ------
+    racer = DataBasedRacer(data_config) if n_data_laps else None
+    for j in range(len(lap_kind), j0 + n_lmpc_laps + n_data_laps):
+        racer.start_lap(hist.x[: hist.n], hist.u[: hist.n - 1], lap_starts, j, L, t_cap)
+        points_used.append(data_config.laps * data_config.points)
+        k = 0
+        while not lap_done(j):
+            t_start = time.perf_counter()
+            x = hist.x[hist.n - 1].copy()
+            x_loc = x.copy()
+            x_loc[4] -= j * L
+            s, t_sel, t_lp = racer.step(x_loc)
+            ok = bool(usable(s.status)) and float(s.residual) <= data_config.max_residual
+            if ok:
+                u = np.clip(s.u, [-config.steer_max, config.accel_min],
+                            [config.steer_max, config.accel_max])
+            else:                           # no data-based input: the LMPC's step
+                plan, plan_u = _plan_from_lap(hist, lap_starts, j - 1, L, x_loc, N)
+                u = lmpc_step(j, k, x)
+                if u is None:
+                    return stop()
+            data_steps.append(dict(lap=j, step=k, status=int(s.status), lmpc=not ok,
+                                   value=float(s.value), residual=float(s.residual),
+                                   time_select=t_sel, time_solve=t_lp,
+                                   time_total=time.perf_counter() - t_start))
+            u_prev = u
+            hist.append(u, np.asarray(plant(x, u)))
+            k += 1
+            if k > max_lap_steps:
+                messages.append(f"data-based lap {j} did not finish in {max_lap_steps} steps")
+                return stop()
+        if close_lap(j, "data"):
+            messages.append(f"data-based lap {j} left the track ({violations[-1]} states "
+                            f"with |e_y| > {hw} m); stopping")
+            return stop()
+        save()
     return _result(hist, lap_starts, L, dt, lap_kind, violations, steps, points_used,
-                   messages, completed)
+                   messages, completed, data_steps)
+
+
+def _plan_from_lap(hist, lap_starts, i, L, x_loc, N):
+    """A candidate plan for the LMPC in lap i + 1 from stored lap i: its N + 1 states from the
+    one nearest in s to x_loc (lap coordinates) and their inputs (the LMPC's initial
+    candidate, as at the first LMPC lap)."""
+    a, b = lap_starts[i], lap_starts[i + 1]
+    k = a + int(np.argmin(np.abs(hist.x[a:b, 4] - i * L - x_loc[4])))
+    idx = np.minimum(np.arange(k, k + N + 1), hist.n - 2)
+    plan = hist.x[idx].copy()
+    plan[:, 4] -= i * L
+    return plan, hist.u[idx[:N]].copy()
 
 
 def _result(hist, lap_starts, L, dt, lap_kind, violations, steps, points_used, messages,
-            completed):
+            completed, data_steps=()):
     xs = hist.x[: hist.n].copy()
     n_laps = len(lap_starts) - 1
     times = crossing_times(xs[:, 4], L, n_laps, dt)
     lap_times = np.diff(np.concatenate([[0.0], times])).tolist()
     return RaceResult(xs, hist.u[: hist.n - 1].copy(), list(lap_starts), lap_times, lap_kind,
-                      violations, steps, points_used, messages, completed)
+                      violations, steps, points_used, messages, completed, list(data_steps))

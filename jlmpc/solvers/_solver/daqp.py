@@ -56,7 +56,7 @@ class DAQPSettings:
 
 
 def _dense(M) -> np.ndarray:
-    return np.ascontiguousarray(M.toarray() if sp.issparse(M) else np.asarray(M), np.float64)
+    return np.array(M.toarray() if sp.issparse(M) else M, np.float64, order="C")
 
 
 class DAQPSession:
@@ -79,10 +79,12 @@ class DAQPSession:
         self._pending = (A, np.asarray(A_data, np.float64))
 
     def _values(self, A, data) -> np.ndarray:
+        if A.nnz == A.shape[0] * A.shape[1] and A.has_sorted_indices:   # a dense pattern
+            return np.ascontiguousarray(data.reshape(A.shape[1], A.shape[0]).T)
         return _dense(sp.csc_matrix((data, A.indices, A.indptr), shape=A.shape))
 
     def solve(self, P, q, A, l, u, x0=None, y0=None, warm_start: bool = True) -> Solution:
-        q = np.ascontiguousarray(q, np.float64)
+        q = np.array(q, np.float64)           # DAQP keeps writable buffers (a copy)
         l = np.asarray(l, np.float64)
         u = np.asarray(u, np.float64)
         eq = (l == u) & (np.abs(u) < INF)

@@ -1,0 +1,208 @@
+"""The data-based policy (10.8)-(10.10) and its local variant (10.11)-(10.12), solved through
+the dual of the barycentric LP.
+
+(10.8) has one multiplier per stored sample and n + 1 equality rows. Its LP dual has n + 1
+variables (y, y0) and one inequality per sample:
+
+    Q^M(x) = max_{y, y0}  x'y + y0   s.t.   x_k'y + y0 <= J_k   for every stored sample k,
+
+the largest affine function below every data point (x_k, J_k): Q^M is the lower convex
+envelope of the data, finite exactly on CS^M (10.6) (outside it the dual is unbounded). The
+multipliers of the dual's rows are the optimal lambda* of (10.8) (10.9), so the input
+(10.10) is u = sum_k lambda*_k u_k. The dual is what we solve: its matrix [x_k' 1] holds the
+data and the state enters only its cost vector -(x, 1), so a policy evaluated at many states
+shares one set-up (host: one DAQP model; JAX: one interior-point state whose normal
+equations are (n + 1) x (n + 1), where the primal's would be K x K).
+
+Statuses are those of (10.8): an x outside CS^M is PRIMAL_INFEASIBLE (the dual's
+DUAL_INFEASIBLE), with u NaN and value +inf: a loop must check `usable(step.status)` and
+never apply the input of a step that is not usable.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jlmpc.databased._data import PolicyData
+from jlmpc.shapes import Arr, Float, Int
+from jlmpc.solvers import (
+    DAQP,
+    INF,
+    Clarabel,
+    Fallback,
+    Status,
+    as_solver,
+    init,
+    solve,
+    solve_qp,
+    update,
+)
+
+#: the host default: DAQP (dual active set, warm-started; its tolerances are absolute,
+#: primal_tol 1e-6: the dual's rows x_k'y + y0 <= J_k hold to 1e-6 in cost units), and
+#: Clarabel where DAQP's result is not usable (it cycles on some degenerate envelopes)
+HOST_SOLVER = Fallback(DAQP(), Clarabel())
+
+#: the dual's statuses, as statuses of the primal (10.8)
+_PRIMAL = {int(Status.DUAL_INFEASIBLE): int(Status.PRIMAL_INFEASIBLE),
+           int(Status.PRIMAL_INFEASIBLE): int(Status.DUAL_INFEASIBLE)}
+
+
+class DataStep(NamedTuple):
+    """One evaluation of the policy: input u [m] (10.10) (NaN unless usable), value [] =
+    Q^M(x) (10.8) (+inf unless usable), multipliers lam [K] (10.9), the status of (10.8), and
+    residual [] = |x - sum_k lam_k x_k|_inf (0 up to the solver's tolerance for the exact LP;
+    the distance the relaxed LP (`penalty`) moved x into the hull)."""
+
+    u: Float[Arr, " m"]
+    value: Float[Arr, ""]
+    lam: Float[Arr, " K"]
+    status: Int[Arr, ""]
+    residual: Float[Arr, ""]
+
+
+def envelope_lp(data: PolicyData, penalty=None):
+    """The dual of (10.8) in the canonical form (module docstring): (P [n+1, n+1], A [K, n+1],
+    l [K], u [K]); masked samples are free rows. Its cost at state x is `envelope_cost(x)`.
+
+    penalty [n] (optional, > 0): the exact-penalty relaxation of (10.8)'s equality
+    sum lam x_k = x, i.e. min sum lam J + sum_i penalty_i |sigma_i| s.t. sum lam x_k + sigma
+    = x: in the dual, the bounds |y_i| <= penalty_i (n more rows). Where x is in CS^M and
+    penalty_i exceeds the envelope's slope |y*_i|, the solution is that of (10.8); elsewhere
+    the LP is still feasible and combines the data at the nearest point of the hull (in the
+    penalty-weighted 1-norm), the step's `residual` away. Not in the thesis (module doc)."""
+    X, J, mask = data.x, data.cost, data.mask
+    xp = jnp if isinstance(X, jax.Array) else np
+    K, n = X.shape
+    A = xp.concatenate([X, xp.ones((K, 1), X.dtype)], axis=1)
+    l = xp.full((K,), -INF, X.dtype)
+    u = xp.where(mask, J, INF).astype(X.dtype)
+    if penalty is not None:
+        rho = xp.broadcast_to(xp.asarray(penalty, X.dtype), (n,))
+        A = xp.concatenate([A, xp.eye(n, n + 1, dtype=X.dtype)])
+        l = xp.concatenate([l, -rho])
+        u = xp.concatenate([u, rho])
+    return xp.zeros((n + 1, n + 1), X.dtype), A, l, u
+
+
+def envelope_cost(x):
+    """The dual's cost vector at state x [n]: -(x, 1) (a minimisation)."""
+    xp = jnp if isinstance(x, jax.Array) else np
+    return -xp.concatenate([x, xp.ones((1,), x.dtype)])
+
+
+def _step(data: PolicyData, x, sol) -> DataStep:
+    xp = jnp if isinstance(sol.y, jax.Array) else np
+    ok = (sol.status == int(Status.SOLVED)) | (sol.status == int(Status.SOLVED_INACCURATE))
+    lam = xp.where(data.mask, sol.y[: data.size], 0.0)
+    u = xp.where(ok, lam @ data.u, xp.nan)
+    value = xp.where(ok, -sol.obj, xp.inf)
+    residual = xp.where(ok, xp.max(xp.abs(x - lam @ data.x)), xp.inf)
+    status = sol.status
+    for dual, primal in _PRIMAL.items():
+        status = xp.where(sol.status == dual, primal, status)
+    return DataStep(u, value, lam, xp.asarray(status).astype(xp.int32), residual)
+
+
+def _check(where, data: PolicyData, x, n_axes=1):
+    if not isinstance(data, PolicyData):
+        raise TypeError(f"{where}: argument 'data' must be a PolicyData, got "
+                        f"{type(data).__name__}")
+    n = data.x.shape[-1]
+    if np.ndim(x) != n_axes or np.shape(x)[-1] != n:
+        want = f"({n},)" if n_axes == 1 else f"(B, {n})"
+        raise ValueError(f"{where}: argument 'x' must have shape {want}, got {np.shape(x)}")
+
+
+def data_policy(data: PolicyData, x: Float[Arr, " n"], backend="jax-ipm",
+                settings=None, penalty=None) -> DataStep:
+    """(10.8)-(10.10) at one state x [n]: the input, Q^M(x), lambda* and the status. A JAX
+    backend ("jax-ipm", the default, or "jax") is pure: jit, vmap and grad through it; a host
+    backend ("daqp", "clarabel", ...) runs on the host (under jit by a callback). For many
+    states use `data_policy_batch`; for a loop on the host, `HostDataPolicy`. penalty: the
+    relaxation of `envelope_lp` (default None: the thesis' LP)."""
+    _check("data_policy", data, x)
+    P, A, l, u = envelope_lp(data, penalty)
+    x = jnp.asarray(x, data.x.dtype)
+    sol = solve_qp(P, envelope_cost(x), A, l, u, backend=backend, settings=settings,
+                   check=False)
+    return _step(data, x, sol)
+
+
+def data_policy_batch(data: PolicyData, X: Float[Arr, "B n"], backend="jax-ipm",
+                      settings=None, penalty=None) -> DataStep:
+    """(10.8)-(10.10) at B states X [B, n], in one call sharing one set-up (the dual's matrix
+    holds the data; only its cost differs per state). JAX backends: one vmapped solve (a
+    single device program; jit it to fuse the set-up); host backends: one session, a loop.
+    Returns a DataStep with a leading batch axis."""
+    _check("data_policy_batch", data, X, n_axes=2)
+    P, A, l, u = envelope_lp(data, penalty)
+    solver = as_solver(HOST_SOLVER if backend == "daqp" and settings is None else backend,
+                       settings)
+    if getattr(solver, "host", False):
+        state = init(solver, np.asarray(P), np.asarray(A))
+        host = PolicyData(*map(np.asarray, data))
+        steps = [_step(host, x, solve(state, envelope_cost(x), np.asarray(l), np.asarray(u)))
+                 for x in np.asarray(X, np.float64)]
+        return DataStep(*(np.stack(v) for v in zip(*steps)))
+    state = init(solver, P, A)
+    Xj = jnp.asarray(X, jnp.asarray(P).dtype)
+    return jax.vmap(lambda x: _step(data, x, solve(state, envelope_cost(x), l, u)))(Xj)
+
+
+class HostDataPolicy:
+    """The policy on the host, one state at a time, with a persistent solver (default DAQP:
+    dual active set, warm-started from the previous step's working set). The data are set up
+    once; a call passes only the state (the dual's cost vector); `penalty` as in `envelope_lp`.
+    `set_data(data)` replaces the
+    samples' values keeping their number K (the local policy (10.11): new nearest samples at
+    every step, sent as the values of a fixed dense pattern, no new set-up).
+
+        policy = HostDataPolicy(data)
+        step = policy(x)          # DataStep of NumPy arrays
+    """
+
+    def __init__(self, data: PolicyData, backend=HOST_SOLVER, settings=None, penalty=None):
+        solver = as_solver(HOST_SOLVER if backend == "daqp" and settings is None else backend,
+                           settings)
+        if not getattr(solver, "host", False):
+            raise ValueError(f"HostDataPolicy: argument 'backend' must be a host solver "
+                             f"(daqp, clarabel, osqp), got {backend!r}; for the JAX solvers "
+                             f"use data_policy / data_policy_batch")
+        import scipy.sparse as sp
+
+        self.data = PolicyData(*(np.asarray(v) for v in data))
+        self.penalty = None if penalty is None else np.asarray(penalty, np.float64)
+        P, A, self._l, self._u = envelope_lp(self.data, self.penalty)
+        self._pattern = sp.csc_matrix(np.ones(A.shape))
+        self.state = update(init(solver, P, self._pattern), A_data=A.T.ravel())
+
+    def set_data(self, data: PolicyData) -> None:
+        """New samples (same K and n): their values go to the persistent solver."""
+        data = PolicyData(*(np.asarray(v) for v in data))
+        if data.x.shape != self.data.x.shape or data.u.shape != self.data.u.shape:
+            raise ValueError(f"HostDataPolicy.set_data: argument 'data' must hold "
+                             f"{self.data.x.shape[0]} samples of states {self.data.x.shape[1:]}"
+                             f" and inputs {self.data.u.shape[1:]}, got {data.x.shape} and "
+                             f"{data.u.shape}")
+        self.data = data
+        _, A, self._l, self._u = envelope_lp(data, self.penalty)
+        self.state = update(self.state, A_data=A.T.ravel())
+
+    def __call__(self, x) -> DataStep:
+        x = np.asarray(x, np.float64)
+        if x.shape != (self.data.x.shape[1],):
+            raise ValueError(f"HostDataPolicy: argument 'x' must have shape "
+                             f"({self.data.x.shape[1]},), got {x.shape}")
+        return _step(self.data, x, solve(self.state, envelope_cost(x), self._l, self._u))
+
+    def step(self, state, x, t):
+        """The policy in `rollouts.host_rollout`'s form: (u, state, info); u None (the loop
+        stops) where the step is not usable, e.g. x outside CS^M. info: status, value."""
+        s = self(x)
+        ok = s.status in (int(Status.SOLVED), int(Status.SOLVED_INACCURATE))
+        return (s.u if ok else None), state, {"status": s.status, "value": s.value}

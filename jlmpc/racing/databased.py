@@ -1,0 +1,116 @@
+"""The local data-based policy (10.11)-(10.12) on the racing data (Section 10.4.2).
+
+From lap j on, the input is the convex combination of stored inputs whose stored states
+combine to the current state x (in lap j's curvilinear coordinates), with the least
+time-to-finish: the LP (10.11) over the K = `points` nearest stored states (in the norm D) of
+each of the latest M = `laps` laps (80 multipliers with the thesis' M = 8, K = 10). The
+stored iterations are those of the racing LMPC (Section 9.4), in their own lap's coordinates,
+with the signed cost-to-go T^i - t (steps to the finish line) of Chapter 9; each is extended
+backwards by the last `history` states of the lap before it (s < 0 in its coordinates, cost
+T^i - t > T^i), so that a state just past the finish line still lies between stored states.
+An x outside the convex hull of the selected states has no data-based input (status
+PRIMAL_INFEASIBLE): the racing loop then takes the LMPC's step (counted).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from jlmpc.databased import DataStep, HostDataPolicy, PolicyData, local_data_host
+
+
+@dataclass(frozen=True)
+class DataBasedConfig:
+    """laps M, points K per lap (Section 10.4.2: 8 and 10), weight: the diagonal of D (the
+    thesis does not give it; default: nearest in s, as the Chapter 9 safe set, Table 9.1),
+    history: states of the previous lap prepended to each stored lap; backend: the host LP
+    solver (DAQP on the dual LP, `jlmpc.databased`); penalty: None for the thesis' LP
+    (10.11), or 6 weights of its exact-penalty relaxation (`jlmpc.databased.envelope_lp`),
+    which moves a state just outside the hull of the selected states to its nearest point
+    (each step's `residual` says how far); max_residual: a step whose residual is larger
+    counts as outside the safe set, and the racing loop takes the LMPC's step instead."""
+
+    laps: int = 8
+    points: int = 10
+    weight: tuple = (0.0, 0.0, 0.0, 0.0, 1.0, 0.0)
+    history: int = 20
+    backend: str = "daqp"
+    penalty: tuple | None = None
+    max_residual: float = 1e-6
+
+    def __post_init__(self):
+        for name in ("laps", "points", "history"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < (0 if name == "history" else 1):
+                raise ValueError(f"DataBasedConfig: argument {name!r} must be a "
+                                 f"{'non-negative' if name == 'history' else 'positive'} int, "
+                                 f"got {v!r}")
+        if not float(self.max_residual) >= 0:
+            raise ValueError(f"DataBasedConfig: argument 'max_residual' must be >= 0, got "
+                             f"{self.max_residual!r}")
+        if self.penalty is not None and (len(self.penalty) != 6
+                                         or any(not float(w) > 0 for w in self.penalty)):
+            raise ValueError(f"DataBasedConfig: argument 'penalty' must be None or 6 positive "
+                             f"numbers, got {self.penalty!r}")
+        if len(self.weight) != 6 or any(float(w) < 0 for w in self.weight) \
+                or not any(float(w) > 0 for w in self.weight):
+            raise ValueError(f"DataBasedConfig: argument 'weight' must be 6 non-negative "
+                             f"numbers, not all 0, got {self.weight!r}")
+
+
+def stored_lap(x, u, lap_starts, i: int, length: float, t_cap: int, history: int):
+    """Stored iteration i for the data-based policy: (states [S, 6], inputs [S, 2], cost [S],
+    valid count), S = history + t_cap: the last `history` states of lap i - 1, lap i and its
+    continuation into lap i + 1 (as far as driven), in lap i's coordinates (s - i L); only
+    states whose input is stored (not the very last state of x). x [T, 6] (unwrapped s),
+    u [T-1, 2]: the closed loop so far."""
+    a = lap_starts[i]
+    a0 = max(a - history, 0)
+    b = min(a + t_cap, len(u))                  # states with an applied input
+    S = history + t_cap
+    st, us, ctg = np.zeros((S, 6)), np.zeros((S, 2)), np.zeros(S)
+    n = b - a0
+    st[:n] = x[a0:b]
+    st[:n, 4] -= i * length
+    us[:n] = u[a0:b]
+    T_i = lap_starts[i + 1] - a
+    ctg[:n] = T_i - (np.arange(a0, b) - a)
+    return st, us, ctg, n
+
+
+class DataBasedRacer:
+    """The local data-based policy of one lap: `start_lap` stacks the latest M stored laps
+    once, `step(x)` selects K^j(x) (10.11), sends the 80 samples to the persistent LP solver
+    and returns (DataStep, seconds selecting, seconds solving)."""
+
+    def __init__(self, config: DataBasedConfig = DataBasedConfig()):
+        self.config = config
+        K = config.laps * config.points
+        self._policy = HostDataPolicy(PolicyData(np.zeros((K, 6)), np.zeros((K, 2)),
+                                                 np.zeros(K), np.ones(K, bool)),
+                                      backend=config.backend, penalty=config.penalty)
+        self._stack = None
+
+    def start_lap(self, x, u, lap_starts, j: int, length: float, t_cap: int) -> None:
+        """Stacks laps j - M .. j - 1 (x [T, 6] unwrapped, u [T-1, 2], j >= M)."""
+        M = self.config.laps
+        if j < M:
+            raise ValueError(f"DataBasedRacer.start_lap: lap {j} has fewer than {M} stored "
+                             f"laps before it")
+        laps = [stored_lap(x, u, lap_starts, i, length, t_cap, self.config.history)
+                for i in range(j - M, j)]
+        self._stack = tuple(np.stack([lap[k] for lap in laps]) for k in range(3)) + \
+            (np.asarray([lap[3] for lap in laps]),)
+
+    def step(self, x_loc) -> tuple[DataStep, float, float]:
+        if self._stack is None:
+            raise RuntimeError("DataBasedRacer.step: call start_lap first")
+        t0 = time.perf_counter()
+        data = local_data_host(x_loc, *self._stack, self.config.points, self.config.weight)
+        t1 = time.perf_counter()
+        self._policy.set_data(data)
+        s = self._policy(x_loc)
+        return s, t1 - t0, time.perf_counter() - t1
