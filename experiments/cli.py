@@ -34,6 +34,7 @@ EXPERIMENTS: dict[str, tuple[str, str | None]] = {
     "car-demo": ("experiments.car_demo", "mjx"),
     "ch9-racing-oval": ("experiments.ch9_racing_oval", "mjx"),
     "ch9-racing-lshape": ("experiments.ch9_racing_lshape", "mjx"),
+    "sysid-car": ("experiments.sysid_car", "mjx"),
 }
 EXTRAS = {"mjx": ("mujoco", "mujoco-mjx", "brax")}  # distributions (pyproject's [mjx] extra)
 COMMANDS = ("run", "list", "report")

@@ -60,6 +60,10 @@ PUBLIC = {
         "RacingLMPC", "StepData", "StepSolution", "atv_model", "crossing_times", "epanechnikov",
         "kinematics", "kinematics_jacobian", "local_convex_safe_set", "local_linear_regression",
         "qp_layout", "race", "velocity_models",
+        # issue 17 (sysid-car): the identified bicycle model
+        "BicycleTheta", "FitResult", "Windows", "atv_model_bicycle", "bicycle_predict",
+        "fit_bicycle", "from_bicycle", "prediction_loss", "regression_predict",
+        "regression_velocity", "to_bicycle", "velocity_rollout", "velocity_step", "windows",
     },
     "jlmpc.nlp": {
         "Bounds", "Guess", "NLPStatus", "OCP", "QP_BACKENDS", "SQPResult", "SQPSettings",

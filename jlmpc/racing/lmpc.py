@@ -37,7 +37,14 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.sparse as sp
 
-from jlmpc.racing.atv import A_PATTERN, B_PATTERN, ATVModel, atv_model
+from jlmpc.racing.atv import (
+    A_PATTERN,
+    B_PATTERN,
+    B_PATTERN_FULL,
+    ATVModel,
+    atv_model,
+    atv_model_bicycle,
+)
 from jlmpc.racing.config import RacingConfig
 from jlmpc.racing.safe_set import LocalConvexSafeSet, local_convex_safe_set
 from jlmpc.racing.sysid import VelocityModels, kinematics_substepped_jacobian, velocity_models
@@ -55,6 +62,7 @@ from jlmpc.solvers import (
     update,
     usable,
 )
+from rollouts.envs import bicycle as bic
 from rollouts.envs import track as trk
 
 N_STATE, N_INPUT = 6, 2
@@ -67,7 +75,9 @@ class StepData(NamedTuple):
     shifted, Section 9.3.3); z [n] the candidate terminal state (9.10); u_prev [2] the last
     applied input; ss_states [I, T, n], ss_ctg [I, T], ss_len [I] the stored iterations
     l..j-1 (two laps each, signed steps to the finish line); sid_x [W, n], sid_u [W, 2],
-    sid_xn [W, n], sid_mask [W] the transitions used by the regression (9.13).
+    sid_xn [W, n], sid_mask [W] the transitions used by the regression (9.13); u_lin [N, 2]
+    the inputs at the linearisation points (the previous plan's, shifted; used only by an
+    identified bicycle model, `RacingLMPC(model=...)`).
     """
 
     x: jax.Array
@@ -81,6 +91,7 @@ class StepData(NamedTuple):
     sid_u: jax.Array
     sid_xn: jax.Array
     sid_mask: jax.Array
+    u_lin: jax.Array | None = None
 
 
 class QPNumbers(NamedTuple):
@@ -93,10 +104,11 @@ class QPNumbers(NamedTuple):
 
 
 class StepModel(NamedTuple):
-    """What the build computed besides the QP: safe set (9.6), velocity models (9.14), ATV."""
+    """What the build computed besides the QP: safe set (9.6), velocity models (9.14) (None
+    with an identified bicycle model), ATV."""
 
     safe_set: LocalConvexSafeSet
-    models: VelocityModels
+    models: VelocityModels | None
     atv: ATVModel
 
 
@@ -123,6 +135,7 @@ class QPLayout:
     n_eq: int                 # the first n_eq rows are equalities
     ay_slice: slice           # lateral-acceleration slacks (empty when off)
     ay_rows: int              # first row of the lateral-acceleration rows (N hi, N lo, N >= 0)
+    b_pattern: tuple = B_PATTERN  # structural nonzeros of B_k (B_PATTERN_FULL: bicycle model)
 
     def split(self, z):
         """z [nz] -> (X [N+1, n], U [N, 2], lambda [M], sigma_lane [N], sigma_term [n])."""
@@ -131,8 +144,11 @@ class QPLayout:
                 z[self.lam_slice], z[self.lane_slice], z[self.term_slice])
 
 
-def qp_layout(config: RacingConfig, num_iterations: int | None = None) -> QPLayout:
-    """The QP structure for `config` with I = `num_iterations` (default config's) iterations."""
+def qp_layout(config: RacingConfig, num_iterations: int | None = None,
+              b_pattern: tuple = B_PATTERN) -> QPLayout:
+    """The QP structure for `config` with I = `num_iterations` (default config's) iterations;
+    b_pattern: the structural nonzeros (row, input) of B_k (`B_PATTERN` for the regression
+    (9.13), `B_PATTERN_FULL` for an identified bicycle model)."""
     N, n, m = config.horizon, N_STATE, N_INPUT
     I = config.num_iterations if num_iterations is None else num_iterations
     M = I * config.num_safe_points
@@ -173,7 +189,7 @@ def qp_layout(config: RacingConfig, num_iterations: int | None = None) -> QPLayo
     var.append((start, len(vals)))
     start = len(vals)
     for k in range(N):
-        for (i, j) in B_PATTERN:
+        for (i, j) in b_pattern:
             add(r_dyn + k * n + i, ui(k, j), 0.0)
     var.append((start, len(vals)))
     for i in range(n):
@@ -239,15 +255,19 @@ def qp_layout(config: RacingConfig, num_iterations: int | None = None) -> QPLayo
                     lam_slice=slice(nx + nu, nx + nu + M),
                     lane_slice=slice(nx + nu + M, nx + nu + M + N),
                     term_slice=slice(nx + nu + M + N, nx + nu + M + N + n), n_eq=r_lam,
-                    ay_slice=slice(nx + nu + M + N + n, nz), ay_rows=r_ay)
+                    ay_slice=slice(nx + nu + M + N + n, nz), ay_rows=r_ay,
+                    b_pattern=tuple(b_pattern))
 
 
-def step_model(config: RacingConfig, track: trk.Track, d: StepData) -> StepModel:
+def step_model(config: RacingConfig, track: trk.Track, d: StepData,
+               params: bic.BicycleParams | None = None) -> StepModel:
     """Sys-ID (9.13)-(9.14) at the linearisation points, the ATV model (9.15)-(9.17) and the
-    local convex safe set around z_t (9.5)-(9.7). Pure; batched over the horizon."""
-    models = velocity_models(d.x_lin, d.sid_x, d.sid_u, d.sid_xn, d.sid_mask,
-                             config.num_neighbours, config.bandwidth, config.sysid_weight,
-                             config.ridge)
+    local convex safe set around z_t (9.5)-(9.7). Pure; batched over the horizon. With
+    `params` (an identified bicycle model) the velocity rows are its Jacobians at
+    (x_lin, u_lin) instead of the regression (`atv.atv_model_bicycle`)."""
+    models = None if params is not None else velocity_models(
+        d.x_lin, d.sid_x, d.sid_u, d.sid_xn, d.sid_mask, config.num_neighbours,
+        config.bandwidth, config.sysid_weight, config.ridge)
     # kappa of (9.12) at the step's midpoint in s (s + v_x dt / 2), not at its start: on
     # these tracks kappa jumps at segment joints, and at 3-4 m/s a step covers 0.3-0.4 m
     ahead = 0.5 * config.dt * d.x_lin[:, 0] if config.midpoint_curvature else 0.0
@@ -256,7 +276,10 @@ def step_model(config: RacingConfig, track: trk.Track, d: StepData) -> StepModel
     if config.kinematic_substeps > 1:   # (9.12) sub-stepped with kappa(s) per sub-step
         kin = jax.vmap(kinematics_substepped_jacobian, in_axes=(0, None, None, None))(
             d.x_lin, track, config.dt, config.kinematic_substeps)
-    atv = atv_model(d.x_lin, kappa, models, config.dt, kin)
+    if params is None:
+        atv = atv_model(d.x_lin, kappa, models, config.dt, kin)
+    else:
+        atv = atv_model_bicycle(d.x_lin, d.u_lin, kappa, params, config.dt, kin=kin)
     ss = local_convex_safe_set(d.z, d.ss_states, d.ss_ctg, d.ss_len, config.num_safe_points,
                                config.safe_set_weight)
     return StepModel(ss, models, atv)
@@ -270,7 +293,7 @@ def qp_numbers(config: RacingConfig, layout: QPLayout, track: trk.Track, d: Step
     A, B, C = model.atv
     ss = model.safe_set
     ai, ac = np.asarray(A_PATTERN).T
-    bi, bc = np.asarray(B_PATTERN).T
+    bi, bc = np.asarray(layout.b_pattern).T
     vals = jnp.asarray(layout.const_vals, dtype)
     (a0, a1), (b0, b1), (d0, d1) = layout.var_slices[:3]
     vals = vals.at[a0:a1].set(-A[:, ai, ac].reshape(-1))
@@ -315,9 +338,10 @@ def qp_numbers(config: RacingConfig, layout: QPLayout, track: trk.Track, d: Step
     return QPNumbers(Ax, q, l, u)
 
 
-def build_step(config: RacingConfig, layout: QPLayout, track: trk.Track, d: StepData):
+def build_step(config: RacingConfig, layout: QPLayout, track: trk.Track, d: StepData,
+               params: bic.BicycleParams | None = None):
     """One step's sys-ID + ATV + safe set + QP numbers: (QPNumbers, StepModel)."""
-    model = step_model(config, track, d)
+    model = step_model(config, track, d, params)
     return qp_numbers(config, layout, track, d, model), model
 
 
@@ -354,17 +378,29 @@ class RacingLMPC:
     warm-started; `clarabel_fallback=False` for OSQP alone), "clarabel", a host solver object,
     or "jax" (the JAX ADMM, build + solve in one jit).
 
+    `model`: None (default) identifies the velocity rows of the ATV model online by the
+    kernel regression (9.13)-(9.14); a `BicycleParams` (e.g. identified by
+    `identify.fit_bicycle`) uses that dynamic bicycle's Jacobians at the linearisation points
+    instead (`atv.atv_model_bicycle`; the kinematic rows, safe set and QP are unchanged, B_k
+    gets both inputs in the velocity rows).
+
     `solve(data) -> (StepSolution, StepModel)`. A status that is not `usable` is returned as
     is (NaN arrays); the racing loop handles it. `fallbacks`: steps OSQP did not solve.
     """
 
     def __init__(self, config: RacingConfig, track: trk.Track, backend="osqp",
-                 jax_settings: JaxQPSettings | None = None, clarabel_fallback: bool = True):
+                 jax_settings: JaxQPSettings | None = None, clarabel_fallback: bool = True,
+                 model: bic.BicycleParams | None = None):
         if isinstance(backend, str) and backend not in ("osqp", "clarabel", "jax"):
             raise ValueError(f"RacingLMPC: argument 'backend' must be 'osqp', 'clarabel', 'jax' "
                              f"or a host solver object, got {backend!r}")
+        if model is not None and not isinstance(model, bic.BicycleParams):
+            raise TypeError(f"RacingLMPC: argument 'model' must be None (kernel regression) or "
+                            f"a rollouts.envs.bicycle.BicycleParams, got {type(model).__name__}")
         self.config, self.track, self.backend = config, track, backend
-        self.layout = qp_layout(config)
+        self.model = model
+        self.layout = qp_layout(config, b_pattern=B_PATTERN if model is None
+                                else B_PATTERN_FULL)
         self._build = jax.jit(functools.partial(build_step, config, self.layout))
         self._last, self._fallbacks_before = None, 0
         if backend == "jax":
@@ -403,7 +439,7 @@ class RacingLMPC:
     # --- JAX backend -------------------------------------------------------------------
     def _jax_step(self, track, d, x0, y0):
         lay = self.layout
-        nums, model = build_step(self.config, lay, track, d)
+        nums, model = build_step(self.config, lay, track, d, self.model)
         dtype = d.x.dtype
         A = jnp.zeros((lay.nc, lay.nz), dtype).at[lay.A_indices, lay.A_cols].set(nums.Ax)
         Pu = lay.P.toarray()
@@ -462,7 +498,7 @@ class RacingLMPC:
             if usable(status):
                 self._warm = (res.x, res.y)
         else:
-            nums, model = self._build(self.track, d)
+            nums, model = self._build(self.track, d, self.model)
             Ax, q, l, u = (np.asarray(a, dtype=np.float64) for a in nums)
             t1 = time.perf_counter()
             self.state = update(self.state, A_data=Ax)

@@ -262,7 +262,9 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
                          ss_states=np.stack([i[0] for i in its]),
                          ss_ctg=np.stack([i[1] for i in its]),
                          ss_len=np.asarray([i[2] for i in its], np.int32),
-                         sid_x=sx, sid_u=su, sid_xn=sxn, sid_mask=mask)
+                         sid_x=sx, sid_u=su, sid_xn=sxn, sid_mask=mask,
+                         u_lin=None if getattr(ctrl, "model", None) is None
+                         else plan_u.copy())
             t_prep = time.perf_counter() - t_start
             sol, _ = ctrl.solve(d)
             ok = bool(usable(sol.status))
