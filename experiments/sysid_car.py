@@ -111,9 +111,17 @@ def _race(plant, track, cfg, args, laps, model):
     res = race(plant, track, cfg, n_path_laps=args.path_laps, n_lmpc_laps=laps,
                seed=args.seed, controller=ctrl, progress=lap)
     lt = np.asarray(res.lap_times, float)
+    # every state, the unfinished last lap of a stopped race included (the loop's per-lap
+    # counts cover closed laps only)
+    off = np.abs(res.states[:, 5]) > float(track.half_width)
+    first = int(np.argmax(off)) if off.any() else None
     return {"lap_times_s": lt.tolist(), "lmpc_lap_times_s": lt[args.path_laps:].tolist(),
             "lap_kind": list(res.lap_kind), "violations_per_lap": list(res.lap_violations),
-            "track_violations": int(sum(res.lap_violations)), "completed": bool(res.completed),
+            "track_violations": int(off.sum()),
+            "first_off_track": None if first is None else {
+                "state": first, "lap": int(np.searchsorted(res.lap_starts, first, "right") - 1),
+                "s_in_lap": float(res.states[first, 4] % float(track.length))},
+            "completed": bool(res.completed),
             "messages": list(res.messages), "max_abs_e_y": float(np.max(np.abs(
                 res.states[:, 5]))),
             "fallback_steps": int(sum(s["fallback"] for s in res.steps)),
@@ -229,8 +237,8 @@ def run(args) -> dict:
         row("I_z / m identified [m^2]", ident["iz_per_m"], true_params["iz_per_m"],
             Close(rtol=0.1), "car.xml's composite yaw inertia / mass"),
         row("mu identified (D = mu m g / 2)", ident["mu"], car.mu, Close(rtol=0.1),
-            "the MJX friction; the data stay below the limit except a few states of the "
-            "3.0 m/s lap, so D is weakly determined (only B C D, the cornering stiffness, is)"),
+            "Pacejka's peak D against the MJX contact friction; the data reach the limit "
+            "only on the 3.0 m/s lap (peak v_x w_z in results.json data)"),
         row("Pacejka B, C identified", [ident["b"], ident["c"]],
             note=f"initial guess {prior.b}, {prior.c} (the public code's); no XML counterpart"),
         row("cornering stiffness B C D per axle [N/rad]",
@@ -269,9 +277,10 @@ def run(args) -> dict:
                 note="; ".join(ri["messages"][-2:]) if not ri["completed"] else ""),
             row("best LMPC lap: identified <= kernel regression [s]",
                 _best(ri), _best(rk), AtMost(), "the issue asks for the comparison only"),
-            row("track violations (states), both races",
-                rk["track_violations"] + ri["track_violations"], 0, Equal(),
-                f"kernel {rk['track_violations']}, identified {ri['track_violations']}"),
+            row("track violations (states), kernel regression", rk["track_violations"], 0,
+                Equal(), _off_note(rk)),
+            row("track violations (states), identified model", ri["track_violations"], 0,
+                Equal(), _off_note(ri)),
             row("both races completed", rk["completed"] and ri["completed"], True, Equal(),
                 "; ".join((rk["messages"] + ri["messages"])[-2:])),
         ]
@@ -307,6 +316,13 @@ def run(args) -> dict:
                    "ay_margin": args.ay_margin, "track": "l_shape", "plant": "mjx",
                    "bicycle_substeps": 100},
     }
+
+
+def _off_note(r):
+    f = r["first_off_track"]
+    return "" if f is None else (f"first off the track in lap {f['lap']} at s = "
+                                 f"{f['s_in_lap']:.2f} m (states of the unfinished lap "
+                                 "included)")
 
 
 def _best(r):
