@@ -23,24 +23,25 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jlmpc.shapes import Arr, Float
 from rollouts.envs import bicycle as bic
 
 
 class BicycleTheta(NamedTuple):
     """The identified parameters (log space; scalars): log B, log C, log mu, log(I_z / m)."""
 
-    log_b: jax.Array
-    log_c: jax.Array
-    log_mu: jax.Array
-    log_iz_per_m: jax.Array
+    log_b: Float[Arr, ""]
+    log_c: Float[Arr, ""]
+    log_mu: Float[Arr, ""]
+    log_iz_per_m: Float[Arr, ""]
 
 
 class Windows(NamedTuple):
     """H-step prediction windows of a recorded closed loop: x [W, H+1, n] the measured states
     x_t..x_{t+H}, u [W, H, 2] the applied inputs u_t..u_{t+H-1}."""
 
-    x: jax.Array
-    u: jax.Array
+    x: Float[Arr, "windows h_plus_1 n"]
+    u: Float[Arr, "windows h 2"]
 
 
 def to_bicycle(theta: BicycleTheta, base: bic.BicycleParams = bic.BicycleParams()
@@ -110,8 +111,8 @@ class FitResult(NamedTuple):
     end); grad_norm [steps] (of the loss gradient at each step)."""
 
     theta: BicycleTheta
-    losses: jax.Array
-    grad_norm: jax.Array
+    losses: Float[Arr, " steps_plus_1"]
+    grad_norm: Float[Arr, " steps"]
 
 
 FIT_METHODS = ("lbfgs", "adam")

@@ -248,6 +248,32 @@ def test_identified_model_in_the_racing_qp():
     assert usable(sol.status)
 
 
+def test_annotations_of_the_identification_types():
+    """Windows, BicycleTheta, FitResult as the library builds them match their jaxtyping
+    annotations (as tests/test_annotations.py checks the other public types)."""
+    import typing
+
+    from beartype import beartype
+    from jaxtyping import TypeCheckError, jaxtyped
+
+    def check(value):     # as tests/test_annotations.py: one shape memo for all fields
+        hints = typing.get_type_hints(type(value))
+        fields = [f for f in value._fields if f in hints and f != "theta"]
+        ns = {}
+        exec(f"def _check({', '.join(fields)}):\n    return None\n", ns)  # noqa: S102
+        ns["_check"].__annotations__ = {f: hints[f] for f in fields}
+        jaxtyped(typechecker=beartype)(ns["_check"])(**{f: getattr(value, f) for f in fields})
+
+    xs, us = _record(TRUE, 12, 0)
+    w = windows(xs, us, 3, np.arange(5))
+    check(w)
+    res = fit_bicycle(_theta(TRUE), w, jnp.ones(3), 2, n_sub=2, method="adam")
+    check(res)
+    check(res.theta)
+    with pytest.raises(TypeCheckError):
+        check(w._replace(u=w.u[..., :1]))
+
+
 def test_bad_input():
     xs, us = np.zeros((10, 6)), np.zeros((9, 2))
     with pytest.raises(ValueError, match="'inputs'"):
