@@ -265,6 +265,10 @@ def step_model(config: RacingConfig, track: trk.Track, d: StepData,
     local convex safe set around z_t (9.5)-(9.7). Pure; batched over the horizon. With
     `params` (an identified bicycle model) the velocity rows are its Jacobians at
     (x_lin, u_lin) instead of the regression (`atv.atv_model_bicycle`)."""
+    if params is not None and (d.u_lin is None or d.u_lin.shape != (config.horizon, N_INPUT)):
+        raise ValueError(f"step_model: argument 'd' needs u_lin [{config.horizon}, {N_INPUT}] "
+                         f"with an identified model, got "
+                         f"{None if d.u_lin is None else d.u_lin.shape}")
     models = None if params is not None else velocity_models(
         d.x_lin, d.sid_x, d.sid_u, d.sid_xn, d.sid_mask, config.num_neighbours,
         config.bandwidth, config.sysid_weight, config.ridge)

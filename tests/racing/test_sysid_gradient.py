@@ -288,3 +288,7 @@ def test_bad_input():
         fit_bicycle(_theta(TRUE), windows(xs, us, 1, [0]), jnp.ones(3), 1, method="sgd")
     with pytest.raises(TypeError, match="'model'"):
         RacingLMPC(RacingConfig(), trk.oval(), model={"b": 1.0})
+    from jlmpc.racing.lmpc import step_model
+    cfg = RacingConfig()
+    with pytest.raises(ValueError, match="u_lin"):
+        step_model(cfg, trk.oval(), _step_data(cfg, 0)._replace(u_lin=None), TRUE)
