@@ -1,8 +1,8 @@
 """End-to-end run of `sysid-car --quick` (issue 17) through the `jlmpc` command: the
 results.json keys the issue names, the loss curve, prediction errors re-checked for
-consistency, the two races, the figures. Slow (75 s on the 2-core CPU with another job running: MJX compile,
-data laps, the L-BFGS fits, two 3-lap races); the library parts are covered by default in
-tests/racing/test_sysid_gradient.py."""
+consistency, the two races, the figures. Slow (75 s on the 2-core CPU with another job
+running: MJX compile, data laps, the L-BFGS fits, two 3-lap races); the library parts are
+covered by default in tests/racing/test_sysid_gradient.py."""
 
 import json
 import math
