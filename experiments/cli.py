@@ -37,6 +37,7 @@ EXPERIMENTS: dict[str, tuple[str, str | None]] = {
     "ch10-double-integrator": ("experiments.ch10_double_integrator", None),
     "ch10-racing-oval": ("experiments.ch10_racing_oval", "mjx"),
     "ch10-racing-lshape": ("experiments.ch10_racing_lshape", "mjx"),
+    "sysid-car": ("experiments.sysid_car", "mjx"),
 }
 EXTRAS = {"mjx": ("mujoco", "mujoco-mjx", "brax")}  # distributions (pyproject's [mjx] extra)
 COMMANDS = ("run", "list", "report")
