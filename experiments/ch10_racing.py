@@ -91,7 +91,7 @@ def _summary(res, n_path, n_lmpc, dt, mu) -> dict:
     }
 
 
-def _figures(out, name, res, track, n_path, summ):
+def _figures(out, name, res, track, n_path, summ, suffix):
     import matplotlib.pyplot as plt
 
     from rollouts.envs.plotting import plot_trajectory
@@ -108,7 +108,7 @@ def _figures(out, name, res, track, n_path, summ):
            title=f"Figure 10.3 analogue: lap times ({name}, MJX car)")
     integer_ticks(ax, "x")
     ax.legend(loc="best")
-    save_figure(fig, out, "fig10_3_lap_times")
+    save_figure(fig, out, f"fig10_3_lap_times_{suffix}")
 
     data_laps = np.nonzero(kinds == "data")[0]
     lmpc_laps = np.nonzero(kinds == "lmpc")[0]
@@ -121,7 +121,7 @@ def _figures(out, name, res, track, n_path, summ):
                              f"lap {j} ({res.lap_kind[j]}, {res.lap_times[j]:.2f} s)")
         fig.colorbar(sc, ax=ax, label="speed [m/s]")
     fig.suptitle(f"Figures 10.2 / 10.4-10.5 analogue: LMPC vs data-based lap ({name})")
-    save_figure(fig, out, "fig10_2_trajectories")
+    save_figure(fig, out, f"fig10_2_trajectories_{suffix}")
 
     fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True, layout="constrained")
     for j, style in zip(picks, ("-", "--")):
@@ -133,7 +133,7 @@ def _figures(out, name, res, track, n_path, summ):
     axes[1].set_xlabel("s [m]")
     axes[0].legend(loc="best")
     axes[0].set_title("Figures 10.4-10.5 analogue: inputs of the LMPC and data-based laps")
-    save_figure(fig, out, "fig10_4_inputs")
+    save_figure(fig, out, f"fig10_4_inputs_{suffix}")
 
     fig, ax = plt.subplots(figsize=(7, 3.5))
     lm = np.array([s["time_total"] for s in res.steps]) * 1e3
@@ -145,7 +145,34 @@ def _figures(out, name, res, track, n_path, summ):
            title="Table 10.3 analogue: computation per step")
     integer_ticks(ax, "x")
     ax.legend(loc="best")
-    save_figure(fig, out, "table10_3_step_times")
+    save_figure(fig, out, f"table10_3_step_times_{suffix}")
+
+
+def _rows(tag, summ, args, mr) -> list:
+    lm, db = summ["step_ms"]["lmpc"], summ["step_ms"]["data_based"]
+    worst = max(summ["data_vs_best_lmpc"]) if summ["data_vs_best_lmpc"] else None
+    speedup = lm["mean"] / db["mean"] if db else None
+    share = summ["data_steps_used"] / max(summ["data_steps"], 1)
+    stop = "" if summ["completed"] else "; " + (summ["messages"][-1] if summ["messages"] else "")
+    return [
+        row(f"{tag}: data-based lap times [s]", [round(t, 3) for t in summ["data_lap_times_s"]],
+            note=f"best LMPC lap {summ['best_lmpc_lap_s']:.3f} s" + stop),
+        row(f"{tag}: worst relative gap of a data-based lap to the best LMPC lap", worst, 0.02,
+            AtMost(), "issue 16's bound (2%); the thesis: 'replicates the best lap times'"),
+        row(f"{tag}: track violations (states)", summ["track_violations"], 0, Equal(),
+            "the loop stops at a lap that leaves the track" if summ["track_violations"] else ""),
+        row(f"{tag}: steps taken by the data-based policy", f"{summ['data_steps_used']} of "
+            f"{summ['data_steps']} ({100 * share:.0f}%)", note=(
+                f"the rest were outside the safe set (residual > {mr:g}) and were the LMPC's; "
+                f"median residual {summ['residual_median']:.3g}")),
+        row(f"{tag}: step time, data-based, mean [ms]", db.get("mean"),
+            THESIS["step_ms"]["data_based"]["mean"],
+            note=f"min {db.get('min', np.nan):.3f}, max {db.get('max', np.nan):.3f}, std "
+                 f"{db.get('std', np.nan):.3f} (thesis 1.1 / 2.3 / 0.2)" if db else "no step"),
+        row(f"{tag}: speed-up of the data-based step (mean LMPC / mean data-based)", speedup,
+            THESIS["speedup_mean"], note="same run, same machine (the LMPC's laps after its "
+            "first); experiments/bench/databased_step.py replays both on the same states"),
+    ]
 
 
 def run_track(args, name: str) -> dict:
@@ -159,70 +186,79 @@ def run_track(args, name: str) -> dict:
     n_path = 2
     n_lmpc = max(8 - n_path, 1) if args.quick else args.laps
     n_data = 2 if args.quick else args.data_laps
-    dcfg = DataBasedConfig(laps=args.M, points=args.K, penalty=(args.penalty,) * 6,
-                           max_residual=args.max_residual)
+    variants = {
+        "exact LP (10.11)": DataBasedConfig(laps=args.M, points=args.K, max_residual=1e-6),
+        "relaxed LP": DataBasedConfig(laps=args.M, points=args.K, penalty=(args.penalty,) * 6,
+                                      max_residual=args.max_residual),
+    }
     f = _plant("mjx", track, args.mu)
     f(np.zeros(6), np.zeros(2))
     ctrl = RacingLMPC(cfg, track, backend="osqp")
     _progress.note(args, f"ch10-racing-{name}: {n_path} path-following laps, {n_lmpc} LMPC "
-                         f"laps, then {n_data} laps of the local data-based policy (MJX car)")
+                         f"laps, then {n_data} laps of the local data-based policy (MJX car), "
+                         f"twice from the same state: {', '.join(variants)}")
 
-    def drive(start, save):
-        with _progress.bar(args, n_path + n_lmpc + n_data, f"ch10/{name}",
+    def drive(start, save, n_data_laps, dcfg, tag):
+        total = n_path + n_lmpc + n_data_laps
+        with _progress.bar(args, total, f"ch10/{name}/{tag}",
                            initial=0 if start is None else len(start.lap_kind),
                            unit="lap") as bar:
             def lap(j, T, kind, v):
-                _progress.log(f"  [ch10/{name}] lap {j:2d} {kind:5s} {T:6.2f} s"
+                _progress.log(f"  [ch10/{name}/{tag}] lap {j:2d} {kind:5s} {T:6.2f} s"
                               f"{'  LEFT THE TRACK' if v else ''}")
                 bar.update()
 
+            last = {}
+
+            def keep(state):
+                last["state"] = state
+                save(state)
+
             t0 = time.perf_counter()
             res = race(f, track, cfg, n_path_laps=n_path, n_lmpc_laps=n_lmpc,
-                       n_data_laps=n_data, data_config=dcfg, seed=args.seed, controller=ctrl,
-                       progress=lap, start=start, checkpoint=save)
-            return {"result": res, "wall_s": time.perf_counter() - t0}
+                       n_data_laps=n_data_laps, data_config=dcfg, seed=args.seed,
+                       controller=ctrl, progress=lap, start=start, checkpoint=keep)
+            return {"result": res, "state": last.get("state"),
+                    "wall_s": time.perf_counter() - t0}
 
-    out = ckpt.stage("race", drive)
-    res = out["result"]
-    summ = _summary(res, n_path, n_lmpc, cfg.dt, args.mu)
-    summ["wall_s"] = out["wall_s"]
-    _figures(args.out, name, res, track, n_path, summ)
-    lm, db = summ["step_ms"]["lmpc"], summ["step_ms"]["data_based"]
-    worst = max(summ["data_vs_best_lmpc"]) if summ["data_vs_best_lmpc"] else None
-    speedup = lm["mean"] / db["mean"] if db else None
-    share = summ["data_steps_used"] / max(summ["data_steps"], 1)
-    comparison = [
-        row("LMPC lap times [s]", [round(t, 3) for t, k in zip(res.lap_times, res.lap_kind)
-                                   if k == "lmpc"], note="Chapter 9's racing LMPC (MJX car)"),
-        row("data-based lap times [s]", [round(t, 3) for t in summ["data_lap_times_s"]],
-            note=f"best LMPC lap {summ['best_lmpc_lap_s']:.3f} s"),
-        row("data-based laps: worst relative gap to the best LMPC lap", worst, 0.02,
-            AtMost(), "issue 16's bound (2%); the thesis: 'replicates the best lap times'"),
-        row("track violations (states)", summ["track_violations"], 0, Equal(),
-            "the loop stops at a lap that leaves the track" if summ["track_violations"] else ""),
-        row("data-based steps taken by the data-based policy", f"{summ['data_steps_used']} of "
-            f"{summ['data_steps']} ({100 * share:.0f}%)", note=(
-                f"the rest were outside the safe set (residual > {args.max_residual:g}) and "
-                f"were the LMPC's; median residual {summ['residual_median']:.3g}")),
-        row("step time, LMPC, mean [ms]", lm.get("mean"), THESIS["step_ms"]["lmpc"]["mean"],
-            note=f"min {lm.get('min', np.nan):.2f}, max {lm.get('max', np.nan):.2f}, std "
-                 f"{lm.get('std', np.nan):.2f}, LMPC laps after the first (thesis 21.8 / 50.0 / "
-                 "6.1; BARC laptop vs this 2-core CPU: not comparable in absolute terms)"),
-        row("step time, data-based, mean [ms]", db.get("mean"),
-            THESIS["step_ms"]["data_based"]["mean"],
-            note=f"min {db.get('min', np.nan):.3f}, max {db.get('max', np.nan):.3f}, std "
-                 f"{db.get('std', np.nan):.3f} (thesis 1.1 / 2.3 / 0.2)"),
-        row("speed-up of the data-based step (mean LMPC / mean data-based)", speedup,
-            THESIS["speedup_mean"], note="same run, same machine; the benchmark "
-            "experiments/bench/databased_step.py measures both on the same states"),
-    ]
+    base = ckpt.stage("lmpc", lambda start, save: drive(start, save, 0,
+                                                        variants["relaxed LP"], "lmpc"))
+    if not base["result"].completed or base["state"] is None:
+        raise RuntimeError(f"ch10-racing-{name}: the LMPC laps did not complete: "
+                           f"{base['result'].messages[-1:]}")
+    runs, comparison = {}, []
+    res0 = base["result"]
+    comparison.append(row("LMPC lap times [s]", [round(t, 3) for t, k in
+                                                 zip(res0.lap_times, res0.lap_kind)
+                                                 if k == "lmpc"],
+                          note="Chapter 9's racing LMPC (MJX car), laps 3-29"))
+    for tag, dcfg in variants.items():
+        key = "exact" if tag.startswith("exact") else "relaxed"
+        out = ckpt.stage(key, lambda start, save, dcfg=dcfg, key=key: drive(
+            start or base["state"], save, n_data, dcfg, key))
+        res = out["result"]
+        summ = _summary(res, n_path, n_lmpc, cfg.dt, args.mu)
+        summ["wall_s"] = out["wall_s"] + base["wall_s"]
+        summ["data_config"] = dict(vars(dcfg))
+        runs[key] = (res, summ)
+        comparison += _rows(tag, summ, args, dcfg.max_residual)
+    lm = runs["relaxed"][1]["step_ms"]["lmpc"]
+    comparison.insert(1, row("step time, LMPC, mean [ms]", lm.get("mean"),
+                             THESIS["step_ms"]["lmpc"]["mean"],
+                             note=f"min {lm.get('min', np.nan):.2f}, max "
+                                  f"{lm.get('max', np.nan):.2f}, std {lm.get('std', np.nan):.2f}"
+                                  ", LMPC laps after the first (thesis 21.8 / 50.0 / 6.1; the "
+                                  "BARC laptop vs this 2-core CPU)"))
+    for key, (res, summ) in runs.items():
+        _figures(args.out, f"{name}, {key}", res, track, n_path, summ, key)
+    main = runs["relaxed"][1]
     return {
-        "lap_times": summ["lap_times"],
-        "track_violations": summ["track_violations"],
-        "summary": summ,
+        "lap_times": main["lap_times"],
+        "track_violations": {k: s["track_violations"] for k, (_, s) in runs.items()},
+        "summary": {k: s for k, (_, s) in runs.items()},
         "thesis": THESIS,
         "comparison": comparison,
-        "config": {"racing": dict(vars(cfg)), "databased": dict(vars(dcfg)),
-                   "laps": {"path": n_path, "lmpc": n_lmpc, "data": n_data},
+        "config": {"racing": dict(vars(cfg)), "laps": {"path": n_path, "lmpc": n_lmpc,
+                                                       "data": n_data},
                    "track": TRACK_NAMES[name]},
     }

@@ -338,6 +338,7 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
 
     # --- data-based laps (Section 10.4.2): the local data-based policy (10.11)-(10.12) ------
     racer = DataBasedRacer(data_config) if n_data_laps else None
+    lmpc_last = len(lap_kind) < j0 + n_lmpc_laps or lap_kind[-1] == "lmpc"   # plan is current
     for j in range(len(lap_kind), j0 + n_lmpc_laps + n_data_laps):
         racer.start_lap(hist.x[: hist.n], hist.u[: hist.n - 1], lap_starts, j, L, t_cap)
         points_used.append(data_config.laps * data_config.points)
@@ -353,10 +354,13 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
                 u = np.clip(s.u, [-config.steer_max, config.accel_min],
                             [config.steer_max, config.accel_max])
             else:                           # no data-based input: the LMPC's step
-                plan, plan_u = _plan_from_lap(hist, lap_starts, j - 1, L, x_loc, N)
+                if not lmpc_last:           # after data-based steps: a candidate from data
+                    plan, plan_u = _plan_from_lap(hist, lap_starts, j - 1, L, x_loc, N)
+                    ctrl.reset_warm_start()
                 u = lmpc_step(j, k, x)
                 if u is None:
                     return stop()
+            lmpc_last = not ok
             data_steps.append(dict(lap=j, step=k, status=int(s.status), lmpc=not ok,
                                    value=float(s.value), residual=float(s.residual),
                                    time_select=t_sel, time_solve=t_lp,
@@ -371,6 +375,8 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
             messages.append(f"data-based lap {j} left the track ({violations[-1]} states "
                             f"with |e_y| > {hw} m); stopping")
             return stop()
+        plan[:, 4] -= L                     # the LMPC's plan, in the next lap's coordinates
+        ctrl.reset_warm_start()
         save()
     return _result(hist, lap_starts, L, dt, lap_kind, violations, steps, points_used,
                    messages, completed, data_steps)
