@@ -44,6 +44,9 @@ PUBLIC = {
         "fit_hyperplanes", "host_closed_loops", "learn_robust", "linear_iteration",
         "next_terminal", "realised_cost_to_go", "realised_costs", "robust_linear_gain",
         "robust_problem", "run_robust_iteration", "sample_based_sets",
+        # issue 17: sensitivity of the robust closed loops (jlmpc/robust/sensitivity.py)
+        "BoundLP", "FiniteDifferences", "LoopInfo", "LoopModel", "Sensitivity",
+        "closed_loop_costs", "finite_differences", "loop_cost", "loop_model", "sensitivity",
     },
     "jlmpc.timevarying": {
         "Assumption4Result", "Assumption6Result", "Goal", "LearnResult", "MinTimeProblem", "Plan",

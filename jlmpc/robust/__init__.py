@@ -8,6 +8,8 @@ iteration.py     one learning iteration (closed loops, then CS~^j, Q~^j) and the
                  loop `learn_robust`; a linear first controller (iteration 0)
 host_loops.py    the closed loops one LP at a time (Clarabel) over CPU processes
 _processes.py    worker processes that die with their parent (SIGKILL, SIGTERM)
+sensitivity.py   d(iteration cost)/d(disturbance bound), d/d(x0) of the closed loops through
+                 the JAX interior point's implicit adjoint; valid mask; finite differences
 parking.py       Section 6.6.5: the parking problem, DP, the sample-based LMPC
 The terminal blocks (CS~, Q~ in facet form) are in `jlmpc.terminals`; the example (6.26) in
 `jlmpc.examples`.
@@ -38,12 +40,24 @@ from jlmpc.robust.sample_based import convex_safe_set_q as convex_safe_set_q
 from jlmpc.robust.sample_based import fit_hyperplanes as fit_hyperplanes
 from jlmpc.robust.sample_based import realised_cost_to_go as realised_cost_to_go
 from jlmpc.robust.sample_based import sample_based_sets as sample_based_sets
+from jlmpc.robust.sensitivity import BoundLP as BoundLP
+from jlmpc.robust.sensitivity import FiniteDifferences as FiniteDifferences
+from jlmpc.robust.sensitivity import LoopInfo as LoopInfo
+from jlmpc.robust.sensitivity import LoopModel as LoopModel
+from jlmpc.robust.sensitivity import Sensitivity as Sensitivity
+from jlmpc.robust.sensitivity import closed_loop_costs as closed_loop_costs
+from jlmpc.robust.sensitivity import finite_differences as finite_differences
+from jlmpc.robust.sensitivity import loop_cost as loop_cost
+from jlmpc.robust.sensitivity import loop_model as loop_model
+from jlmpc.robust.sensitivity import sensitivity as sensitivity
 
 __all__ = [
-    "HostLoops", "Hyperplanes", "RobustInfo", "RobustIterationResult", "RobustLMPC",
-    "RobustLearning", "RobustProblem", "RobustRecord", "RolloutData", "closed_loop_runner",
+    "BoundLP", "FiniteDifferences", "HostLoops", "Hyperplanes", "LoopInfo", "LoopModel",
+    "RobustInfo", "RobustIterationResult", "RobustLMPC", "RobustLearning", "RobustProblem",
+    "RobustRecord", "RolloutData", "Sensitivity", "closed_loop_costs", "closed_loop_runner",
     "closed_loops", "convex_safe_set_q", "distance_1norm_pieces", "disturbance_weights",
-    "fit_hyperplanes", "host_closed_loops", "learn_robust", "linear_iteration", "next_terminal",
-    "realised_cost_to_go", "realised_costs", "robust_linear_gain", "robust_problem",
-    "run_robust_iteration", "sample_based_sets",
+    "finite_differences", "fit_hyperplanes", "host_closed_loops", "learn_robust",
+    "linear_iteration", "loop_cost", "loop_model", "next_terminal", "realised_cost_to_go",
+    "realised_costs", "robust_linear_gain", "robust_problem", "run_robust_iteration",
+    "sample_based_sets", "sensitivity",
 ]
