@@ -39,6 +39,7 @@ from jlmpc.solvers import IPM, IPMSettings, Status
 from jlmpc.terminals import polyhedral_terminal
 from rollouts.disturbances import box_uniform
 
+TOL = 1e-5   # issue 17: relative 1e-5 where smooth
 DESCRIPTION = "Issue 17: d(iteration cost)/d(w bound) and d/d(x0) of Ch. 6 robust loops vs FD"
 
 
@@ -105,6 +106,8 @@ def _one(model, wbar0, x0, xi, step, backend):
                     "x0_unchanged": stat(rel_x, smooth_x),
                     "x0_changed": stat(rel_x, ok[:, None] & chx)},
         "rel_err_wbar": rel_w, "rel_err_x0": rel_x,
+        "above_tol": int((rel_w[smooth_w] > TOL).sum() + (rel_x[smooth_x] > TOL).sum()),
+        "derivatives": int(smooth_w.sum() + smooth_x.sum()),
         "active_set_changes": {"wbar": int((ok & chw).sum()),
                                "x0": [int((ok & chx[:, j]).sum()) for j in range(gx.shape[1])]},
         "seconds": {"gradient": t1 - t0, "finite_differences": t2 - t1},
@@ -149,11 +152,17 @@ def run(args) -> dict:
             f"{reg['n_valid']} / {lp['n_valid']} of {args.R}",
             note="invalid loops are zeroed and counted, never averaged in"),
         row("rel. error of the mean gradient [d/dwbar, d/dx0_1, d/dx0_2] vs FD, rho > 0",
-            max(reg["rel_err"]["mean_grad"]), 1e-4, AtMost(),
-            f"central differences, step {args.step:g}, same samples"),
+            max(reg["rel_err"]["mean_grad"]), TOL, AtMost(),
+            f"central differences, step {args.step:g}, same samples; the mean includes the "
+            f"loops of the next rows"),
+        row("per-loop rel. error, loops without an active-set change (rho > 0), median",
+            _max(ru["wbar_unchanged"]["median"], ru["x0_unchanged"]["median"]), TOL, AtMost(),
+            "the larger of the d/dwbar and d/dx0 medians"),
         row("per-loop rel. error, loops without an active-set change (rho > 0), max",
-            _max(ru["wbar_unchanged"]["max"], ru["x0_unchanged"]["max"]), 1e-3, AtMost(),
-            f"median wbar {ru['wbar_unchanged']['median']}, x0 {ru['x0_unchanged']['median']}"),
+            _max(ru["wbar_unchanged"]["max"], ru["x0_unchanged"]["max"]), TOL, AtMost(),
+            f"{reg['above_tol']} of {reg['derivatives']} loop derivatives above {TOL:g}: "
+            f"active rows with multipliers below ~sqrt(mu), which the interior point's "
+            f"active-set rule misses (docs/ROBUST.md)"),
         row("loops whose active set or cost piece changed between +/- (wbar, x0_1, x0_2)",
             [reg["active_set_changes"]["wbar"]] + reg["active_set_changes"]["x0"],
             note="kinks between the two evaluations: the difference quotient is not a "
