@@ -236,13 +236,13 @@ def plot(reg, lp, wbar0, out):
             label=r"tangent from the gradient at $\bar w_0$")
     ax.axvline(wbar0, color="tab:gray", lw=0.8)
     ax.set(xlabel=r"disturbance bound $\bar w$", ylabel="mean iteration cost",
-           title="Iteration cost vs disturbance bound (rho > 0)")
+           title=r"Iteration cost vs disturbance bound ($\rho > 0$)")
     ax.legend(loc="best")
     save_figure(fig, out, "cost_vs_wbar")
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    for ax, res, title in ((axes[0], reg, "rho > 0 (unique solution)"),
-                           (axes[1], lp, "rho = 0 (the LP (6.12))")):
+    for ax, res, title in ((axes[0], reg, r"$\rho > 0$ (unique solution)"),
+                           (axes[1], lp, r"$\rho = 0$ (the LP (6.12))")):
         ok = np.asarray(res["valid"]) & np.asarray(res["fd_valid"])
         ch = np.asarray(res["changed_wbar"])
         fw, gw = np.asarray(res["fd_wbar"]), np.asarray(res["grad_wbar"])

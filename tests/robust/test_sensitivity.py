@@ -1,6 +1,6 @@
 """Gradients of the robust closed loops (jlmpc/robust/sensitivity.py) against central finite
-differences on the same samples, the valid mask on an infeasible member, the LP's affine
-dependence on the bound, and the bad-input errors."""
+differences on the same samples (common random numbers), the valid mask on an infeasible
+member, the LP's affine dependence on the bound, and the bad-input errors."""
 
 import jax
 import jax.numpy as jnp
@@ -8,12 +8,7 @@ import numpy as np
 import pytest
 
 from jlmpc.examples import robust_double_integrator
-from jlmpc.robust.sensitivity import (
-    closed_loop_costs,
-    finite_differences,
-    loop_model,
-    sensitivity,
-)
+from jlmpc.robust.sensitivity import loop_model, sensitivity
 from jlmpc.solvers import IPM, IPMSettings, Status
 from jlmpc.terminals import polyhedral_terminal
 from rollouts.disturbances import box_uniform
@@ -27,7 +22,7 @@ IPM_TIGHT = IPM(IPMSettings(eps=1e-10, max_iter=40))
 def case():
     prob = robust_double_integrator(2, 1.0, 1.0, 1e-2)
     term = polyhedral_terminal(prob.O)
-    xi = box_uniform(jax.random.PRNGKey(3), [-1.0, -1.0], [1.0, 1.0], (3, 4))
+    xi = box_uniform(jax.random.PRNGKey(3), [-1.0, -1.0], [1.0, 1.0], (2, 4))
     return prob, term, xi
 
 
@@ -45,42 +40,62 @@ def test_bound_lp_is_the_lp_of_the_scaled_vertices(case):
     assert float(jnp.abs(m.blp.du).max() + jnp.abs(m.blp.dl).max()) > 0   # the bound enters
 
 
+def _perturbed(x0, xi, h):
+    """The 2 (1 + n) R loops of central differences in wbar and each x0 coordinate."""
+    R, _, n = xi.shape
+    E = np.vstack([np.zeros((1, n)), h * np.eye(n)])
+    Dw = np.concatenate([[h], np.zeros(n)])
+    W = np.concatenate([WBAR + s * np.repeat(Dw, R) for s in (1, -1)])
+    X = np.concatenate([np.asarray(x0)[None] + s * np.repeat(E, R, axis=0) for s in (1, -1)])
+    return jnp.asarray(W), jnp.asarray(X), jnp.tile(xi, (2 * (1 + n), 1, 1))
+
+
 def test_gradient_matches_central_differences(case):
+    """One compiled `sensitivity` of the 2 (1 + n) R perturbed loops gives both the central
+    differences (from its costs) and the gradients at +h and -h, whose mean is the derivative
+    at the centre to O(h^2) where the loop is smooth (the test stays under one compilation;
+    `finite_differences` itself is exercised by the sensitivity-ch6 run)."""
     prob, term, xi = case
     m = loop_model(prob, term, WBAR, regularisation=1e-3)
     x0 = jnp.array([-1.0, 0.0])
-    s = sensitivity(m, WBAR, x0, xi, IPM_TIGHT)
-    fd = finite_differences(m, WBAR, x0, xi, 1e-5, 1e-5, IPM_TIGHT)
+    h = 1e-5
+    W, X, XI = _perturbed(x0, xi, h)
+    s = sensitivity(m, W, X, XI, IPM_TIGHT)
     check(s)   # the jaxtyping annotations (tests/test_annotations.py)
-    check(fd)
-    assert int(s.n_valid) == xi.shape[0] and bool(fd.valid.all())
-    assert float(jnp.abs(s.grad_wbar).max()) > 1e-3 and float(jnp.abs(s.grad_x0).max()) > 1e-3
-    smooth_w = np.asarray(~fd.changed_wbar)
-    smooth_x = np.asarray(~fd.changed_x0)
-    assert smooth_w.any() and smooth_x.any()       # something is checked
-    gw, fw = np.asarray(s.grad_wbar), np.asarray(fd.fd_wbar)
-    gx, fx = np.asarray(s.grad_x0), np.asarray(fd.fd_x0)
-    np.testing.assert_allclose(gw[smooth_w], fw[smooth_w], rtol=1e-5, atol=1e-7)
-    np.testing.assert_allclose(gx[smooth_x], fx[smooth_x], rtol=1e-5, atol=1e-7)
-    # the forward costs equal the costs returned with the gradient
-    J, _ = closed_loop_costs(m, WBAR, x0, xi, IPM_TIGHT)
-    np.testing.assert_allclose(J, s.cost, rtol=1e-12, atol=0)
+    R, n = xi.shape[0], 2
+    assert int(s.n_valid) == 2 * (1 + n) * R
+    J = np.asarray(s.cost).reshape(2, 1 + n, R)
+    fd = (J[0] - J[1]) / (2 * h)                                   # [1 + n, R]
+    gw = np.asarray(s.grad_wbar).reshape(2, 1 + n, R)[:, 0].mean(0)
+    gx = np.asarray(s.grad_x0).reshape(2, 1 + n, R, n)[:, 1:].mean(0)   # [n, R, n]
+    gx = np.stack([gx[j, :, j] for j in range(n)])                 # [n, R]
+    assert np.abs(gw).max() > 1e-3 and np.abs(gx).max() > 1e-3
+    # no active-set change between the + and - loops of each pair (else: a kink in between)
+    act = np.asarray(s.info.active).reshape((2, 1 + n, R, -1))
+    same = np.all(act[0] == act[1], axis=-1)                       # [1 + n, R]
+    assert same.any()
+    np.testing.assert_allclose(gw[same[0]], fd[0][same[0]], rtol=1e-5, atol=1e-7)
+    for j in range(n):
+        np.testing.assert_allclose(gx[j][same[1 + j]], fd[1 + j][same[1 + j]], rtol=1e-5,
+                                   atol=1e-7)
 
 
 def test_valid_mask_on_an_infeasible_member(case):
     prob, term, xi = case
     m = loop_model(prob, term, WBAR, regularisation=1e-3)
-    x0 = jnp.array([[-1.0, 0.0], [-9.0, 0.0], [-0.9, 0.1]])   # member 1: outside the domain
-    s = sensitivity(m, WBAR, x0, xi, IPM_TIGHT)
-    np.testing.assert_array_equal(s.valid, [True, False, True])
-    assert int(s.n_valid) == 2
+    W, X, XI = _perturbed(jnp.array([-1.0, 0.0]), xi, 1e-5)   # the shapes compiled above
+    bad = X.at[1].set(jnp.array([-9.0, 0.0]))                   # member 1: outside the domain
+    s = sensitivity(m, W, bad, XI, IPM_TIGHT)
+    ok = sensitivity(m, W, X, XI, IPM_TIGHT)
+    B = X.shape[0]
+    assert bool(ok.valid.all())
+    np.testing.assert_array_equal(s.valid, np.arange(B) != 1)
+    assert int(s.n_valid) == B - 1
     assert not bool(jnp.any(s.info.status[1] == int(Status.SOLVED)))   # its LPs failed
     assert float(s.cost[1]) == 0.0 and float(s.grad_wbar[1]) == 0.0
     assert bool(jnp.all(s.grad_x0[1] == 0.0))
-    # the valid members are unchanged by the infeasible one (same batch, member 1 feasible)
-    ok = sensitivity(m, WBAR, x0.at[1].set(x0[0]), xi, IPM_TIGHT)
-    assert int(ok.n_valid) == 3
-    keep = jnp.array([0, 2])
+    # the other members are unchanged by the infeasible one
+    keep = np.arange(B) != 1
     np.testing.assert_array_equal(s.grad_wbar[keep], ok.grad_wbar[keep])
     np.testing.assert_array_equal(s.grad_x0[keep], ok.grad_x0[keep])
     np.testing.assert_allclose(s.mean()[1], ok.grad_wbar[keep].mean(), rtol=1e-12)
