@@ -12,7 +12,8 @@ small proximal term rho/2 |z|^2 that makes its solution unique (the default rho 
 rho = 0, the LP (6.12) itself, whose degenerate optimal face makes the closed loop depend on
 the solver's selection (module docstring of the library module; docs/ROBUST.md).
 The horizon is N = 2 (the thesis: 3): the adjoint factorises the dense KKT matrix of all
-n_z + n_c ~ 1,000 rows per LP (N = 3: ~3,900), which is what this 2-core CPU affords.
+n_z + n_c ~ 1,000 rows per LP (N = 3: 2,500-3,900 already with CS~^0 = O), which is what this
+2-core CPU affords.
 """
 
 from __future__ import annotations

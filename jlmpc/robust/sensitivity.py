@@ -138,9 +138,12 @@ def _check_backend(backend, where: str):
 
 def loop_cost(model: LoopModel, wbar, x0, xi, backend="jax-ipm"):
     """One closed loop (module docstring): wbar [], x0 [n], xi [T, n] -> (J [], LoopInfo).
-    Pure and differentiable in wbar, x0 and the model's arrays (reverse mode: the solver's
-    custom VJP). A step whose LP is not usable applies u = 0 (the loop is then invalid; the
-    value keeps the arithmetic finite, it is never used)."""
+    Pure; differentiable in wbar and x0 by reverse mode (the solver's custom VJP; no `jvp`).
+    (model.A, model.B enter the simulated dynamics only: the LP's matrix is fixed when the
+    model is built.) A step whose LP is not usable applies u = 0 (the loop is then invalid;
+    the value keeps the arithmetic finite, it is never used). Use a tight interior point
+    (e.g. `IPM(IPMSettings(eps=1e-10))`): the adjoint uses the solver's active set, which is
+    only as sharp as the solution (docs/ROBUST.md)."""
     lp = model.blp.at(wbar)
     n, m = model.A.shape[0], model.B.shape[1]
 
@@ -228,7 +231,7 @@ def _costs(model, wbar, x0, xi, backend):
 
 
 def closed_loop_costs(model: LoopModel, wbar, x0, xi, backend="jax-ipm"):
-    """(J [R], LoopInfo) of R loops (forward only; any JAX or host backend)."""
+    """(J [R], LoopInfo) of R loops, forward only (one jitted vmap of `loop_cost`)."""
     wbar, x0, xi = _check_inputs(model, wbar, x0, xi, "closed_loop_costs")
     return _costs(model, wbar, x0, xi, backend)
 
