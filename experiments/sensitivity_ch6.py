@@ -162,8 +162,9 @@ def run(args) -> dict:
         row("per-loop rel. error, loops without an active-set change (rho > 0), max",
             _max(ru["wbar_unchanged"]["max"], ru["x0_unchanged"]["max"]), TOL, AtMost(),
             f"{reg['above_tol']} of {reg['derivatives']} loop derivatives above {TOL:g}: "
-            f"active rows with multipliers below ~sqrt(mu), which the interior point's "
-            f"active-set rule misses (docs/ROBUST.md)"),
+            f"steps with linearly dependent active rows (the tree LP is primally "
+            f"degenerate), where the adjoint's regularised KKT solve is a least-squares "
+            f"compromise (docs/ROBUST.md)"),
         row("loops whose active set or cost piece changed between +/- (wbar, x0_1, x0_2)",
             [reg["active_set_changes"]["wbar"]] + reg["active_set_changes"]["x0"],
             note="kinks between the two evaluations: the difference quotient is not a "
