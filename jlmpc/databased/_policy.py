@@ -177,21 +177,23 @@ class HostDataPolicy:
 
         self.data = PolicyData(*(np.asarray(v) for v in data))
         self.penalty = None if penalty is None else np.asarray(penalty, np.float64)
-        P, A, self._l, self._u = envelope_lp(self.data, self.penalty)
-        self._pattern = sp.csc_matrix(np.ones(A.shape))
-        self.state = update(init(solver, P, self._pattern), A_data=A.T.ravel())
+        P, self._A, self._l, self._u = envelope_lp(self.data, self.penalty)
+        self._pattern = sp.csc_matrix(np.ones(self._A.shape))
+        self.state = update(init(solver, P, self._pattern), A_data=self._A.T.ravel())
 
     def set_data(self, data: PolicyData) -> None:
         """New samples (same K and n): their values go to the persistent solver."""
-        data = PolicyData(*(np.asarray(v) for v in data))
-        if data.x.shape != self.data.x.shape or data.u.shape != self.data.u.shape:
+        x, u, cost, mask = (np.asarray(v) for v in data)
+        if x.shape != self.data.x.shape or u.shape != self.data.u.shape:
             raise ValueError(f"HostDataPolicy.set_data: argument 'data' must hold "
                              f"{self.data.x.shape[0]} samples of states {self.data.x.shape[1:]}"
-                             f" and inputs {self.data.u.shape[1:]}, got {data.x.shape} and "
-                             f"{data.u.shape}")
-        self.data = data
-        _, A, self._l, self._u = envelope_lp(data, self.penalty)
-        self.state = update(self.state, A_data=A.T.ravel())
+                             f" and inputs {self.data.u.shape[1:]}, got {x.shape} and "
+                             f"{u.shape}")
+        K, n = x.shape
+        self.data = PolicyData(x, u, cost, mask)
+        self._A[:K, :n] = x                   # the dual's matrix [x_k' 1] (+ the penalty rows)
+        self._u[:K] = np.where(mask, cost, INF)
+        self.state = update(self.state, A_data=self._A.T.ravel())
 
     def __call__(self, x) -> DataStep:
         x = np.asarray(x, np.float64)

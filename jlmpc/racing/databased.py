@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from jlmpc.databased import DataStep, HostDataPolicy, PolicyData, local_data_host
+from jlmpc.databased import DataStep, HostDataPolicy, PolicyData
 
 
 @dataclass(frozen=True)
@@ -102,14 +102,64 @@ class DataBasedRacer:
                              f"laps before it")
         laps = [stored_lap(x, u, lap_starts, i, length, t_cap, self.config.history)
                 for i in range(j - M, j)]
-        self._stack = tuple(np.stack([lap[k] for lap in laps]) for k in range(3)) + \
-            (np.asarray([lap[3] for lap in laps]),)
+        states, inputs, cost = (np.stack([lap[k] for lap in laps]) for k in range(3))
+        length_ = np.asarray([lap[3] for lap in laps])
+        self._stack = (states, inputs, cost, length_)
+        # the flat arrays of `local_data_host`'s selection, made once per lap (same result)
+        I, T, n = states.shape
+        self._flat = (states.reshape(I * T, n), inputs.reshape(I * T, -1), cost.reshape(I * T),
+                      np.where(np.arange(T)[None, :] < length_[:, None], 0.0, np.inf),
+                      np.asarray(self.config.weight, np.float64) + 1e-9, T * np.arange(I)[:, None])
+        # Nearest in s only (the default D) and s increasing along every stored lap: the K
+        # nearest lie in a window of 2K states around x's place in s (found by bisection).
+        w = np.asarray(self.config.weight, float)
+        s_only = np.count_nonzero(w) == 1 and w[4] > 0
+        s_lap = np.where(np.arange(T)[None, :] < length_[:, None], states[..., 4], np.inf)
+        monotone = all(np.all(np.diff(s_lap[i, : length_[i]]) > 0) for i in range(I))
+        self._s = s_lap if (s_only and monotone and T >= 2 * self.config.points) else None
+
+    def select(self, x_loc) -> PolicyData:
+        """K^j(x) (10.11) over the stacked laps: `local_data_host`'s selection (tested equal),
+        on the arrays `start_lap` flattened."""
+        S, U, C, invalid, w, offset = self._flat
+        K = self.config.points
+        I, T = invalid.shape
+        if self._s is not None:          # candidates: the window of 2K states around x's s
+            p = np.count_nonzero(self._s < x_loc[4], axis=1)   # the insertion points
+            cand = np.clip(p[:, None] + np.arange(-K, K)[None, :], 0, T - 1)
+            diff = S[(cand + offset).ravel()] - x_loc
+            dc = ((diff * diff) @ w).reshape(I, 2 * K) + invalid[np.arange(I)[:, None], cand]
+            first = np.concatenate([np.ones((I, 1), bool), np.diff(cand, axis=1) > 0], axis=1)
+            dc = np.where(first, dc, np.inf)           # a clipped duplicate counts once
+            pick = np.argpartition(dc, K - 1, axis=1)[:, :K]
+            pick = np.take_along_axis(pick, np.argsort(np.take_along_axis(dc, pick, 1), 1,
+                                                       kind="stable"), 1)
+            idx = np.take_along_axis(cand, pick, 1)
+            dsel = np.take_along_axis(dc, pick, 1)
+            flat = (idx + offset).ravel()
+            mask = np.isfinite(dsel).ravel()
+            if mask.all():
+                return PolicyData(S[flat], U[flat], C[flat], mask)
+            return PolicyData(S[flat] * mask[:, None], U[flat] * mask[:, None],
+                              C[flat] * mask, mask)
+        diff = S - x_loc
+        d = (diff * diff) @ w
+        d = d.reshape(invalid.shape) + invalid
+        idx = np.argpartition(d, K - 1, axis=1)[:, :K]
+        idx = np.take_along_axis(idx, np.argsort(np.take_along_axis(d, idx, 1), 1,
+                                                 kind="stable"), 1)
+        flat = (idx + offset).ravel()
+        mask = np.isfinite(np.take_along_axis(d, idx, 1)).ravel()
+        if mask.all():
+            return PolicyData(S[flat], U[flat], C[flat], mask)
+        return PolicyData(S[flat] * mask[:, None], U[flat] * mask[:, None], C[flat] * mask,
+                          mask)
 
     def step(self, x_loc) -> tuple[DataStep, float, float]:
         if self._stack is None:
             raise RuntimeError("DataBasedRacer.step: call start_lap first")
         t0 = time.perf_counter()
-        data = local_data_host(x_loc, *self._stack, self.config.points, self.config.weight)
+        data = self.select(x_loc)
         t1 = time.perf_counter()
         self._policy.set_data(data)
         s = self._policy(x_loc)
