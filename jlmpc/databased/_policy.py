@@ -44,8 +44,9 @@ from jlmpc.solvers import (
 
 #: the host default: DAQP (dual active set, warm-started; its tolerances are absolute,
 #: primal_tol 1e-6: the dual's rows x_k'y + y0 <= J_k hold to 1e-6 in cost units), and
-#: Clarabel where DAQP's result is not usable (it cycles on some degenerate envelopes)
-HOST_SOLVER = Fallback(DAQP(), Clarabel())
+#: Clarabel where DAQP fails (it cycles on some degenerate envelopes); DAQP's
+#: unboundedness verdict (x outside CS^M) is final
+HOST_SOLVER = Fallback(DAQP(), Clarabel(), retry=(Status.NUMERICAL_ERROR, Status.MAX_ITER))
 
 #: the dual's statuses, as statuses of the primal (10.8)
 _PRIMAL = {int(Status.DUAL_INFEASIBLE): int(Status.PRIMAL_INFEASIBLE),

@@ -119,3 +119,15 @@ def test_fallback_solves_what_the_first_solver_does_not():
     assert res.iterations == 1 + ref.iterations
     with pytest.raises(ValueError, match="host solver"):
         Fallback(weak, object())
+
+
+def test_fallback_retries_only_the_statuses_it_is_told():
+    """retry=(NUMERICAL_ERROR,): OSQP capped at 1 iteration ends MAX_ITER, which is returned as
+    is (no second solve); with retry=(MAX_ITER,) Clarabel solves it."""
+    rng = np.random.default_rng(2)
+    P, q, A, l, u = random_qp(rng)
+    weak = OSQP(OSQPSettings(max_iter=1, polishing=False, refine_eps=None))
+    kept = init(Fallback(weak, Clarabel(), retry=(Status.NUMERICAL_ERROR,)), P, A)
+    assert solve(kept, q, l, u).status == Status.MAX_ITER and kept.session.fallbacks == 0
+    tried = init(Fallback(weak, Clarabel(), retry=(Status.MAX_ITER,)), P, A)
+    assert solve(tried, q, l, u).status == Status.SOLVED and tried.session.fallbacks == 1

@@ -11,8 +11,9 @@ from jlmpc.solvers._solution import Solution, usable
 
 
 class FallbackSession:
-    def __init__(self, first, second):
+    def __init__(self, first, second, retry=None):
         self.first, self.second = first.session(), second.session()
+        self.retry = retry
         self.fallbacks = 0
 
     @property
@@ -25,7 +26,7 @@ class FallbackSession:
 
     def solve(self, P, q, A, l, u, x0=None, y0=None, warm_start: bool = True) -> Solution:
         r = self.first.solve(P, q, A, l, u, x0, y0, warm_start)
-        if usable(r.status):
+        if usable(r.status) or (self.retry is not None and int(r.status) not in self.retry):
             return r
         self.fallbacks += 1
         r2 = self.second.solve(P, q, A, l, u, x0, y0, warm_start)
@@ -35,10 +36,14 @@ class FallbackSession:
 
 @dataclass(frozen=True)
 class Fallback:
-    """Two host solver objects, tried in order (module docstring)."""
+    """Two host solver objects, tried in order (module docstring). retry: the statuses of
+    `first` that send the problem to `second` (default None: every status that is not
+    usable; e.g. (NUMERICAL_ERROR, MAX_ITER) to trust the first solver's infeasibility
+    verdicts)."""
 
     first: object
     second: object
+    retry: tuple | None = None
     host = True
 
     def __post_init__(self):
@@ -48,4 +53,5 @@ class Fallback:
                                  f"Clarabel), got {type(getattr(self, name)).__name__}")
 
     def session(self) -> FallbackSession:
-        return FallbackSession(self.first, self.second)
+        return FallbackSession(self.first, self.second,
+                               None if self.retry is None else frozenset(map(int, self.retry)))
