@@ -20,11 +20,15 @@ import time
 import numpy as np
 
 from experiments import _progress
-from experiments._args import nonneg_int, positive_float, positive_int
+from experiments._args import nonneg_float, nonneg_int, positive_float, positive_int
 from experiments._checkpoint import Checkpoint
 from experiments._compare import AtMost, Equal, row
 from experiments._output import integer_ticks, log_scale, save_figure
 from experiments.ch9_racing import TRACK_NAMES, G, _plant, lateral_accel
+
+#: the relaxed policy's acceptance (per coordinate): on the L-shape a single 0.05 bound let
+#: the car leave the track in the first data-based lap (docs/DATABASED.md)
+MAX_RESIDUAL = (0.05, 0.05, 0.05, 0.02, 0.05, 0.01)
 
 THESIS = {"laps_lmpc": 29, "M": 8, "K": 10, "multipliers": 80,
           "step_ms": {"lmpc": {"mean": 29.5, "min": 21.8, "max": 50.0, "std": 6.1},
@@ -45,13 +49,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--penalty", type=positive_float, default=100.0,
                         help="exact-penalty weight of the relaxed equality (0 < ...); the "
                              "thesis' exact LP is --max-residual 0 with any penalty")
-    parser.add_argument("--max-residual", type=float, default=0.05,
-                        help="a state farther than this from the hull of the selected states "
-                             "is outside the safe set: the LMPC takes that step")
+    parser.add_argument("--max-residual", type=nonneg_float, nargs="+",
+                        default=list(MAX_RESIDUAL),
+                        help="one number or 6 (v_x, v_y, w_z, e_psi, s, e_y): a state farther "
+                             "than this from the hull of the selected states is outside the "
+                             "safe set, and the LMPC takes that step (default: tighter on "
+                             "e_psi and e_y, the coordinates that keep the car on the track)")
     parser.add_argument("--mu", type=positive_float, default=0.8, help="friction")
     parser.add_argument("--ay-margin", type=positive_float, default=0.9,
                         help="the LMPC's soft limit |v_x w_z| <= margin mu g (as ch9)")
     parser.add_argument("--seed", type=nonneg_int, default=0)
+
+
+def _residual(values):
+    if len(values) not in (1, 6):
+        import sys
+
+        print(f"jlmpc: error: argument --max-residual: expected 1 or 6 numbers, got "
+              f"{len(values)}", file=sys.stderr)
+        raise SystemExit(2)
+    return float(values[0]) if len(values) == 1 else tuple(map(float, values))
 
 
 def _stats(ms) -> dict:
@@ -163,7 +180,7 @@ def _rows(tag, summ, args, mr) -> list:
             "the loop stops at a lap that leaves the track" if summ["track_violations"] else ""),
         row(f"{tag}: steps taken by the data-based policy", f"{summ['data_steps_used']} of "
             f"{summ['data_steps']} ({100 * share:.0f}%)", note=(
-                f"the rest were outside the safe set (residual > {mr:g}) and were the LMPC's; "
+                f"the rest were outside the safe set (residual > {mr}) and were the LMPC's; "
                 f"median residual {summ['residual_median']:.3g}")),
         row(f"{tag}: step time, data-based, mean [ms]", db.get("mean"),
             THESIS["step_ms"]["data_based"]["mean"],
@@ -189,7 +206,7 @@ def run_track(args, name: str) -> dict:
     variants = {
         "exact LP (10.11)": DataBasedConfig(laps=args.M, points=args.K, max_residual=1e-6),
         "relaxed LP": DataBasedConfig(laps=args.M, points=args.K, penalty=(args.penalty,) * 6,
-                                      max_residual=args.max_residual),
+                                      max_residual=_residual(args.max_residual)),
     }
     f = _plant("mjx", track, args.mu)
     f(np.zeros(6), np.zeros(2))

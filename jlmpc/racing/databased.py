@@ -30,8 +30,9 @@ class DataBasedConfig:
     solver (DAQP on the dual LP, `jlmpc.databased`); penalty: None for the thesis' LP
     (10.11), or 6 weights of its exact-penalty relaxation (`jlmpc.databased.envelope_lp`),
     which moves a state just outside the hull of the selected states to its nearest point
-    (each step's `residual` says how far); max_residual: a step whose residual is larger
-    counts as outside the safe set, and the racing loop takes the LMPC's step instead."""
+    (each step's `residual` says how far); max_residual: a step whose residual is larger (one
+    number: the largest coordinate; 6 numbers: per coordinate) counts as outside the safe set,
+    and the racing loop takes the LMPC's step instead."""
 
     laps: int = 8
     points: int = 10
@@ -39,7 +40,7 @@ class DataBasedConfig:
     history: int = 20
     backend: str = "daqp"
     penalty: tuple | None = None
-    max_residual: float = 1e-6
+    max_residual: float | tuple = 1e-6
 
     def __post_init__(self):
         for name in ("laps", "points", "history"):
@@ -48,9 +49,10 @@ class DataBasedConfig:
                 raise ValueError(f"DataBasedConfig: argument {name!r} must be a "
                                  f"{'non-negative' if name == 'history' else 'positive'} int, "
                                  f"got {v!r}")
-        if not float(self.max_residual) >= 0:
-            raise ValueError(f"DataBasedConfig: argument 'max_residual' must be >= 0, got "
-                             f"{self.max_residual!r}")
+        mr = np.atleast_1d(np.asarray(self.max_residual, float))
+        if mr.shape not in ((1,), (6,)) or not np.all(mr >= 0):
+            raise ValueError(f"DataBasedConfig: argument 'max_residual' must be a number >= 0 "
+                             f"or 6 of them, got {self.max_residual!r}")
         if self.penalty is not None and (len(self.penalty) != 6
                                          or any(not float(w) > 0 for w in self.penalty)):
             raise ValueError(f"DataBasedConfig: argument 'penalty' must be None or 6 positive "
@@ -163,4 +165,12 @@ class DataBasedRacer:
         t1 = time.perf_counter()
         self._policy.set_data(data)
         s = self._policy(x_loc)
+        self._last = (data, s)
         return s, t1 - t0, time.perf_counter() - t1
+
+    def inside(self, x_loc, step: DataStep) -> bool:
+        """Whether a usable step's state counts as inside the safe set: its residual per
+        coordinate |x - sum lam x_k| within `max_residual`."""
+        data = self._last[0]
+        r = np.abs(np.asarray(x_loc) - np.asarray(step.lam) @ data.x)
+        return bool(np.all(r <= np.asarray(self.config.max_residual, float)))

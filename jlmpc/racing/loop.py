@@ -349,7 +349,7 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
             x_loc = x.copy()
             x_loc[4] -= j * L
             s, t_sel, t_lp = racer.step(x_loc)
-            ok = bool(usable(s.status)) and float(s.residual) <= data_config.max_residual
+            ok = bool(usable(s.status)) and racer.inside(x_loc, s)
             if ok:
                 u = np.clip(s.u, [-config.steer_max, config.accel_min],
                             [config.steer_max, config.accel_max])
