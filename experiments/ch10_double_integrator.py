@@ -104,12 +104,12 @@ def random_states(data, count, seed=0):
     sparse and spread weights, so the boundary is sampled too)."""
     rng = np.random.default_rng(seed)
     pts = np.asarray(data.x)[np.asarray(data.mask)]
-    out = np.zeros((count, pts.shape[1]))
-    for i in range(count):
-        k = rng.integers(1, 4)
-        idx = rng.choice(len(pts), size=k, replace=False)
-        out[i] = rng.dirichlet(np.ones(k)) @ pts[idx]
-    return out
+    idx = np.argsort(rng.random((count, len(pts))), axis=1)[:, :3]   # 3 distinct per state
+    w = rng.dirichlet(np.ones(3), size=count)
+    k = rng.integers(1, 4, count)                       # how many of the 3 points are used
+    w = np.where(np.arange(3)[None, :] < k[:, None], w, 0.0)
+    w /= w.sum(axis=1, keepdims=True)
+    return np.einsum("bk,bkn->bn", w, pts[idx])
 
 
 def propositions(problem, data, X0, max_steps, loops=40):
