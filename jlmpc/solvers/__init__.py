@@ -12,6 +12,7 @@ docs/ARCHITECTURE.md ("How a QP travels").
 """
 
 from jlmpc.solvers._adjoint import ImplicitKKT as ImplicitKKT
+from jlmpc.solvers._adjoint import ImplicitKKTJVP as ImplicitKKTJVP
 from jlmpc.solvers._qp import INF as INF
 from jlmpc.solvers._qp import QP as QP
 from jlmpc.solvers._qp import row_kinds as row_kinds
@@ -47,7 +48,7 @@ from jlmpc.solvers._transforms.eq_elim import EqualityEliminated as EqualityElim
 
 __all__ = [
     "ADMM", "BACKENDS", "INF", "IPM", "QP", "Clarabel", "ClarabelSettings", "Eliminate",
-    "EqualityEliminated", "Fallback", "HostState", "IPMSettings", "ImplicitKKT",
+    "EqualityEliminated", "Fallback", "HostState", "IPMSettings", "ImplicitKKT", "ImplicitKKTJVP",
     "JaxQPSettings", "OSQP", "OSQPSettings", "OpForm", "QPStructure", "Result", "RhoRule",
     "Solution", "SolverState", "Stats", "Status", "as_solver", "init", "qp_structure",
     "row_kinds", "solve", "solve_batch", "solve_qp", "update", "usable",

@@ -32,6 +32,7 @@ import numpy as np
 from jax.scipy.linalg import lu_factor, lu_solve
 
 from jlmpc.solvers._linalg.precision import highest
+from jlmpc.solvers._solution import usable
 
 
 def kkt_vjp(P, A, q, x, y, lo, up, gx, gy, gobj):
@@ -121,3 +122,129 @@ class ImplicitKKT:
     def apply(self, solver, batched: bool, state, q, l, u, x0, y0):
         """solver.solve(_batch)(state, q, l, u, x0, y0) with the implicit VJP; a Solution."""
         return _solve(solver, batched, state, q, l, u, x0, y0)
+
+
+# ----------------------------------------------------------------------------- forward mode
+
+def _kkt_weights(A, x, y, l, u, lo, up, tau):
+    """Per row: the weight w [nc] of "active" in the linearised complementarity
+    w (A_i dx - db_i) - (1 - w) dy_i = 0 and which bound moves (upper [nc] bool).
+
+    tau = 0: w = the solver's active mask (exact). tau > 0: the barrier relaxation
+    s_i y_i = tau of each row's nearer side (slack s_i, multiplier |y_i|), at the point of
+    the central path with the solution's s_i - |y_i| (the Chen-Harker-Kanzow-Smale pair),
+    w = y' / (s' + y'); rows with l = u stay active (w = 1)."""
+    dt = x.dtype
+    m = (lo | up).astype(dt)
+    if tau == 0.0:
+        return m, up
+    Ax = A @ x
+    su, sl = u - Ax, Ax - l
+    upper = jnp.where(lo, False, jnp.where(up, True, su <= sl))
+    s = jnp.maximum(jnp.where(upper, su, sl), 0.0)
+    s = jnp.minimum(s, 1.0 / jnp.finfo(dt).eps)         # infinite bounds: inactive
+    yy = jnp.abs(y)
+    d = s - yy
+    r = jnp.sqrt(d * d + 4.0 * tau)
+    yp, sp_ = 0.5 * (r - d), 0.5 * (r + d)
+    w = yp / (yp + sp_)
+    return jnp.where(l == u, 1.0, w).astype(dt), upper
+
+
+def kkt_jvp(P, A, q, l, u, x, y, lo, up, dP, dq, dA, dl, du, tau: float = 0.0):
+    """Tangents (dx, dy, dobj) of a QP solution from the tangents of (P, q, A, l, u).
+
+    Linearised KKT conditions with row weights w (`_kkt_weights`; w = the active mask when
+    tau = 0):  P dx + A' dy = -(dP x + dq + dA' y),  w (A dx + dA x - db) - (1 - w) dy = 0,
+    db = du on upper-active rows, dl on lower-active ones. Linear in the tangents (K depends
+    on the solution only), so JAX's transposition of this map is the VJP; the factor of K is
+    rematerialised there (jax.checkpoint), not stored per problem. Regularised and refined as
+    `kkt_vjp` where K is singular."""
+    dt = x.dtype
+    nz = x.shape[0]
+    w, upper = _kkt_weights(A, x, y, l, u, lo, up, tau)
+    db = jnp.where(upper, du, dl)
+    r1 = -(dP @ x + dq + dA.T @ y)
+    r2 = -w * (dA @ x - db)
+
+    @functools.partial(jax.checkpoint, prevent_cse=False)
+    def solve(P, A, w, r1, r2):
+        K = jnp.block([[P, A.T], [w[:, None] * A, -jnp.diag(1.0 - w)]])
+        scale = jnp.maximum(1.0, jnp.max(jnp.abs(K)))
+        delta = scale * jnp.finfo(dt).eps ** 0.75
+        reg = jnp.concatenate([jnp.full((nz,), delta, dt), -delta * w])
+        lu = lu_factor(jax.lax.stop_gradient(K + jnp.diag(reg)))
+        g = jnp.concatenate([r1, r2])
+        v = lu_solve(lu, g)
+        for _ in range(2):
+            v = v + lu_solve(lu, g - K @ v)
+        return v
+
+    v = solve(P, A, w, r1, r2)
+    dx, dy = v[:nz], v[nz:]
+    dobj = 0.5 * x @ (dP @ x) + dq @ x + (P @ x + q) @ dx
+    return dx, dy, dobj
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2))
+def _solve_fwd(solver, batched: bool, tau: float, state, q, l, u, x0, y0):
+    fn = solver.solve_batch if batched else solver.solve
+    return fn(state, q, l, u, x0, y0)[0]
+
+
+@_solve_fwd.defjvp
+@highest
+def _solve_fwd_jvp(solver, batched, tau, primals, tangents):
+    state, q, l, u, x0, y0 = primals
+    dstate, dq, dl, du, _, _ = tangents
+    fn = solver.solve_batch if batched else solver.solve
+    sol, (lo, up) = fn(state, q, l, u, x0, y0)
+    dt = sol.x.dtype
+    P, A = state.P, state.A
+    dP, dA = dstate.P.astype(dt), dstate.A.astype(dt)
+    ok = usable(sol.status)
+
+    def one(q, l, u, x, y, lo, up, ok, dq, dl, du):
+        # a failed problem has NaN x, y: linearise at zeros, and give zero tangents
+        x, y = jnp.where(ok, x, 0.0), jnp.where(ok, y, 0.0)
+        lo, up = lo & ok, up & ok
+        finite = lambda v: jnp.where(jnp.isfinite(v), v, 0.0)  # noqa: E731
+        dx, dy, dobj = kkt_jvp(P, A, q, finite(l), finite(u), x, y, lo, up, dP, dq, dA,
+                               dl, du, tau)
+        return jnp.where(ok, dx, 0.0), jnp.where(ok, dy, 0.0), jnp.where(ok, dobj, 0.0)
+
+    def cast(v, like):
+        return jnp.broadcast_to(jnp.asarray(v, dt), jnp.shape(like))
+
+    args = (cast(q, sol.x), cast(l, sol.y), cast(u, sol.y), sol.x, sol.y, lo, up, ok,
+            cast(dq, sol.x), cast(dl, sol.y), cast(du, sol.y))
+    dx, dy, dobj = jax.vmap(one)(*args) if batched else one(*args)
+    def zero(a):
+        if jnp.issubdtype(jnp.result_type(a), jnp.inexact):
+            return jnp.zeros_like(a)
+        return np.zeros(np.shape(a), jax.dtypes.float0)
+
+    ts = sol._replace(x=dx, y=dy, obj=dobj, status=zero(sol.status),
+                      stats=jax.tree_util.tree_map(zero, sol.stats))
+    return sol, ts
+
+
+@dataclasses.dataclass(frozen=True)
+class ImplicitKKTJVP:
+    """The implicit derivative of `ImplicitKKT`, as a custom JVP: forward mode (jax.jvp,
+    jacfwd) and reverse mode (jax.grad, by JAX's transposition of the linear tangent map)
+    alike. Failed problems (status not `usable`) get zero tangents. smoothing = tau > 0: the
+    derivative of the barrier-relaxed KKT conditions (`_kkt_weights`) instead of the exact
+    active-set one; smooth in the data, exact as tau -> 0 (docs/GRADIENTS.md)."""
+
+    smoothing: float = 0.0
+
+    def __post_init__(self):
+        if not isinstance(self.smoothing, (int, float)) or not self.smoothing >= 0.0 \
+                or self.smoothing == float("inf"):
+            raise ValueError(f"ImplicitKKTJVP: argument 'smoothing' must be a finite float "
+                             f">= 0, got {self.smoothing!r}")
+
+    def apply(self, solver, batched: bool, state, q, l, u, x0, y0):
+        """solver.solve(_batch)(state, q, l, u, x0, y0) with the implicit JVP; a Solution."""
+        return _solve_fwd(solver, batched, float(self.smoothing), state, q, l, u, x0, y0)
