@@ -31,6 +31,7 @@ EXPERIMENTS: dict[str, tuple[str, str | None]] = {
     "ch6-exploration": ("experiments.ch6_exploration", None),
     "ch6-improvement": ("experiments.ch6_improvement", None),
     "ch6-parking": ("experiments.ch6_parking", None),
+    "tune-mpc": ("experiments.tune_mpc", None),
     "car-demo": ("experiments.car_demo", "mjx"),
     "ch9-racing-oval": ("experiments.ch9_racing_oval", "mjx"),
     "ch9-racing-lshape": ("experiments.ch9_racing_lshape", "mjx"),

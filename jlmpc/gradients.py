@@ -334,9 +334,15 @@ class _MPCBuilder:
         c = self.mpc.cost
         cost = QuadraticCost(p.Q, p.R, jnp.asarray(c.x_ref, dt), jnp.asarray(c.u_ref, dt))
         Pf = p.terminal_scale * jnp.asarray(self.terminal_cost, dt)
-        return build_ftocp((p.A, p.B), cost, self.mpc.state_set, self.mpc.input_set,
-                           self.mpc.N, jnp.zeros(self.mpc.system.n, dt),
-                           TerminalSet(self.region, Pf))
+        X, U, F = (_cast_set(S, dt) for S in (self.mpc.state_set, self.mpc.input_set,
+                                              self.region))
+        return build_ftocp((p.A, p.B), cost, X, U, self.mpc.N,
+                           jnp.zeros(self.mpc.system.n, dt), TerminalSet(F, Pf))
+
+
+def _cast_set(S, dt):
+    """A Box or Polytope in dtype dt (the builder's dtype is the parameters')."""
+    return type(S)(*(jnp.asarray(a, dt) for a in S))
 
 
 def mpc_loop(mpc: MPC, steps: int, *, terminal_cost=None, plant=None, dtype=None,

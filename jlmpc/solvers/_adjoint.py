@@ -160,28 +160,59 @@ def kkt_jvp(P, A, q, l, u, x, y, lo, up, dP, dq, dA, dl, du, tau: float = 0.0):
     on the solution only), so JAX's transposition of this map is the VJP; the factor of K is
     rematerialised there (jax.checkpoint), not stored per problem. Regularised and refined as
     `kkt_vjp` where K is singular."""
-    dt = x.dtype
     nz = x.shape[0]
     w, upper = _kkt_weights(A, x, y, l, u, lo, up, tau)
     db = jnp.where(upper, du, dl)
     r1 = -(dP @ x + dq + dA.T @ y)
     r2 = -w * (dA @ x - db)
 
-    @functools.partial(jax.checkpoint, prevent_cse=False)
-    def solve(P, A, w, r1, r2):
-        K = jnp.block([[P, A.T], [w[:, None] * A, -jnp.diag(1.0 - w)]])
-        scale = jnp.maximum(1.0, jnp.max(jnp.abs(K)))
-        delta = scale * jnp.finfo(dt).eps ** 0.75
-        reg = jnp.concatenate([jnp.full((nz,), delta, dt), -delta * w])
-        lu = lu_factor(jax.lax.stop_gradient(K + jnp.diag(reg)))
-        g = jnp.concatenate([r1, r2])
-        v = lu_solve(lu, g)
-        for _ in range(2):
-            v = v + lu_solve(lu, g - K @ v)
-        return v
-
-    v = solve(P, A, w, r1, r2)
+    v = _weighted_kkt_solve(P, A, w, r1, r2)
     dx, dy = v[:nz], v[nz:]
+    dobj = 0.5 * x @ (dP @ x) + dq @ x + (P @ x + q) @ dx
+    return dx, dy, dobj
+
+
+@functools.partial(jax.checkpoint, prevent_cse=False)
+def _weighted_kkt_solve(P, A, w, r1, r2):
+    """[dx; dy] solving [[P, A'], [w A, -(I - w)]] [dx; dy] = [r1; r2] (linear in r1, r2;
+    rematerialised under transposition, so no factor is stored per problem), regularised by
+    delta ~ eps^(3/4) with two refinement steps as `kkt_vjp`."""
+    dt = P.dtype
+    nz = P.shape[0]
+    K = jnp.block([[P, A.T], [w[:, None] * A, -jnp.diag(1.0 - w)]])
+    scale = jnp.maximum(1.0, jnp.max(jnp.abs(K)))
+    delta = scale * jnp.finfo(dt).eps ** 0.75
+    reg = jnp.concatenate([jnp.full((nz,), delta, dt), -delta * w])
+    lu = lu_factor(jax.lax.stop_gradient(K + jnp.diag(reg)))
+    g = jnp.concatenate([r1, r2])
+    v = lu_solve(lu, g)
+    for _ in range(2):
+        v = v + lu_solve(lu, g - K @ v)
+    return v
+
+
+def kkt_jvp_reduced(red, eq_rows, in_rows, P, A, q, l, u, x, y, lo, up, dP, dq, dA, dl, du,
+                    tau: float = 0.0):
+    """`kkt_jvp` on the null space of the equality rows (always active): with the
+    reduction of `EqualityEliminated` (Z, G, Pr = Z'PZ, Ar = A_I Z), dx = G r_E + Z dv and
+    the weighted KKT system is solved in (dv, dy_I) only ([nw + mI] instead of [nz + nc]);
+    dy_E = G'(r1 - P dx - A_I' dy_I). The same derivative as `kkt_jvp`."""
+    eq, ineq = np.asarray(eq_rows, np.int64), np.asarray(in_rows, np.int64)
+    w, upper = _kkt_weights(A, x, y, l, u, lo, up, tau)
+    db = jnp.where(upper, du, dl)
+    dAx = dA @ x
+    r1 = -(dP @ x + dq + dA.T @ y)
+    xp = red.G @ (db[eq] - dAx[eq])
+    wI = w[ineq]
+    AI = A[ineq]
+    gv = red.Z.T @ (r1 - P @ xp)
+    rI = wI * (db[ineq] - dAx[ineq]) - wI * (AI @ xp)
+    v = _weighted_kkt_solve(red.Pr, red.Ar, wI, gv, rI)
+    nw = red.Pr.shape[0]
+    dv, dyI = v[:nw], v[nw:]
+    dx = xp + red.Z @ dv
+    dyE = red.G.T @ (r1 - P @ dx - AI.T @ dyI)
+    dy = jnp.zeros((A.shape[0],), x.dtype).at[ineq].set(dyI).at[eq].set(dyE)
     dobj = 0.5 * x @ (dP @ x) + dq @ x + (P @ x + q) @ dx
     return dx, dy, dobj
 
@@ -203,14 +234,22 @@ def _solve_fwd_jvp(solver, batched, tau, primals, tangents):
     P, A = state.P, state.A
     dP, dA = dstate.P.astype(dt), dstate.A.astype(dt)
     ok = usable(sol.status)
+    # EqualityEliminated's state: its reduction serves the derivative too (smaller system)
+    reduced = all(hasattr(state, k) for k in ("red", "eq_rows", "in_rows")) \
+        and len(state.eq_rows) > 0
 
     def one(q, l, u, x, y, lo, up, ok, dq, dl, du):
         # a failed problem has NaN x, y: linearise at zeros, and give zero tangents
         x, y = jnp.where(ok, x, 0.0), jnp.where(ok, y, 0.0)
         lo, up = lo & ok, up & ok
         finite = lambda v: jnp.where(jnp.isfinite(v), v, 0.0)  # noqa: E731
-        dx, dy, dobj = kkt_jvp(P, A, q, finite(l), finite(u), x, y, lo, up, dP, dq, dA,
-                               dl, du, tau)
+        if reduced:
+            dx, dy, dobj = kkt_jvp_reduced(state.red, state.eq_rows, state.in_rows, P, A, q,
+                                           finite(l), finite(u), x, y, lo, up, dP, dq, dA,
+                                           dl, du, tau)
+        else:
+            dx, dy, dobj = kkt_jvp(P, A, q, finite(l), finite(u), x, y, lo, up, dP, dq, dA,
+                                   dl, du, tau)
         return jnp.where(ok, dx, 0.0), jnp.where(ok, dy, 0.0), jnp.where(ok, dobj, 0.0)
 
     def cast(v, like):
