@@ -33,7 +33,8 @@ def add_arguments(parser):
     parser.add_argument("--lr", type=positive_float, default=0.05,
                         help="Adam learning rate on the log-weights")
     parser.add_argument("--batch", type=positive_int, default=16,
-                        help="initial states of the training batch ([-15, 1] and samples)")
+                        help="initial states of the training batch ([-15, 1] and samples "
+                             "from which the initial MPC's loop is feasible)")
     parser.add_argument("--horizon-T", type=positive_int, default=60,
                         help="closed-loop length T (the cost is summed over T steps)")
     parser.add_argument("--lmpc-iterations", type=positive_int, default=20,
@@ -43,11 +44,10 @@ def add_arguments(parser):
                         help="3 gradient steps, batch 4, T = 30, 3 LMPC iterations")
 
 
-def _initial_states(batch: int, seed: int) -> np.ndarray:
-    """[-15, 1] and batch - 1 states uniform in [-15, 15] x [-3, 3] (a region from which the
-    N = 3 MPC is feasible for the initial weights: checked, invalid loops are reported)."""
+def _candidate_states(count: int, seed: int) -> np.ndarray:
+    """[-15, 1] and count - 1 states uniform in [-15, 15] x [-3, 3]."""
     rng = np.random.default_rng(seed)
-    rest = np.stack([rng.uniform(-15, 15, batch - 1), rng.uniform(-3, 3, batch - 1)], 1)
+    rest = np.stack([rng.uniform(-15, 15, count - 1), rng.uniform(-3, 3, count - 1)], 1)
     return np.concatenate([CLQR_START[None], rest]).astype(np.float64)
 
 
@@ -68,7 +68,15 @@ def run(args) -> dict:
     loop, base = gr.mpc_loop(mpc, args.horizon_T, backend="jax-ipm",
                              settings=IPMSettings(eps=1e-10), engine="batch")
     loss = gr.quadratic_loop_cost(np.asarray(problem.cost.Q), np.asarray(problem.cost.R))
-    X0 = jnp.asarray(_initial_states(args.batch, args.seed))
+    # the batch: [-15, 1] and the first candidates whose closed loop is feasible for the
+    # initial weights (an N = 3 MPC without terminal set is not recursively feasible
+    # everywhere; the candidates it fails from are counted, not trained on)
+    pool = _candidate_states(4 * args.batch, args.seed)
+    pool_valid = np.asarray(jax.jit(loop)(base, jnp.asarray(pool)).valid)
+    if not pool_valid[0]:
+        raise RuntimeError("tune-mpc: the initial MPC fails from [-15, 1]")
+    keep = np.flatnonzero(pool_valid)[:args.batch]
+    X0 = jnp.asarray(pool[keep])
     objective = gr.masked_objective(loop, loss, reduce="mean")
 
     @jax.jit
@@ -119,7 +127,8 @@ def run(args) -> dict:
     opt_ref = clqr_optimum(problem, CLQR_START)
     J_opt = float(opt_ref["dare_terminal"])
 
-    xs, us = np.asarray(after_batch.rollout.x), np.asarray(after_batch.rollout.u)
+    ok = np.asarray(after_batch.valid)
+    xs, us = np.asarray(after_batch.rollout.x)[ok], np.asarray(after_batch.rollout.u)[ok]
     x_viol = float(max(0.0, np.abs(xs).max() - 15.0))
     u_viol = float(max(0.0, np.abs(us).max() - 5.0))
     w = np.exp(np.asarray(theta))
@@ -136,10 +145,18 @@ def run(args) -> dict:
         row("tuned cost - CLQR optimum (x0=[-15, 1])", J_after - J_opt,
             note="the optimum is the infinite-horizon constrained LQR (long QP, DARE tail)"),
         row("tuned cost - our LMPC (x0=[-15, 1])", J_after - J_lmpc),
-        row("tuned loops: max state-constraint violation", x_viol, 1e-6, AtMost()),
-        row("tuned loops: max input-constraint violation", u_viol, 1e-6, AtMost()),
-        row("loops whose FTOCP failed (zeroed in the gradient), last step",
-            invalid[-1], 0, AtMost()),
+        row("tuned loops: max state-constraint violation (|x|_inf <= 15)", x_viol, 1e-6,
+            AtMost(), note="" if x_viol <= 1e-6 else "over the valid tuned loops"),
+        row("tuned loops: max input-constraint violation (|u| <= 5)", u_viol, 1e-6, AtMost(),
+            note="" if u_viol <= 1e-6 else "over the valid tuned loops"),
+        row("tuned loops whose FTOCP failed (zeroed in the gradient, excluded above)",
+            int(np.sum(~ok)), 0, AtMost(),
+            note="" if ok.all() else "an N = 3 MPC without terminal set is not recursively "
+                                     "feasible: the tuned weights lose these loops"),
+        row("gradient steps with a failed loop (zeroed, counted)",
+            int(np.sum(np.asarray(invalid) > 0))),
+        row("candidate initial states infeasible for the initial MPC (not in the batch)",
+            int(np.sum(~pool_valid[:keep[-1] + 1]))),
         row(f"|x_T| of the tuned loop from [-15, 1] (T = {args.horizon_T})", tail_norm,
             note="the closed-loop cost is summed over T steps; the tail beyond is ~|x_T|^2"),
         row("gradient steps (s, incl. compilation)", wall),
@@ -157,7 +174,7 @@ def run(args) -> dict:
         "clqr_optimum_x0_text": J_opt,
         "batch_cost_before": history[0],
         "batch_cost_after": history[-1],
-        "batch_valid_after": np.asarray(valid).tolist(),
+        "batch_valid_after": ok.tolist(),
         "constraint_violation": {"state": x_viol, "input": u_viol},
         "initial_states": np.asarray(X0).tolist(),
         "wall_time_s": wall,
@@ -174,6 +191,10 @@ def plot(out_dir, history, invalid, before, after, x_opt, J_lmpc, J_opt):
 
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot(np.arange(len(history)), history, "o-", ms=3, label="batch mean closed-loop cost")
+    bad = np.flatnonzero(np.asarray(invalid) > 0)
+    if bad.size:
+        ax.plot(bad, np.asarray(history)[bad], "rx", ms=7,
+                label="a loop failed (zeroed, mean over the valid ones)")
     ax.set(xlabel="gradient step", ylabel="mean closed-loop cost $J$",
            title="tune-mpc: cost vs gradient step (N = 3 MPC)")
     integer_ticks(ax, "x")

@@ -11,6 +11,7 @@ __version__ = "0.1.0"
 
 from jlmpc import closed_loop as closed_loop
 from jlmpc import examples as examples
+from jlmpc import gradients as gradients
 from jlmpc import nlp as nlp
 from jlmpc import policies as policies
 from jlmpc import polytopes as polytopes
@@ -73,7 +74,8 @@ __all__ = [
     "PolyhedralTerminal", "Polytope", "QP", "QuadraticCost", "Solution", "Status",
     "TerminalEpigraph", "TerminalHull", "TerminalPoint", "TerminalSet", "Trajectory",
     "add_iteration", "box", "build_ftocp", "closed_loop", "convex_q", "cost_to_go", "empty_memory",
-    "examples", "in_sampled_safe_set", "learn", "learn_local", "linear_system", "local_q",
+    "examples", "gradients", "in_sampled_safe_set", "learn", "learn_local", "linear_system",
+    "local_q",
     "local_safe_set", "nlp", "policies", "polyhedral_terminal", "polytope", "polytopes",
     "quadratic_cost", "racing", "robust", "run_closed_loop", "sampled_q", "set_initial_state",
     "solve_qp", "solvers", "terminal_epigraph", "terminal_hull", "terminals", "timevarying",

@@ -21,7 +21,8 @@ PUBLIC = {
         "NonlinearTask", "PolyhedralTerminal", "Polytope", "QP", "QuadraticCost", "Solution",
         "Status", "TerminalEpigraph", "TerminalHull", "TerminalPoint", "TerminalSet", "Trajectory",
         "add_iteration", "box", "build_ftocp", "closed_loop", "convex_q", "cost_to_go",
-        "empty_memory", "examples", "in_sampled_safe_set", "learn", "learn_local", "linear_system",
+        "empty_memory", "examples", "gradients", "in_sampled_safe_set", "learn", "learn_local",
+        "linear_system",
         "local_q", "local_safe_set", "nlp", "policies", "polyhedral_terminal", "polytope",
         "polytopes", "quadratic_cost", "racing", "robust", "run_closed_loop", "sampled_q",
         "set_initial_state", "solve_qp", "solvers", "terminal_epigraph", "terminal_hull",
@@ -29,7 +30,8 @@ PUBLIC = {
     },
     "jlmpc.solvers": {
         "ADMM", "BACKENDS", "Clarabel", "ClarabelSettings", "Eliminate", "EqualityEliminated",
-        "Fallback", "HostState", "INF", "IPM", "IPMSettings", "ImplicitKKT", "JaxQPSettings",
+        "Fallback", "HostState", "INF", "IPM", "IPMSettings", "ImplicitKKT", "ImplicitKKTJVP",
+        "JaxQPSettings",
         "OSQP", "OSQPSettings", "OpForm", "QP", "QPStructure", "Result", "RhoRule", "Solution",
         "SolverState", "Stats", "Status", "as_solver", "init", "qp_structure", "row_kinds",
         "solve", "solve_batch", "solve_qp", "update", "usable",
@@ -78,6 +80,12 @@ PUBLIC = {
         "MaxAffine", "NoTerminal", "PolyhedralTerminal", "Terminal", "TerminalEpigraph",
         "TerminalHull", "TerminalPoint", "TerminalSet", "lower_envelope", "padded_hull",
         "polyhedral_terminal", "pow2_at_least", "terminal_epigraph", "terminal_hull",
+    },
+    "jlmpc.gradients": {
+        "DIFFERENTIABLE_BACKENDS", "DifferentiableLoop", "LoopGradient", "LoopOutput",
+        "MPCParams", "closed_loop_value_and_grad", "differentiable_loop",
+        "differentiable_solver", "masked_objective", "mpc_loop", "mpc_params",
+        "quadratic_loop_cost",
     },
     "jlmpc.ftocp": {
         "Layout", "NoTerminal", "Terminal", "TerminalEpigraph", "TerminalHull", "TerminalPoint",

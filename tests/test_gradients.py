@@ -198,8 +198,8 @@ def test_closed_loop_gradient_matches_finite_differences(backend):
     f = gr.masked_objective(loop, loss, reduce="sum")
     W = 0.05 * jnp.asarray(np.random.default_rng(3).standard_normal((2, T, 2)))
     fv = jax.jit(lambda p, X, W: f(p, X, W)[0])
-    out = loop(p, X0, W)
-    assert bool(out.valid.all())
+    assert bool(loop(p, X0, W).valid.all())
+    out = loop(p, X0)                      # undisturbed: x_1 is the FTOCP's constrained x_1
     us, xs = np.asarray(out.rollout.u), np.asarray(out.rollout.x)
     assert np.any(np.abs(np.abs(us) - umax) < 1e-7)           # input constraint active
     assert np.any(np.abs(np.abs(xs[:, 1:, 1]) - vmax) < 1e-6)  # state constraint active
