@@ -326,3 +326,26 @@ def test_lmpc_q_function_data_gradient():
     num = (fv(vals0 + h * d) - fv(vals0 - h * d)) / (2 * h)
     assert abs(float(num)) > 1e-6                 # the values matter for these loops
     np.testing.assert_allclose(g @ d, num, rtol=1e-5)
+
+
+def test_qp_forward_mode_quick():
+    """The default run's check of ImplicitKKTJVP: one random QP with active rows (interior
+    point), jvp = central differences (1e-5); reverse mode: the slow tests above."""
+    data, rng = _qp_case(0)
+    c = jnp.asarray(rng.standard_normal(data[1].shape))
+    solver = QP_SOLVERS["ipm"]
+
+    @jax.jit
+    def f(P, q, A, l, u):
+        sg = jax.lax.stop_gradient
+        st = init(solver, sg(P), sg(A))
+        st = dataclasses.replace(st, data=dataclasses.replace(st.data, P=P, A=A))
+        r = solve(st, q, l, u, adjoint=ImplicitKKTJVP())
+        return c @ r.x + r.obj
+
+    d = _directions(rng, *data)
+    _, tangent = jax.jvp(f, data, d)
+    h = 1e-6
+    num = (f(*(a + h * b for a, b in zip(data, d)))
+           - f(*(a - h * b for a, b in zip(data, d)))) / (2 * h)
+    np.testing.assert_allclose(tangent, num, rtol=1e-5)

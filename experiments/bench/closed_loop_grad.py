@@ -10,7 +10,8 @@ Measured in one run, warm (compiled before timing), median of --repeats:
   forward-mode gradient (jax.jacfwd, 12 tangents), unless --no-forward-mode
   finite differences: 2 x 12 forward closed loops (central), timed as run
 Reported: seconds per closed loop, gradient / forward (target <= 5), gradient / finite
-differences (must be < 1), and how far the gradient is from the finite differences.
+differences as run and gradient / (2 x 12 x forward) (both must be < 1), and how far the
+gradient is from the finite differences.
 Only jax and numpy (and the project) are needed.
 
     python -m experiments.bench.closed_loop_grad --batch 10000 --out results/bench
@@ -139,6 +140,7 @@ def main(argv=None) -> dict:
         "finite_differences_per_loop_us": 1e6 * t_fd / B,
         "ratio_gradient_over_forward": t_grad / t_fwd,
         "ratio_gradient_over_finite_differences": t_grad / t_fd,
+        "ratio_gradient_over_2n_forward": t_grad / (2 * n_params * t_fwd),
         "target_ratio_gradient_over_forward": 5.0,
         "gradient_vs_fd_max_rel_error": fd_err,
         "fd_step": h,
@@ -157,6 +159,7 @@ def main(argv=None) -> dict:
     out.write_text(json.dumps(res, indent=2))
     for k in ("device_kind", "batch", "forward_s", "gradient_s", "finite_differences_s",
               "ratio_gradient_over_forward", "ratio_gradient_over_finite_differences",
+              "ratio_gradient_over_2n_forward",
               "gradient_vs_fd_max_rel_error", "forward_mode_s", "valid_loops"):
         if k in res:
             print(f"{k:42s} {res[k]}")
