@@ -184,8 +184,9 @@ def plot(problem, data, rows, x_opt, out_dir, tables):
     a1.set(xlabel="initial state (Table 10.1 order)", ylabel="cost",
            title="Table 10.1: realised cost and Q-function")
     a1.legend(fontsize=8)
-    for key, mk in (("J1", "o"), ("QM1", "s"), ("J2", "^"), ("QM2", "v")):
-        a2.plot(idx, tables[key], mk, label=f"ours {key}")
+    for key, mk, lab in (("J1", "o", "$J^1$"), ("QM1", "s", "$Q^{M_1}$"), ("J2", "^", "$J^2$"),
+                         ("QM2", "v", "$Q^{M_2}$")):
+        a2.plot(idx, tables[key], mk, label=f"ours {lab}")
     a2.set(xlabel="initial state (Table 10.1 order)", ylabel="cost",
            title="Table 10.2: more data ($M_1$) vs optimal data ($M_2$)")
     a2.legend(fontsize=8, ncol=2)
