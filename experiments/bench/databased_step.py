@@ -72,7 +72,7 @@ def racing(laps: int, track_name: str) -> dict:
             "thesis": {"lmpc_mean_ms": 29.5, "data_based_mean_ms": 1.3, "ratio": 29.5 / 1.3}}
 
 
-def double_integrator(batches, repeats: int = 3) -> dict:
+def double_integrator(batches, repeats: int = 3, max_iter=None) -> dict:
     import jax
     import jax.numpy as jnp
 
@@ -81,7 +81,7 @@ def double_integrator(batches, repeats: int = 3) -> dict:
     from jlmpc.examples import DATABASED_START, clqr_trajectory, databased_problem
     from jlmpc.memory import add_iteration, empty_memory
     from jlmpc.qfunctions import barycentric_lp
-    from jlmpc.solvers import solve_qp
+    from jlmpc.solvers import IPMSettings, solve_qp
 
     prob = databased_problem()
     x, u, _ = clqr_trajectory(prob, DATABASED_START)
@@ -105,7 +105,9 @@ def double_integrator(batches, repeats: int = 3) -> dict:
     out = {"samples": int(np.asarray(data.mask).sum()), "host_daqp": timing_stats(t_host),
            "clarabel_primal": timing_stats(t_cl), "batched": {},
            "device": jax.devices()[0].device_kind, "dtype": str(jnp.zeros(()).dtype)}
-    f = jax.jit(lambda Z: data_policy_batch(data, Z))
+    settings = None if max_iter is None else IPMSettings(max_iter=max_iter)
+    f = jax.jit(lambda Z: data_policy_batch(data, Z, settings=settings))
+    ref = np.array([host(v).value for v in X[:200]])     # the host policy (DAQP), for accuracy
     for B in batches:
         Z = jnp.asarray(X[:B])
         t0 = time.perf_counter()
@@ -116,11 +118,17 @@ def double_integrator(batches, repeats: int = 3) -> dict:
             t0 = time.perf_counter()
             s = jax.block_until_ready(f(Z))
             best = min(best, time.perf_counter() - t0)
-        ok = int(np.isin(np.asarray(s.status), (0, 1)).sum())
+        status = np.asarray(s.status)
+        ok = int(np.isin(status, (0, 1)).sum())
+        k = min(B, 200)
+        err = float(np.nanmax(np.abs(np.asarray(s.value)[:k] - ref[:k])))
         out["batched"][str(B)] = {"seconds": best, "first_call_s": first,
                                   "evaluations_per_s": B / best, "usable": ok,
-                                  "iterations_max": None}
-        print(f"batched B={B}: {B / best:.3g} evaluations/s ({ok}/{B} usable)", flush=True)
+                                  "statuses": {int(c): int(n) for c, n in
+                                               zip(*np.unique(status, return_counts=True))},
+                                  "max_value_diff_vs_host_first_200": err}
+        print(f"batched B={B}: {B / best:.3g} evaluations/s ({ok}/{B} usable, statuses "
+              f"{out['batched'][str(B)]['statuses']}, |value - host| <= {err:.2g})", flush=True)
     return out
 
 
@@ -133,13 +141,16 @@ def main(argv=None) -> dict:
     p.add_argument("--no-racing", action="store_true", help="the double integrator only "
                    "(e.g. on a GPU machine without the racing stack)")
     p.add_argument("--float32", action="store_true")
+    p.add_argument("--max-iter", type=int, default=None,
+                   help="the batched interior point's iteration cap (default: IPMSettings')")
     args = p.parse_args(argv)
     import jax
 
     jax.config.update("jax_enable_x64", not args.float32)
     out = {"machine": machine(), "command": "python -m experiments.bench.databased_step " +
            " ".join(argv or [])}
-    out["double_integrator"] = double_integrator(args.batch)
+    out["double_integrator"] = double_integrator(args.batch, max_iter=args.max_iter)
+    out["double_integrator"]["max_iter"] = args.max_iter
     print("double integrator:", {k: v for k, v in out["double_integrator"].items()
                                  if k != "batched"}, flush=True)
     write_json(args.out, out)
