@@ -60,8 +60,9 @@ PUBLIC = {
         "trajectory_violation", "tv_convex_q", "tv_safe_set", "tv_sampled_q",
     },
     "jlmpc.databased": {
-        "DataStep", "HostDataPolicy", "PolicyData", "data_policy", "data_policy_batch",
-        "envelope_cost", "envelope_lp", "local_data", "local_data_host", "policy_data",
+        "DataStep", "Envelope", "HostDataPolicy", "PolicyData", "data_policy",
+        "data_policy_batch", "envelope", "envelope_cost", "envelope_lp", "envelope_policy",
+        "local_data", "local_data_host", "policy_data",
     },
     "jlmpc.racing": {
         "ATVModel", "DataBasedConfig", "DataBasedRacer", "LocalConvexSafeSet", "QPLayout",

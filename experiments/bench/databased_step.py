@@ -8,7 +8,8 @@
    same process. Ratio = LMPC step / data-based step (medians).
 2. Double integrator (Section 10.4.1, one stored trajectory): the host policy per call (DAQP)
    against a direct Clarabel solve of the primal LP (10.8), and the batched policy
-   (`data_policy_batch`, JAX interior point, one jitted call) in evaluations per second at
+   (`data_policy_batch`, JAX interior point, one jitted call) and the same policy from the
+   precomputed facets of the lifted data (`envelope_policy`), in evaluations per second at
    each `--batch` size, on the default JAX device (run it on a GPU machine for the GPU row).
 
     python -m experiments.bench.databased_step [--laps 8] [--batch 1000 10000]
@@ -77,7 +78,13 @@ def double_integrator(batches, repeats: int = 3, max_iter=None) -> dict:
     import jax.numpy as jnp
 
     from experiments.ch10_double_integrator import random_states
-    from jlmpc.databased import HostDataPolicy, data_policy_batch, policy_data
+    from jlmpc.databased import (
+        HostDataPolicy,
+        data_policy_batch,
+        envelope,
+        envelope_policy,
+        policy_data,
+    )
     from jlmpc.examples import DATABASED_START, clqr_trajectory, databased_problem
     from jlmpc.memory import add_iteration, empty_memory
     from jlmpc.qfunctions import barycentric_lp
@@ -129,6 +136,28 @@ def double_integrator(batches, repeats: int = 3, max_iter=None) -> dict:
                                   "max_value_diff_vs_host_first_200": err}
         print(f"batched B={B}: {B / best:.3g} evaluations/s ({ok}/{B} usable, statuses "
               f"{out['batched'][str(B)]['statuses']}, |value - host| <= {err:.2g})", flush=True)
+    # the same policy from the precomputed facets of the lifted data (fixed data)
+    t0 = time.perf_counter()
+    env = envelope(data)
+    out["envelope_build_s"] = time.perf_counter() - t0
+    out["envelope_facets"] = int(np.shape(env.G)[0])
+    out["envelope"] = {}
+    g = jax.jit(lambda Z: envelope_policy(env, Z))
+    for B in batches:
+        Z = jnp.asarray(X[:B])
+        s = jax.block_until_ready(g(Z))
+        best = np.inf
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            s = jax.block_until_ready(g(Z))
+            best = min(best, time.perf_counter() - t0)
+        k = min(B, 200)
+        err = float(np.max(np.abs(np.asarray(s.value)[:k] - ref[:k])))
+        ok = int(np.sum(np.asarray(s.status) == 0))
+        out["envelope"][str(B)] = {"seconds": best, "evaluations_per_s": B / best,
+                                   "usable": ok, "max_value_diff_vs_host_first_200": err}
+        print(f"envelope B={B}: {B / best:.3g} evaluations/s ({ok}/{B} inside CS, |value - "
+              f"host| <= {err:.2g})", flush=True)
     return out
 
 

@@ -5,10 +5,14 @@
     step = data_policy(data, x)                # one state, JAX (jit / vmap / grad)
     steps = data_policy_batch(data, X)         # B states, one call
     policy = HostDataPolicy(data)              # host loop, persistent DAQP model
+    env = envelope(data); envelope_policy(env, X)   # fixed data: facets once, then a matmul
     local = local_data(x, states, inputs, cost, length, K, weight)   # K^j(x) of (10.11)
 """
 
 from jlmpc.databased._data import PolicyData as PolicyData
+from jlmpc.databased._envelope import Envelope as Envelope
+from jlmpc.databased._envelope import envelope as envelope
+from jlmpc.databased._envelope import envelope_policy as envelope_policy
 from jlmpc.databased._data import local_data as local_data
 from jlmpc.databased._data import local_data_host as local_data_host
 from jlmpc.databased._data import policy_data as policy_data
@@ -20,6 +24,7 @@ from jlmpc.databased._policy import envelope_cost as envelope_cost
 from jlmpc.databased._policy import envelope_lp as envelope_lp
 
 __all__ = [
-    "DataStep", "HostDataPolicy", "PolicyData", "data_policy", "data_policy_batch",
-    "envelope_cost", "envelope_lp", "local_data", "local_data_host", "policy_data",
+    "DataStep", "Envelope", "HostDataPolicy", "PolicyData", "data_policy", "data_policy_batch",
+    "envelope", "envelope_cost", "envelope_lp", "envelope_policy", "local_data",
+    "local_data_host", "policy_data",
 ]

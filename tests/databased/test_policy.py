@@ -169,3 +169,25 @@ def test_bad_arguments_are_named_errors(data):
     with pytest.raises(ValueError, match="'data'"):
         host.set_data(PolicyData(np.zeros((3, 2)), np.zeros((3, 1)), np.zeros(3),
                                  np.ones(3, bool)))
+
+
+def test_precomputed_envelope_equals_the_lp(problem, data):
+    """The facets of the lifted data give (10.8)'s value and an optimal input: against Clarabel
+    on the primal LP; Proposition 1 through the envelope; outside CS^M is infeasible."""
+    from jlmpc.databased import envelope, envelope_policy
+
+    env = envelope(data)
+    X = _in_hull(np.random.default_rng(6), data, 200)
+    s = envelope_policy(env, X)
+    assert np.all(np.asarray(s.status) == Status.SOLVED)
+    for x, v, u in zip(X[:40], np.asarray(s.value), np.asarray(s.u)):
+        ref, u_ref = _primal(data, x)
+        assert abs(v - ref.obj) <= 1e-8 * max(1.0, abs(ref.obj))
+        np.testing.assert_allclose(u, u_ref, atol=1e-5)
+    lam = np.asarray(s.lam)
+    assert np.all(lam >= -1e-9) and np.allclose(lam.sum(1), 1.0)
+    A, B = np.asarray(problem.system.A), np.asarray(problem.system.B)
+    nxt = envelope_policy(env, X @ A.T + np.asarray(s.u) @ B.T)
+    assert np.all(np.asarray(nxt.status) == Status.SOLVED)          # x+ in CS^M
+    out = envelope_policy(env, np.array([[-5.0, 5.0]]))
+    assert int(out.status[0]) == Status.PRIMAL_INFEASIBLE and np.isnan(out.u).all()
