@@ -10,12 +10,12 @@
 """
 
 from jlmpc.databased._data import PolicyData as PolicyData
-from jlmpc.databased._envelope import Envelope as Envelope
-from jlmpc.databased._envelope import envelope as envelope
-from jlmpc.databased._envelope import envelope_policy as envelope_policy
 from jlmpc.databased._data import local_data as local_data
 from jlmpc.databased._data import local_data_host as local_data_host
 from jlmpc.databased._data import policy_data as policy_data
+from jlmpc.databased._envelope import Envelope as Envelope
+from jlmpc.databased._envelope import envelope as envelope
+from jlmpc.databased._envelope import envelope_policy as envelope_policy
 from jlmpc.databased._policy import DataStep as DataStep
 from jlmpc.databased._policy import HostDataPolicy as HostDataPolicy
 from jlmpc.databased._policy import data_policy as data_policy
