@@ -118,7 +118,7 @@ def propositions(problem, data, X0, max_steps, loops=40):
     import jax
     import jax.numpy as jnp
 
-    from jlmpc.databased import HostDataPolicy, data_policy_batch
+    from jlmpc.databased import HostDataPolicy, data_policy_batch, envelope, envelope_policy
 
     A, B = np.asarray(problem.system.A), np.asarray(problem.system.B)
     batch = jax.jit(lambda X: data_policy_batch(data, X))
@@ -138,7 +138,18 @@ def propositions(problem, data, X0, max_steps, loops=40):
     k = len(hs)
     Uset = problem.input_set
     loops_rows = table(problem, data, X0[:loops], max_steps)
+    env = envelope(data)
+    fast = jax.jit(lambda X: envelope_policy(env, X))
+    e = jax.block_until_ready(fast(jX))
+    t0 = time.perf_counter()
+    e = jax.block_until_ready(fast(jX))
+    env_time = time.perf_counter() - t0
     return {
+        "envelope_facets": int(np.shape(env.G)[0]),
+        "envelope_vs_lp_max_value_diff": float(np.max(np.abs(np.asarray(e.value)[ok]
+                                                             - np.asarray(s.value)[ok]))),
+        "envelope_vs_lp_max_input_diff": float(np.max(np.abs(np.asarray(e.u)[ok] - u[ok]))),
+        "envelope_evaluations_per_s": len(X0) / env_time,
         "states": len(X0),
         "usable": int(ok.sum()),
         "inputs_in_U": int(np.sum(np.asarray(Uset.contains(u[ok], tol=TOL)))),
@@ -298,6 +309,13 @@ def run(args) -> dict:
             note="persistent DAQP model on the dual LP; this 2-core CPU"),
         row("batched policy evaluations per second (CPU)", props["batch_evaluations_per_s"],
             note=f"{props['states']} states in one jitted call"),
+        row("precomputed envelope vs LP: max |value| / |u| difference",
+            f"{props['envelope_vs_lp_max_value_diff']:.2g} / "
+            f"{props['envelope_vs_lp_max_input_diff']:.2g}",
+            note=f"{props['envelope_facets']} lower facets of the lifted data "
+                 "(jlmpc.databased.envelope)"),
+        row("precomputed envelope: evaluations per second (CPU)",
+            props["envelope_evaluations_per_s"], note="the same states, one jitted call"),
     ]
     clean = lambda rs: [{k: v for k, v in r.items() if not k.startswith("_")}  # noqa: E731
                         for r in rs]
