@@ -42,7 +42,7 @@ def test_ch10_double_integrator_quick(tmp_path):
     assert figures_problems(tmp_path) == []
 
 
-@pytest.mark.slow   # ~90 s: 8 laps of the racing LMPC on the MJX car, then 2 data-based laps
+@pytest.mark.slow   # 23 s idle, ~90 s loaded: 8 racing-LMPC laps on the MJX car, 2 data-based
 def test_ch10_racing_oval_quick(tmp_path):
     res = _run("ch10-racing-oval", tmp_path, timeout=1200)
     assert set(res["summary"]) == {"exact", "relaxed"}
