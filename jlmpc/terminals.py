@@ -26,7 +26,8 @@ from jlmpc.sets import Box, Polytope
 from jlmpc.shapes import Arr, Bool, Float
 
 __all__ = ["MaxAffine", "NoTerminal", "PolyhedralTerminal", "Terminal", "TerminalEpigraph",
-           "TerminalHull", "TerminalPoint", "TerminalSet", "lower_envelope", "padded_hull",
+           "TerminalHull", "TerminalPoint", "TerminalSet", "lower_envelope", "lower_facets",
+           "padded_hull",
            "polyhedral_terminal", "pow2_at_least", "terminal_epigraph", "terminal_hull"]
 
 
@@ -109,20 +110,29 @@ def lower_envelope(points, values, tol: float = 1e-9) -> MaxAffine:
     scale_v = max(np.ptp(v), 1.0)
     if np.max(np.abs(A1 @ coef - v)) <= 1e-9 * scale_v:
         return MaxAffine(coef[None, :n], -coef[None, n])
-    lifted = np.column_stack([P, v])
+    G, g, _ = lower_facets(P, v, tol, where="lower_envelope")
+    return MaxAffine.unique(G, g)
+
+
+def lower_facets(points, values, tol: float = 1e-9, where: str = "lower_facets"):
+    """The lower facets of conv{(x_i, v_i)} (qhull's triangulation, the lifted points scaled
+    to unit ranges): (G [F, n], g [F], simplices [F, n+1]) with v = G_f x - g_f on facet f,
+    spanned by the points `simplices[f]`. Raises ValueError where qhull fails."""
+    P = np.asarray(points, dtype=float)
+    n = P.shape[1]
+    lifted = np.column_stack([P, np.asarray(values, dtype=float)])
     scale = np.maximum(np.ptp(lifted, axis=0), 1e-12)
     try:
         hull = ConvexHull(lifted / scale)
     except QhullError as e:
-        raise ValueError(f"lower_envelope: qhull failed on the lifted points ({e})") from e
+        raise ValueError(f"{where}: qhull failed on the lifted points ({e})") from e
     eq = hull.equations                            # a'(x/s) + c (v/s_v) + d <= 0 inside
     lower = eq[:, n] < -tol
     a = eq[lower, :n] / scale[:n]
     c = eq[lower, n] / scale[n]
     d = eq[lower, n + 1]
     # v >= -(a'x + d)/c on a lower facet: G = -a/c, g = d/c
-    G, g = -a / c[:, None], d / c
-    return MaxAffine.unique(G, g)
+    return -a / c[:, None], d / c, hull.simplices[lower]
 
 
 class PolyhedralTerminal(NamedTuple):

@@ -92,7 +92,8 @@ PUBLIC = {
     },
     "jlmpc.terminals": {
         "MaxAffine", "NoTerminal", "PolyhedralTerminal", "Terminal", "TerminalEpigraph",
-        "TerminalHull", "TerminalPoint", "TerminalSet", "lower_envelope", "padded_hull",
+        "TerminalHull", "TerminalPoint", "TerminalSet", "lower_envelope", "lower_facets",
+        "padded_hull",
         "polyhedral_terminal", "pow2_at_least", "terminal_epigraph", "terminal_hull",
     },
     "jlmpc.gradients": {

@@ -24,6 +24,7 @@ from jlmpc.databased._data import PolicyData
 from jlmpc.databased._policy import DataStep
 from jlmpc.shapes import Arr, Float, Int
 from jlmpc.solvers import Status
+from jlmpc.terminals import lower_facets
 
 
 class Envelope(NamedTuple):
@@ -47,19 +48,12 @@ def envelope(data: PolicyData, tol: float = 1e-9) -> Envelope:
     mask = np.asarray(data.mask, bool)
     X, J, U = (np.asarray(v, float)[mask] for v in (data.x, data.cost, data.u))
     K, n = X.shape
-    lifted = np.column_stack([X, J])
-    scale = np.maximum(np.ptp(lifted, axis=0), 1e-12)
+    G, g, simp = lower_facets(X, J, tol, where="envelope")   # simp [F, n+1]: sample indices
     try:
-        hull = ConvexHull(lifted / scale)
         cs = ConvexHull(X)
     except QhullError as e:
-        raise ValueError(f"envelope: qhull failed on the stored samples ({str(e)[:200]}); the "
-                         f"stored states must span R^{n}") from e
-    eq = hull.equations                     # a'(x/s) + c (J/s_J) + d <= 0 inside
-    lower = eq[:, n] < -tol
-    a, c, d = eq[lower, :n] / scale[:n], eq[lower, n] / scale[n], eq[lower, n + 1]
-    G, g = -a / c[:, None], d / c
-    simp = hull.simplices[lower]            # [F, n+1] sample indices (triangulated facets)
+        raise ValueError(f"envelope: qhull failed on the stored states ({str(e)[:200]}); they "
+                         f"must span R^{n}") from e
     M = np.concatenate([np.transpose(X[simp], (0, 2, 1)), np.ones((len(simp), 1, n + 1))],
                        axis=1)              # [F, n+1, n+1]: columns (x_v, 1)
     B = np.linalg.inv(M)

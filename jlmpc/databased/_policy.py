@@ -96,6 +96,12 @@ def envelope_cost(x):
     return -xp.concatenate([x, xp.ones((1,), x.dtype)])
 
 
+def _solver(backend, settings):
+    """The solver object; "daqp" without settings is the host default `HOST_SOLVER`."""
+    return as_solver(HOST_SOLVER if backend == "daqp" and settings is None else backend,
+                     settings)
+
+
 def _step(data: PolicyData, x, sol) -> DataStep:
     xp = jnp if isinstance(sol.y, jax.Array) else np
     ok = (sol.status == int(Status.SOLVED)) | (sol.status == int(Status.SOLVED_INACCURATE))
@@ -142,8 +148,7 @@ def data_policy_batch(data: PolicyData, X: Float[Arr, "B n"], backend="jax-ipm",
     Returns a DataStep with a leading batch axis."""
     _check("data_policy_batch", data, X, n_axes=2)
     P, A, l, u = envelope_lp(data, penalty)
-    solver = as_solver(HOST_SOLVER if backend == "daqp" and settings is None else backend,
-                       settings)
+    solver = _solver(backend, settings)
     if getattr(solver, "host", False):
         state = init(solver, np.asarray(P), np.asarray(A))
         host = PolicyData(*map(np.asarray, data))
@@ -168,8 +173,7 @@ class HostDataPolicy:
     """
 
     def __init__(self, data: PolicyData, backend=HOST_SOLVER, settings=None, penalty=None):
-        solver = as_solver(HOST_SOLVER if backend == "daqp" and settings is None else backend,
-                           settings)
+        solver = _solver(backend, settings)
         if not getattr(solver, "host", False):
             raise ValueError(f"HostDataPolicy: argument 'backend' must be a host solver "
                              f"(daqp, clarabel, osqp), got {backend!r}; for the JAX solvers "

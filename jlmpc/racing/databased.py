@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from jlmpc.databased import DataStep, HostDataPolicy, PolicyData
+from jlmpc.databased import DataStep, HostDataPolicy, PolicyData, local_data_host
 
 
 @dataclass(frozen=True)
@@ -121,8 +121,8 @@ class DataBasedRacer:
         self._s = s_lap if (s_only and monotone and T >= 2 * self.config.points) else None
 
     def select(self, x_loc) -> PolicyData:
-        """K^j(x) (10.11) over the stacked laps: `local_data_host`'s selection (tested equal),
-        on the arrays `start_lap` flattened."""
+        """K^j(x) (10.11) over the stacked laps: `local_data_host`'s selection (tested equal);
+        nearest in s, a window of 2K candidates per lap on the arrays `start_lap` flattened."""
         S, U, C, invalid, w, offset = self._flat
         K = self.config.points
         I, T = invalid.shape
@@ -144,18 +144,7 @@ class DataBasedRacer:
                 return PolicyData(S[flat], U[flat], C[flat], mask)
             return PolicyData(S[flat] * mask[:, None], U[flat] * mask[:, None],
                               C[flat] * mask, mask)
-        diff = S - x_loc
-        d = (diff * diff) @ w
-        d = d.reshape(invalid.shape) + invalid
-        idx = np.argpartition(d, K - 1, axis=1)[:, :K]
-        idx = np.take_along_axis(idx, np.argsort(np.take_along_axis(d, idx, 1), 1,
-                                                 kind="stable"), 1)
-        flat = (idx + offset).ravel()
-        mask = np.isfinite(np.take_along_axis(d, idx, 1)).ravel()
-        if mask.all():
-            return PolicyData(S[flat], U[flat], C[flat], mask)
-        return PolicyData(S[flat] * mask[:, None], U[flat] * mask[:, None], C[flat] * mask,
-                          mask)
+        return local_data_host(x_loc, *self._stack, K, self.config.weight)
 
     def step(self, x_loc) -> tuple[DataStep, float, float]:
         if self._stack is None:

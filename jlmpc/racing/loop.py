@@ -313,6 +313,19 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
             return None
         return u
 
+    def end_lap(j, kind) -> bool:
+        """Closes an LMPC or data-based lap: False (a message) if it left the track, else
+        the LMPC's plan goes to the next lap's coordinates and the race is saved."""
+        if close_lap(j, kind):
+            messages.append(f"{'LMPC' if kind == 'lmpc' else 'data-based'} lap {j} left the "
+                            f"track ({violations[-1]} states with |e_y| > {hw} m); stopping, "
+                            f"the lap is not used")
+            return False
+        plan[:, 4] -= L
+        ctrl.reset_warm_start()
+        save()
+        return True
+
     for j in range(len(lap_kind), j0 + n_lmpc_laps):
         used = [lap_starts[i + 1] - lap_starts[i] for i in range(j - I, j)]
         points_used.append(int(sum(used)))
@@ -328,13 +341,8 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
             if k > max_lap_steps:
                 messages.append(f"LMPC lap {j} did not finish in {max_lap_steps} steps")
                 return stop()
-        if close_lap(j, "lmpc"):
-            messages.append(f"LMPC lap {j} left the track ({violations[-1]} states with "
-                            f"|e_y| > {hw} m); stopping, the lap is not used")
+        if not end_lap(j, "lmpc"):
             return stop()
-        plan[:, 4] -= L
-        ctrl.reset_warm_start()
-        save()
 
     # --- data-based laps (Section 10.4.2): the local data-based policy (10.11)-(10.12) ------
     racer = DataBasedRacer(data_config) if n_data_laps else None
@@ -371,13 +379,8 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
             if k > max_lap_steps:
                 messages.append(f"data-based lap {j} did not finish in {max_lap_steps} steps")
                 return stop()
-        if close_lap(j, "data"):
-            messages.append(f"data-based lap {j} left the track ({violations[-1]} states "
-                            f"with |e_y| > {hw} m); stopping")
+        if not end_lap(j, "data"):
             return stop()
-        plan[:, 4] -= L                     # the LMPC's plan, in the next lap's coordinates
-        ctrl.reset_warm_start()
-        save()
     return _result(hist, lap_starts, L, dt, lap_kind, violations, steps, points_used,
                    messages, completed, data_steps)
 
