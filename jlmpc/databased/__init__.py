@@ -16,8 +16,8 @@ from jlmpc.databased._data import policy_data as policy_data
 from jlmpc.databased._envelope import Envelope as Envelope
 from jlmpc.databased._envelope import envelope as envelope
 from jlmpc.databased._envelope import envelope_policy as envelope_policy
+from jlmpc.databased._host import HostDataPolicy as HostDataPolicy
 from jlmpc.databased._policy import DataStep as DataStep
-from jlmpc.databased._policy import HostDataPolicy as HostDataPolicy
 from jlmpc.databased._policy import data_policy as data_policy
 from jlmpc.databased._policy import data_policy_batch as data_policy_batch
 from jlmpc.databased._policy import envelope_cost as envelope_cost

@@ -39,14 +39,15 @@ from jlmpc.solvers import (
     init,
     solve,
     solve_qp,
-    update,
 )
 
 #: the host default: DAQP (dual active set, warm-started; its tolerances are absolute,
 #: primal_tol 1e-6: the dual's rows x_k'y + y0 <= J_k hold to 1e-6 in cost units), and
-#: Clarabel where DAQP fails (it cycles on some degenerate envelopes); DAQP's
+#: Clarabel where DAQP fails: it cycles on some degenerate envelopes, and it sometimes calls
+#: the dual infeasible, which it never is (y = 0, y0 = min_k J_k is feasible). DAQP's
 #: unboundedness verdict (x outside CS^M) is final
-HOST_SOLVER = Fallback(DAQP(), Clarabel(), retry=(Status.NUMERICAL_ERROR, Status.MAX_ITER))
+HOST_SOLVER = Fallback(DAQP(), Clarabel(), retry=(Status.NUMERICAL_ERROR, Status.MAX_ITER,
+                                                 Status.PRIMAL_INFEASIBLE))
 
 #: the dual's statuses, as statuses of the primal (10.8)
 _PRIMAL = {int(Status.DUAL_INFEASIBLE): int(Status.PRIMAL_INFEASIBLE),
@@ -102,12 +103,18 @@ def _solver(backend, settings):
                      settings)
 
 
-def _step(data: PolicyData, x, sol) -> DataStep:
+def _step(data: PolicyData, x, sol, relaxed: bool = False) -> DataStep:
+    """The DataStep of a solution of the dual. Its value: the dual's cost -obj (JAX: the
+    derivative by the envelope theorem), except for the exact LP on the host, where it is the
+    primal's sum_k lam_k J_k: at a vertex x of the hull the dual's optimal set is unbounded
+    (any slope in a cone), an active-set solver (DAQP, warm-started) may return a huge
+    (y, y0) and x'y + y0 then cancels to a few digits (seen: 53.97 for 54), while lam is exact.
+    The relaxation bounds |y| by the penalty: its dual cost is accurate."""
     xp = jnp if isinstance(sol.y, jax.Array) else np
     ok = (sol.status == int(Status.SOLVED)) | (sol.status == int(Status.SOLVED_INACCURATE))
     lam = xp.where(data.mask, sol.y[: data.size], 0.0)
     u = xp.where(ok, lam @ data.u, xp.nan)
-    value = xp.where(ok, -sol.obj, xp.inf)
+    value = xp.where(ok, lam @ data.cost if (xp is np and not relaxed) else -sol.obj, xp.inf)
     residual = xp.where(ok, xp.max(xp.abs(x - lam @ data.x)), xp.inf)
     status = sol.status
     for dual, primal in _PRIMAL.items():
@@ -137,7 +144,7 @@ def data_policy(data: PolicyData, x: Float[Arr, " n"], backend="jax-ipm",
     x = jnp.asarray(x, data.x.dtype)
     sol = solve_qp(P, envelope_cost(x), A, l, u, backend=backend, settings=settings,
                    check=False)
-    return _step(data, x, sol)
+    return _step(data, x, sol, penalty is not None)
 
 
 def data_policy_batch(data: PolicyData, X: Float[Arr, "B n"], backend="jax-ipm",
@@ -152,64 +159,9 @@ def data_policy_batch(data: PolicyData, X: Float[Arr, "B n"], backend="jax-ipm",
     if getattr(solver, "host", False):
         state = init(solver, np.asarray(P), np.asarray(A))
         host = PolicyData(*map(np.asarray, data))
-        steps = [_step(host, x, solve(state, envelope_cost(x), np.asarray(l), np.asarray(u)))
-                 for x in np.asarray(X, np.float64)]
+        steps = [_step(host, x, solve(state, envelope_cost(x), np.asarray(l), np.asarray(u)),
+                       penalty is not None) for x in np.asarray(X, np.float64)]
         return DataStep(*(np.stack(v) for v in zip(*steps)))
     state = init(solver, P, A)
     Xj = jnp.asarray(X, jnp.asarray(P).dtype)
     return jax.vmap(lambda x: _step(data, x, solve(state, envelope_cost(x), l, u)))(Xj)
-
-
-class HostDataPolicy:
-    """The policy on the host, one state at a time, with a persistent solver (default DAQP:
-    dual active set, warm-started from the previous step's working set). The data are set up
-    once; a call passes only the state (the dual's cost vector); `penalty` as in `envelope_lp`.
-    `set_data(data)` replaces the
-    samples' values keeping their number K (the local policy (10.11): new nearest samples at
-    every step, sent as the values of a fixed dense pattern, no new set-up).
-
-        policy = HostDataPolicy(data)
-        step = policy(x)          # DataStep of NumPy arrays
-    """
-
-    def __init__(self, data: PolicyData, backend=HOST_SOLVER, settings=None, penalty=None):
-        solver = _solver(backend, settings)
-        if not getattr(solver, "host", False):
-            raise ValueError(f"HostDataPolicy: argument 'backend' must be a host solver "
-                             f"(daqp, clarabel, osqp), got {backend!r}; for the JAX solvers "
-                             f"use data_policy / data_policy_batch")
-        import scipy.sparse as sp
-
-        self.data = PolicyData(*(np.asarray(v) for v in data))
-        self.penalty = None if penalty is None else np.asarray(penalty, np.float64)
-        P, self._A, self._l, self._u = envelope_lp(self.data, self.penalty)
-        self._pattern = sp.csc_matrix(np.ones(self._A.shape))
-        self.state = update(init(solver, P, self._pattern), A_data=self._A.T.ravel())
-
-    def set_data(self, data: PolicyData) -> None:
-        """New samples (same K and n): their values go to the persistent solver."""
-        x, u, cost, mask = (np.asarray(v) for v in data)
-        if x.shape != self.data.x.shape or u.shape != self.data.u.shape:
-            raise ValueError(f"HostDataPolicy.set_data: argument 'data' must hold "
-                             f"{self.data.x.shape[0]} samples of states {self.data.x.shape[1:]}"
-                             f" and inputs {self.data.u.shape[1:]}, got {x.shape} and "
-                             f"{u.shape}")
-        K, n = x.shape
-        self.data = PolicyData(x, u, cost, mask)
-        self._A[:K, :n] = x                   # the dual's matrix [x_k' 1] (+ the penalty rows)
-        self._u[:K] = np.where(mask, cost, INF)
-        self.state = update(self.state, A_data=self._A.T.ravel())
-
-    def __call__(self, x) -> DataStep:
-        x = np.asarray(x, np.float64)
-        if x.shape != (self.data.x.shape[1],):
-            raise ValueError(f"HostDataPolicy: argument 'x' must have shape "
-                             f"({self.data.x.shape[1]},), got {x.shape}")
-        return _step(self.data, x, solve(self.state, envelope_cost(x), self._l, self._u))
-
-    def step(self, state, x, t):
-        """The policy in `rollouts.host_rollout`'s form: (u, state, info); u None (the loop
-        stops) where the step is not usable, e.g. x outside CS^M. info: status, value."""
-        s = self(x)
-        ok = s.status in (int(Status.SOLVED), int(Status.SOLVED_INACCURATE))
-        return (s.u if ok else None), state, {"status": s.status, "value": s.value}

@@ -107,44 +107,43 @@ class DataBasedRacer:
         states, inputs, cost = (np.stack([lap[k] for lap in laps]) for k in range(3))
         length_ = np.asarray([lap[3] for lap in laps])
         self._stack = (states, inputs, cost, length_)
-        # the flat arrays of `local_data_host`'s selection, made once per lap (same result)
+        # the flat arrays of the selection, made once per lap
         I, T, n = states.shape
-        self._flat = (states.reshape(I * T, n), inputs.reshape(I * T, -1), cost.reshape(I * T),
-                      np.where(np.arange(T)[None, :] < length_[:, None], 0.0, np.inf),
-                      np.asarray(self.config.weight, np.float64) + 1e-9, T * np.arange(I)[:, None])
-        # Nearest in s only (the default D) and s increasing along every stored lap: the K
-        # nearest lie in a window of 2K states around x's place in s (found by bisection).
+        offset_ = T * np.arange(I)[:, None]
+        self._flat = (states.reshape(I * T, n), inputs.reshape(I * T, -1), cost.reshape(I * T))
+        # Nearest in s only (the default D), s increasing along every stored lap and every lap
+        # at least K long: the K nearest states of a lap are a window of K consecutive states.
         w = np.asarray(self.config.weight, float)
+        K = self.config.points
         s_only = np.count_nonzero(w) == 1 and w[4] > 0
         s_lap = np.where(np.arange(T)[None, :] < length_[:, None], states[..., 4], np.inf)
         monotone = all(np.all(np.diff(s_lap[i, : length_[i]]) > 0) for i in range(I))
-        self._s = s_lap if (s_only and monotone and T >= 2 * self.config.points) else None
+        self._s = None
+        if s_only and monotone and length_.min() >= K:
+            s_pad = np.concatenate([s_lap, np.full((I, 1), np.inf)], axis=1)
+            self._s = (s_pad, s_pad.ravel(), (T + 1) * np.arange(I)[:, None],
+                       length_[:, None] - K, np.arange(-K, 1)[None, :],
+                       np.arange(K)[None, :] + offset_, np.arange(I), np.ones(I * K, bool))
 
     def select(self, x_loc) -> PolicyData:
-        """K^j(x) (10.11) over the stacked laps: `local_data_host`'s selection (tested equal);
-        nearest in s, a window of 2K candidates per lap on the arrays `start_lap` flattened."""
-        S, U, C, invalid, w, offset = self._flat
-        K = self.config.points
-        I, T = invalid.shape
-        if self._s is not None:          # candidates: the window of 2K states around x's s
-            p = np.count_nonzero(self._s < x_loc[4], axis=1)   # the insertion points
-            cand = np.clip(p[:, None] + np.arange(-K, K)[None, :], 0, T - 1)
-            diff = S[(cand + offset).ravel()] - x_loc
-            dc = ((diff * diff) @ w).reshape(I, 2 * K) + invalid[np.arange(I)[:, None], cand]
-            first = np.concatenate([np.ones((I, 1), bool), np.diff(cand, axis=1) > 0], axis=1)
-            dc = np.where(first, dc, np.inf)           # a clipped duplicate counts once
-            pick = np.argpartition(dc, K - 1, axis=1)[:, :K]
-            pick = np.take_along_axis(pick, np.argsort(np.take_along_axis(dc, pick, 1), 1,
-                                                       kind="stable"), 1)
-            idx = np.take_along_axis(cand, pick, 1)
-            dsel = np.take_along_axis(dc, pick, 1)
-            flat = (idx + offset).ravel()
-            mask = np.isfinite(dsel).ravel()
-            if mask.all():
-                return PolicyData(S[flat], U[flat], C[flat], mask)
-            return PolicyData(S[flat] * mask[:, None], U[flat] * mask[:, None],
-                              C[flat] * mask, mask)
-        return local_data_host(x_loc, *self._stack, K, self.config.weight)
+        """K^j(x) (10.11) over the stacked laps: the samples of `local_data_host` (tested: the
+        same set per lap). With the default D (nearest in s) the K nearest states of a lap
+        with increasing s are K consecutive ones: the window [a, a + K) whose start a is the
+        first with s - s_a <= s_{a+K} - s, among the K + 1 windows that contain the insertion
+        point of s (at equal distances the earlier state is kept; `local_data_host` breaks
+        such exact ties by the 1e-9 Euclidean term)."""
+        if self._s is None:
+            return local_data_host(x_loc, *self._stack, self.config.points, self.config.weight)
+        S, U, C = self._flat
+        s_pad, s_flat, row, last, window, take, laps, mask = self._s
+        K = take.shape[1]
+        s = x_loc[4]
+        p = np.count_nonzero(s_pad < s, axis=1)[:, None]          # insertion points [I, 1]
+        a = np.minimum(np.maximum(p + window, 0), last)             # [I, K + 1] window starts
+        later = s_flat[row + a + K] - s < s - s_flat[row + a]       # the window moves on
+        start = a[laps, np.minimum(later.sum(1), K)]
+        flat = (start[:, None] + take).ravel()                      # take: 0..K-1 + lap offset
+        return PolicyData(S[flat], U[flat], C[flat], mask)
 
     def step(self, x_loc) -> tuple[DataStep, float, float]:
         if self._stack is None:

@@ -1,0 +1,112 @@
+"""The local data-based policy (10.11)-(10.12) on racing data (a short race of the racing LMPC
+on the bicycle plant): the racer's window selection = `local_data_host`, and its step (DAQP on
+the dual, driven directly) = a direct Clarabel solve of the primal LP (10.11) on the same
+samples: the same value, and an input that an optimal lambda of Clarabel's LP attains."""
+
+import numpy as np
+import pytest
+
+from jlmpc.databased import HostDataPolicy, local_data_host
+from jlmpc.qfunctions import barycentric_lp
+from jlmpc.solvers import Status, solve_qp, usable
+
+LAPS = 3            # stored laps M of the policy (the thesis' 8: too long a race for a unit test)
+
+
+@pytest.fixture(scope="module")
+def race():
+    from experiments.bench.racing_step import record_steps
+    from jlmpc.racing import RacingConfig
+    from rollouts.envs import track as trk
+
+    track = trk.get_track("oval")
+    rec, res = record_steps(track, RacingConfig(lateral_accel_max=0.9 * 0.8 * 9.81), LAPS + 1)
+    j = len(res.lap_starts) - 2
+    states = [d.x for d in rec if d.x[4] >= 0][-(res.lap_starts[j + 1] - res.lap_starts[j]):]
+    return res, j, float(track.length), np.asarray(states)
+
+
+def _racer(race, **kw):
+    from jlmpc.racing import DataBasedConfig, DataBasedRacer
+
+    res, j, length, _ = race
+    r = DataBasedRacer(DataBasedConfig(laps=LAPS, **kw))
+    r.start_lap(res.states, res.inputs, res.lap_starts, j, length, 256)
+    return r
+
+
+def test_window_selection_equals_local_data_host(race):
+    r = _racer(race)
+    assert r._s is not None                               # the window path is the one tested
+    X = race[3]
+    X = np.concatenate([X, X + np.random.default_rng(0).normal(scale=0.3, size=X.shape)])
+    K = r.config.points
+    for x in X:
+        a = r.select(x)
+        b = local_data_host(x, *r._stack, K, r.config.weight)
+        assert a.mask.all() and b.mask.all()
+        for i in range(LAPS):                             # the same samples of each lap
+            ka = np.lexsort(a.x[i * K:(i + 1) * K].T)
+            kb = np.lexsort(b.x[i * K:(i + 1) * K].T)
+            for u, v in zip(a, b):
+                np.testing.assert_array_equal(np.asarray(u)[i * K:(i + 1) * K][ka],
+                                              np.asarray(v)[i * K:(i + 1) * K][kb])
+
+
+def _clarabel_10_11(data, x):
+    P, q, A, l, u = (np.asarray(v) for v in barycentric_lp(data.x, data.cost, data.mask, x))
+    return P, q, A, l, u, solve_qp(P, q, A, l, u, backend="clarabel")
+
+
+def test_step_equals_clarabel_on_the_primal_lp(race):
+    """Usable steps: Q value = Clarabel's optimum of (10.11) (DAQP's absolute tolerance 1e-6
+    on the dual's rows, relative to the cost scale), and the applied input is one that an
+    optimal lambda attains (Clarabel's LP with |sum lam u_k - u| <= 1e-6 added keeps the
+    optimum: DAQP's lambda meets the equality rows to ~1e-8, not exactly);
+    steps outside the hull: infeasible for both."""
+    r = _racer(race)
+    used = outside = 0
+    stored = r._stack[0][-1, 30:120:9]          # states of the latest stored lap: in the data
+    for x in np.concatenate([race[3], stored]):
+        step, _, _ = r.step(x)
+        data = r._last[0]
+        P, q, A, l, u, ref = _clarabel_10_11(data, x)
+        if not usable(step.status):
+            assert int(step.status) == Status.PRIMAL_INFEASIBLE
+            assert int(ref.status) == Status.PRIMAL_INFEASIBLE and np.isnan(step.u).all()
+            outside += 1
+            continue
+        used += 1
+        assert usable(ref.status)
+        assert abs(float(step.value) - float(ref.obj)) <= 1e-5 * max(1.0, abs(float(ref.obj)))
+        Uk = np.asarray(data.u).T                          # [m, K]
+        A2 = np.vstack([A, Uk])
+        l2, u2 = np.concatenate([l, step.u - 1e-6]), np.concatenate([u, step.u + 1e-6])
+        same = solve_qp(P, q, A2, l2, u2, backend="clarabel")
+        assert usable(same.status)
+        assert abs(float(same.obj) - float(ref.obj)) <= 1e-5 * max(1.0, abs(float(ref.obj)))
+    assert used > 0 and outside > 0                       # both branches were exercised
+
+
+def test_direct_daqp_path_equals_the_solver_layer(race):
+    """HostDataPolicy's direct DAQP model against the same policy through the generic solver
+    layer with Clarabel, on the racing selections: statuses and values (exact and relaxed)."""
+    r = _racer(race)
+    for penalty in (None, np.full(6, 100.0)):
+        K = LAPS * r.config.points
+        first = r.select(race[3][0])
+        fast = HostDataPolicy(first, penalty=penalty)
+        ref = HostDataPolicy(first, backend="clarabel", penalty=penalty)
+        assert fast._model is not None and ref._model is None
+        for x in race[3][::3]:
+            data = r.select(x)
+            fast.set_data(data)
+            ref.set_data(data)
+            a, b = fast(x), ref(x)
+            assert int(a.status) == int(b.status)
+            if usable(a.status):
+                assert abs(float(a.value) - float(b.value)) <= 1e-5 * max(1.0, abs(b.value))
+                assert a.lam.shape == (K,) and float(a.residual) == pytest.approx(
+                    np.abs(x - a.lam @ data.x).max())
+        bad = fast(np.full(6, np.nan))
+        assert int(bad.status) == Status.INVALID_INPUT and np.isnan(bad.u).all()
