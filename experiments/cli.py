@@ -37,6 +37,7 @@ EXPERIMENTS: dict[str, tuple[str, str | None]] = {
     "ch9-racing-oval": ("experiments.ch9_racing_oval", "mjx"),
     "ch9-racing-lshape": ("experiments.ch9_racing_lshape", "mjx"),
     "ch10-double-integrator": ("experiments.ch10_double_integrator", None),
+    "ch8-tube": ("experiments.ch8_tube", None),
     "ch10-racing-oval": ("experiments.ch10_racing_oval", "mjx"),
     "ch10-racing-lshape": ("experiments.ch10_racing_lshape", "mjx"),
     "sysid-car": ("experiments.sysid_car", "mjx"),
