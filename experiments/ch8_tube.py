@@ -30,6 +30,8 @@ from jlmpc.tube import (
 )
 from rollouts.disturbances import box_uniform
 
+X0_DEFAULT = (-14.0, 2.0)   # x_S: not printed in the thesis; ours (inside X - E)
+
 DESCRIPTION = "Sec. 8.4: certainty equivalent tube LMPC, N=3, |w|<=0.1; MC of 1000 loops"
 
 THESIS = {
@@ -51,7 +53,7 @@ def add_arguments(parser):
                         help="6 iterations and 100 Monte Carlo loops")
     parser.add_argument("--N", type=positive_int, default=3, help="LMPC horizon (thesis: 3)")
     parser.add_argument("--iterations", type=positive_int, default=20)
-    parser.add_argument("--x0", type=float, nargs=2, default=[-14.0, 2.0],
+    parser.add_argument("--x0", type=float, nargs=2, default=list(X0_DEFAULT),
                         help="x_S (not printed in the thesis; must lie in X - E)")
     parser.add_argument("--stage-R", type=positive_float, default=10.0,
                         help="input weight of the stage cost (8.19) (thesis: Q = I, R = 10)")
