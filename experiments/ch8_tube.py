@@ -65,7 +65,7 @@ def add_arguments(parser):
                         help="longest learning closed loop")
     parser.add_argument("--mc", type=positive_int, default=1000, help="Monte Carlo loops")
     parser.add_argument("--mc-steps", type=positive_int, default=30)
-    parser.add_argument("--mc-chunk", type=positive_int, default=250,
+    parser.add_argument("--mc-chunk", type=positive_int, default=200,
                         help="Monte Carlo loops per batched call")
     parser.add_argument("--host-check", type=positive_int, default=3,
                         help="Monte Carlo members re-run by the host loop (Clarabel)")

@@ -107,6 +107,13 @@ PUBLIC = {
         "TerminalSet", "build_ftocp", "ftocp_value", "layout_of", "set_initial_state", "to_numpy",
         "with_initial_state",
     },
+    "jlmpc.tube": {  # Chapter 8 (docs/TUBE.md)
+        "BatchedTubeLoops", "HostTube", "TubeBounds", "TubeLMPC", "TubeLayout",
+        "TubeLearning", "TubeLoop", "TubeSets", "batched_tube_loop",
+        "check_disturbance_set", "check_nominal_trajectory", "feedback",
+        "first_nominal_trajectory", "host_tube_loop", "learn_tube", "nominal_problem",
+        "nominal_terminal", "robust_optimum", "rpi_margin", "tube_bounds", "tube_sets",
+    },
     "rollouts": {
         "HostRollout", "Proportion", "Rollout", "StochasticRollout", "Summary", "batch_rollouts",
         "box_uniform", "box_vertices", "host_rollout", "polytope_uniform", "proportion", "rollout",

@@ -31,3 +31,27 @@ from jlmpc.tube.tightening import TubeSets as TubeSets
 from jlmpc.tube.tightening import check_disturbance_set as check_disturbance_set
 from jlmpc.tube.tightening import rpi_margin as rpi_margin
 from jlmpc.tube.tightening import tube_sets as tube_sets
+
+__all__ = [
+    "BatchedTubeLoops",
+    "HostTube",
+    "TubeBounds",
+    "TubeLMPC",
+    "TubeLayout",
+    "TubeLearning",
+    "TubeLoop",
+    "TubeSets",
+    "batched_tube_loop",
+    "check_disturbance_set",
+    "check_nominal_trajectory",
+    "feedback",
+    "first_nominal_trajectory",
+    "host_tube_loop",
+    "learn_tube",
+    "nominal_problem",
+    "nominal_terminal",
+    "robust_optimum",
+    "rpi_margin",
+    "tube_bounds",
+    "tube_sets",
+]
