@@ -25,7 +25,9 @@ from jlmpc.databased import DataStep, HostDataPolicy, PolicyData, local_data_hos
 @dataclass(frozen=True)
 class DataBasedConfig:
     """laps M, points K per lap (Section 10.4.2: 8 and 10), weight: the diagonal of D (the
-    thesis does not give it; default: nearest in s, as the Chapter 9 safe set, Table 9.1),
+    thesis does not give it; default: nearest in (s, e_y), progress and lateral offset:
+    docs/DATABASED.md has the measured comparison with nearest in s only, as the Chapter 9
+    safe set, Table 9.1),
     history: states of the previous lap prepended to each stored lap; backend: the host LP
     solver (DAQP on the dual LP, `jlmpc.databased`); penalty: None for the thesis' LP
     (10.11), or 6 weights of its exact-penalty relaxation (`jlmpc.databased.envelope_lp`),
@@ -36,7 +38,7 @@ class DataBasedConfig:
 
     laps: int = 8
     points: int = 10
-    weight: tuple = (0.0, 0.0, 0.0, 0.0, 1.0, 0.0)
+    weight: tuple = (0.0, 0.0, 0.0, 0.0, 1.0, 1.0)
     history: int = 20
     backend: str = "daqp"
     penalty: tuple | None = None
@@ -111,38 +113,43 @@ class DataBasedRacer:
         I, T, n = states.shape
         offset_ = T * np.arange(I)[:, None]
         self._flat = (states.reshape(I * T, n), inputs.reshape(I * T, -1), cost.reshape(I * T))
-        # Nearest in s only (the default D), s increasing along every stored lap and every lap
-        # at least K long: the K nearest states of a lap are a window of K consecutive states.
+        # With weight on s and s increasing along every stored lap (each at least 2K long),
+        # the K nearest states of a lap are found among the 2K around x's place in s, and the
+        # window is certified: every state outside it is farther in s alone than the K-th
+        # nearest inside it (else the full selection, `local_data_host`).
         w = np.asarray(self.config.weight, float)
         K = self.config.points
-        s_only = np.count_nonzero(w) == 1 and w[4] > 0
         s_lap = np.where(np.arange(T)[None, :] < length_[:, None], states[..., 4], np.inf)
         monotone = all(np.all(np.diff(s_lap[i, : length_[i]]) > 0) for i in range(I))
         self._s = None
-        if s_only and monotone and length_.min() >= K:
-            s_pad = np.concatenate([s_lap, np.full((I, 1), np.inf)], axis=1)
-            self._s = (s_pad, s_pad.ravel(), (T + 1) * np.arange(I)[:, None],
-                       length_[:, None] - K, np.arange(-K, 1)[None, :],
-                       np.arange(K)[None, :] + offset_, np.arange(I), np.ones(I * K, bool))
+        if w[4] > 0 and monotone and length_.min() >= 2 * K:
+            s_pad = np.concatenate([np.full((I, 1), -np.inf), s_lap, np.full((I, 1), np.inf)],
+                                   axis=1)                # s_pad[:, t + 1] = s_t
+            self._s = (s_lap, s_pad.ravel(), (T + 2) * np.arange(I)[:, None],
+                       length_[:, None] - 2 * K, np.arange(2 * K)[None, :], offset_,
+                       np.arange(I)[:, None], w + 1e-9, np.ones(I * K, bool))
 
     def select(self, x_loc) -> PolicyData:
         """K^j(x) (10.11) over the stacked laps: the samples of `local_data_host` (tested: the
-        same set per lap). With the default D (nearest in s) the K nearest states of a lap
-        with increasing s are K consecutive ones: the window [a, a + K) whose start a is the
-        first with s - s_a <= s_{a+K} - s, among the K + 1 windows that contain the insertion
-        point of s (at equal distances the earlier state is kept; `local_data_host` breaks
-        such exact ties by the 1e-9 Euclidean term)."""
+        same set per lap), found in a certified window of 2K states per lap (`start_lap`)."""
         if self._s is None:
             return local_data_host(x_loc, *self._stack, self.config.points, self.config.weight)
         S, U, C = self._flat
-        s_pad, s_flat, row, last, window, take, laps, mask = self._s
-        K = take.shape[1]
+        s_lap, s_pad, row, last, window, offset, laps, w, mask = self._s
+        K = window.shape[1] // 2
         s = x_loc[4]
-        p = np.count_nonzero(s_pad < s, axis=1)[:, None]          # insertion points [I, 1]
-        a = np.minimum(np.maximum(p + window, 0), last)             # [I, K + 1] window starts
-        later = s_flat[row + a + K] - s < s - s_flat[row + a]       # the window moves on
-        start = a[laps, np.minimum(later.sum(1), K)]
-        flat = (start[:, None] + take).ravel()                      # take: 0..K-1 + lap offset
+        p = np.count_nonzero(s_lap < s, axis=1)[:, None]            # insertion points [I, 1]
+        start = np.minimum(np.maximum(p - K, 0), last)               # [I, 1]
+        cand = (start + window + offset).ravel()                     # [I * 2K] flat indices
+        diff = S[cand] - x_loc
+        d = ((diff * diff) @ w).reshape(len(start), 2 * K)
+        pick = np.argpartition(d, K - 1, axis=1)[:, :K]              # [I, K]
+        dk = d[laps, pick].max(axis=1)
+        below = s - s_pad[row[:, 0] + start[:, 0]]                   # s - s_{start-1}
+        above = s_pad[row[:, 0] + start[:, 0] + 2 * K + 1] - s       # s_{start+2K} - s
+        if not np.all(w[4] * np.minimum(below, above) ** 2 > dk):
+            return local_data_host(x_loc, *self._stack, K, self.config.weight)
+        flat = cand.reshape(-1, 2 * K)[laps, pick].ravel()
         return PolicyData(S[flat], U[flat], C[flat], mask)
 
     def step(self, x_loc) -> tuple[DataStep, float, float]:

@@ -35,8 +35,10 @@ def _racer(race, **kw):
     return r
 
 
-def test_window_selection_equals_local_data_host(race):
-    r = _racer(race)
+@pytest.mark.parametrize("weight", [None, (0, 0, 0, 0, 1.0, 0), (1.0, 0, 0, 0, 0.5, 2.0)],
+                         ids=["default", "s-only", "vx-s-ey"])
+def test_window_selection_equals_local_data_host(race, weight):
+    r = _racer(race) if weight is None else _racer(race, weight=weight)
     assert r._s is not None                               # the window path is the one tested
     X = race[3]
     X = np.concatenate([X, X + np.random.default_rng(0).normal(scale=0.3, size=X.shape)])

@@ -90,6 +90,10 @@ class JaxQPSettings:
       "adaptive": OSQP's residual-balancing rule from the start, refactorising per problem
         (under vmap the factor is carried per problem: slow for batches).
       "fixed": `rho` throughout, shared explicit x-update.
+    calibrate_batch: how many ladder rhos the calibration tries at once (`lax.map`'s
+      batch_size): None (default) = all of them on an accelerator (one vmapped trial: the
+      set-up's latency is one trial's, not the ladder's), 1 on the CPU (sequential: a trial
+      stops when its problems are decided, where a vmapped one runs to the slowest rho).
     check_every: iterations between termination/infeasibility checks (and rho updates).
     fixed_iter: run exactly max_iter iterations of the shared phase with no early exit and
       no adaptive fallback; the status is that of the final check (GPU throughput mode).
@@ -113,6 +117,7 @@ class JaxQPSettings:
     adaptive_rho_tolerance: float = 5.0
     calibrate_rhos: tuple = tuple(float(10 ** (e / 4)) for e in range(-8, 9))
     calibrate_iter: int = 400
+    calibrate_batch: int | None = None
     shared_iter: int = 1000
     fixed_iter: bool = False
     op_form: OpForm = OpForm.AUTO
@@ -130,6 +135,10 @@ class JaxQPSettings:
         if len(self.calibrate_rhos) < 1 or not all(float(r) > 0 for r in self.calibrate_rhos):
             raise ValueError(f"JaxQPSettings: argument 'calibrate_rhos' must be a non-empty "
                              f"tuple of positive numbers, got {self.calibrate_rhos!r}")
+        if self.calibrate_batch is not None and (not isinstance(self.calibrate_batch, int)
+                                                 or self.calibrate_batch < 1):
+            raise ValueError(f"JaxQPSettings: argument 'calibrate_batch' must be None or an "
+                             f"int >= 1, got {self.calibrate_batch!r}")
         for name in ("max_iter", "check_every", "calibrate_iter", "shared_iter"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"JaxQPSettings: argument {name!r} must be >= 1, "

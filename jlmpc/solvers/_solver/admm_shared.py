@@ -202,5 +202,8 @@ def calibrate_rho(pr_fn, kind, m: Mats, Qc, Lc, Uc, cfg, tol, st: QPStructure,
         worst = jnp.max(jnp.where(done, k, 0)).astype(int)
         return (jnp.sum(~done) * (cap + 1) + worst).astype(jnp.int32)
 
-    iters = lax.map(trial, ladder)
+    batch = cfg.calibrate_batch
+    if batch is None:
+        batch = 1 if jax.default_backend() == "cpu" else len(ladder)
+    iters = lax.map(trial, ladder, batch_size=min(int(batch), len(ladder)))
     return ladder[jnp.argmin(iters)], iters
