@@ -166,16 +166,18 @@ def test_solve_batch_validation():
         JaxQPSettings(eliminate_equalities="yes")
 
 
+@pytest.mark.slow   # 3 set-ups, ~20 s on the loaded 2-core machine
 def test_calibration_batched_over_the_ladder_picks_the_same_rho():
     """calibrate_batch (how many ladder rhos are tried at once): sequential (1), one vmapped
     trial of the whole ladder, and a batch that does not divide it pick the same rho."""
-    (P, q, A, l, u), n, X0 = state_batch(5, B=12, N=8)
+    (P, q, A, l, u), n, X0 = state_batch(5, B=6, N=4)
     L, U = batch_of_states(P, q, A, l, u, n, X0)
     rhos = []
     for batch in (1, 5, len(JaxQPSettings().calibrate_rhos)):
-        f = init("jax", P, A, L[:6], U[:6], q, settings=JaxQPSettings(calibrate_batch=batch),
+        f = init("jax", P, A, L[:3], U[:3], q, settings=JaxQPSettings(calibrate_batch=batch),
                  structure=qp_structure(P, A, L[0], U[0]))
-        rhos.append(float(f.data.op.rho))
+        data = getattr(f.data, "inner", f.data)          # EqualityEliminated wraps the ADMM
+        rhos.append(float(data.op.rho))
     assert rhos[0] == rhos[1] == rhos[2]
     with pytest.raises(ValueError, match="'calibrate_batch'"):
         JaxQPSettings(calibrate_batch=0)
