@@ -161,6 +161,9 @@ def main(argv=None):
     ap.add_argument("--eps32", type=float, default=1e-4, help="ADMM eps_abs = eps_rel, f32")
     ap.add_argument("--polish", action="store_true", help="polish (slower under vmap)")
     ap.add_argument("--max-iter", type=int, default=4000)
+    ap.add_argument("--calibrate-batch", type=int, default=None,
+                    help="ladder rhos tried at once in the calibration (default: all on an "
+                         "accelerator, 1 on the CPU)")
     ap.add_argument("--engine", default="batch", choices=["batch", "vmap"],
                     help="solve_batch (compaction) or vmap(solve)")
     ap.add_argument("--fixed-iter", action="store_true",
@@ -201,6 +204,7 @@ def main(argv=None):
         "settings": {"rho_rule": args.rho_rule, "quick": args.quick, "polish": args.polish,
                      "eps64": args.eps64, "eps32": args.eps32, "max_iter": args.max_iter,
                      "fixed_iter": args.fixed_iter, "engine": args.engine,
+                     "calibrate_batch": args.calibrate_batch,
                      "eliminate_equalities": isinstance(as_solver("jax", JaxQPSettings(), st),
                                                         EqualityEliminated)},
         "flops_per_admm_iteration": f_iter,
@@ -210,7 +214,8 @@ def main(argv=None):
         eps = args.eps64 if dtype == np.float64 else args.eps32
         settings = JaxQPSettings(eps_abs=eps, eps_rel=eps, rho_rule=args.rho_rule,
                                  polish=args.polish, max_iter=args.max_iter,
-                                 fixed_iter=args.fixed_iter)
+                                 fixed_iter=args.fixed_iter,
+                                 calibrate_batch=args.calibrate_batch)
         peak = gemm_flops(dtype)
         for B in sizes:
             res, t, t_only, comp = time_jax(P, q, A, L_all[:B], U_all[:B], dtype, settings,
