@@ -103,7 +103,11 @@ def _summary(res, n_path, n_lmpc, dt, mu) -> dict:
         "data_steps_used": len(used),
         "data_steps_lmpc": len(ds) - len(used),
         "residual_median": float(np.median([d["residual"] for d in ds])) if ds else None,
-        "step_ms": {"lmpc": _stats(lm_ms), "data_based": _stats(db_ms)},
+        "step_ms": {"lmpc": _stats(lm_ms), "data_based": _stats(db_ms),
+                    # of the data-based steps: the selection K^j(x) and the LP alone (the
+                    # rest of time_total is the loop's bookkeeping around them)
+                    "data_based_select": _stats([d["time_select"] * 1e3 for d in used]),
+                    "data_based_lp": _stats([d["time_solve"] * 1e3 for d in used])},
         "peak_lateral_accel_over_mu_g": float(np.max(np.abs(ay)) / (mu * G)),
     }
 

@@ -50,17 +50,23 @@ def _bound(v):
 
 class _DualModel:
     """A persistent daqp.Model of the dual LP: min -(x,1)'z s.t. lo <= A z <= hi, A = [x_k' 1]
-    (+ the penalty rows), P = 0 (DAQP's proximal iterations). `second` (a host solver object or
-    None) re-solves where DAQP's status is in `retry`."""
+    (+ the penalty rows), P = 0 (DAQP's proximal iterations). Every solve starts from the
+    previous working set; where that ends in a status of `retry` (DAQP cycles on some
+    warm starts of these degenerate LPs: integer costs-to-go put many samples on one facet),
+    the same LP is solved again from a fresh model (cold), and only then by `second` (a host
+    solver object or None)."""
 
     def __init__(self, A, lo, hi, settings, second, retry):
         self.A = np.ascontiguousarray(A, np.float64)
         self.lo, self.hi = _bound(lo), _bound(hi)
         self.f = np.zeros(self.A.shape[1])
-        self.second, self.retry = second, retry
-        self.fallbacks = 0
+        self.settings, self.second, self.retry = settings.as_dict(), second, retry
+        self.cold_restarts = self.fallbacks = 0
+        self._setup()
+
+    def _setup(self) -> None:
         self._model = daqp.Model()
-        self._model.settings = settings.as_dict()
+        self._model.settings = self.settings
         self._model.setup(np.zeros((self.A.shape[1],) * 2), self.f.copy(), self.A.copy(),
                           self.hi.copy(), self.lo.copy(), np.zeros(len(self.hi), np.intc))
         self._dirty = self._cold = False
@@ -71,6 +77,12 @@ class _DualModel:
         self.A[:K, :n] = X
         self.hi[:K] = _bound(J)
         self._dirty = True
+
+    def _solve(self):
+        z, _, flag, info = self._model.solve()
+        status = int(_STATUS.get(int(flag), Status.NUMERICAL_ERROR))
+        self._cold = status not in (int(Status.SOLVED), int(Status.SOLVED_INACCURATE))
+        return z, status, info
 
     def solve(self, x) -> Solution:
         n = len(x)
@@ -83,9 +95,11 @@ class _DualModel:
         if self._cold:           # no warm start from the working set of an unbounded problem
             kw["sense"] = np.zeros(len(self.hi), np.intc)
         self._model.update(**kw)
-        z, obj, flag, info = self._model.solve()
-        status = int(_STATUS.get(int(flag), Status.NUMERICAL_ERROR))
-        self._cold = status not in (int(Status.SOLVED), int(Status.SOLVED_INACCURATE))
+        z, status, info = self._solve()
+        if status in self.retry:                        # a cold start of the same LP
+            self.cold_restarts += 1
+            self._setup()
+            z, status, info = self._solve()
         if status in self.retry and self.second is not None:
             self.fallbacks += 1
             return solve_qp(np.zeros((n + 1, n + 1)), self.f.copy(), self.A, self.lo, self.hi,
@@ -150,6 +164,11 @@ class HostDataPolicy:
     def fallbacks(self) -> int:
         """Steps DAQP left to the second solver (the direct path; 0 otherwise)."""
         return 0 if self._model is None else self._model.fallbacks
+
+    @property
+    def cold_restarts(self) -> int:
+        """Steps whose warm-started DAQP solve failed and were solved again cold."""
+        return 0 if self._model is None else self._model.cold_restarts
 
     def set_data(self, data: PolicyData) -> None:
         """New samples (same K and n): their values go to the persistent solver."""

@@ -33,6 +33,7 @@ from jlmpc.solvers import (
     DAQP,
     INF,
     Clarabel,
+    DAQPSettings,
     Fallback,
     Status,
     as_solver,
@@ -41,13 +42,18 @@ from jlmpc.solvers import (
     solve_qp,
 )
 
+#: DAQP's iteration cap on the dual LP: cold solves of the racing LPs (7 variables, 80 rows)
+#: took 19-55 iterations; a warm start that cycles is cut off at the cap and solved again
+#: (DAQP's own default, 10000, cost ~9 ms per cycling step)
+DAQP_ITER_LIMIT = 200
+
 #: the host default: DAQP (dual active set, warm-started; its tolerances are absolute,
 #: primal_tol 1e-6: the dual's rows x_k'y + y0 <= J_k hold to 1e-6 in cost units), and
 #: Clarabel where DAQP fails: it cycles on some degenerate envelopes, and it sometimes calls
 #: the dual infeasible, which it never is (y = 0, y0 = min_k J_k is feasible). DAQP's
 #: unboundedness verdict (x outside CS^M) is final
-HOST_SOLVER = Fallback(DAQP(), Clarabel(), retry=(Status.NUMERICAL_ERROR, Status.MAX_ITER,
-                                                 Status.PRIMAL_INFEASIBLE))
+HOST_SOLVER = Fallback(DAQP(DAQPSettings(iter_limit=DAQP_ITER_LIMIT)), Clarabel(),
+                       retry=(Status.NUMERICAL_ERROR, Status.MAX_ITER, Status.PRIMAL_INFEASIBLE))
 
 #: the dual's statuses, as statuses of the primal (10.8)
 _PRIMAL = {int(Status.DUAL_INFEASIBLE): int(Status.PRIMAL_INFEASIBLE),
