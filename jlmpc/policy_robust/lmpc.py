@@ -1,0 +1,344 @@
+"""The LMPC (7.23) and Algorithm 1 (7.24).
+
+Problem (7.23) for N_t = p: a disturbance-feedback policy u_k = g_k + sum_{s<k} M_ks w_s (7.23h)
+for k < p, the safe policy kappa^{j-1} (7.23i)-(7.23j) for k >= p; the cost on the nominal
+(certainty-equivalent) trajectory (7.23a), (7.23c); robust constraints (7.23f)-(7.23g) by
+enumerating the disturbance vertices (l^k scenario states at level k). Two exact reductions
+keep the LP small:
+
+* the scenario states past level p need no multipliers: a state in CS^{j-1} can be kept there
+  by any policy of SP^{j-1} for every later disturbance (Proposition 6), so the robust
+  constraints of levels p..N reduce to x_p(w) in CS^{j-1} for the l^p level-p states (facets of
+  conv X^{j-1});
+* the safe pairs {(x, U lambda) : lambda in Lambda(x)} of (7.20) are conv{(X_i, U_i)}, so the
+  nominal steps k >= p are (x_k, u_k) in that polytope (its facets), and Q^{j-1}(x_N) is the
+  max of the planes of its lower facets (`vertex_set`), each with one epigraph variable.
+
+States are condensed (affine in x_t and the variables), so an LP is `l <= A z <= u` with only
+the bounds depending on x_t: l = lo - Ax x_t - c. Algorithm 1 pads the N + 1 LPs to one shape
+and solves them as ONE batched call (`backend="jax-ipm"`), then picks the least cost.
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from jlmpc.policy_robust.qfunction import Trees, safe_policy
+from jlmpc.policy_robust.vertex_set import HForm, VertexSafeSet, hull_hform, q_pieces
+from jlmpc.solvers import INF, Status, solve_qp, usable
+
+
+class SafeSetForms(NamedTuple):
+    """Facet forms of the data of iteration j - 1 used by (7.23): CS (conv X), the safe pairs
+    (conv (X, U)), Q^{j-1} pieces (G x - g), and the vertex set itself."""
+
+    cs: HForm
+    graph: HForm
+    qG: np.ndarray
+    qg: np.ndarray
+    data: VertexSafeSet
+
+
+def safe_set_forms(data: VertexSafeSet) -> SafeSetForms:
+    X, U = np.asarray(data.X), np.asarray(data.U)
+    q = q_pieces(data)
+    return SafeSetForms(hull_hform(X), hull_hform(np.column_stack([X, U])),
+                        np.asarray(q.G), np.asarray(q.g), data)
+
+
+class LMPCProblem(NamedTuple):
+    """One LP of (7.23) for N_t = p: rows l <= A z <= u with l = lo - Ax x - c, u = hi - Ax x - c;
+    cost q'z. `g`, `M`, `ub` index the policy variables (for the first input and the tree)."""
+
+    p: int
+    q: np.ndarray
+    A: np.ndarray
+    Ax: np.ndarray
+    c: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    g: list
+    M: dict
+    ub: list
+
+    def bounds(self, x):
+        off = self.Ax @ np.asarray(x, float) + self.c
+        return self.lo - off, self.hi - off
+
+
+class _Rows:
+    def __init__(self, D):
+        self.D, self.rows, self.lo, self.hi = D, [], [], []
+
+    def add(self, R, lo, hi):
+        R = np.atleast_2d(R)
+        self.rows.append(R)
+        self.lo.append(np.broadcast_to(lo, (R.shape[0],)))
+        self.hi.append(np.broadcast_to(hi, (R.shape[0],)))
+
+    def le(self, H, expr, h):                       # H expr <= h
+        if H.shape[0]:
+            self.add(H @ expr, -INF, h)
+
+    def eq(self, E, expr, e):
+        if E.shape[0]:
+            self.add(E @ expr, e, e)
+
+
+def build_problem(problem, forms: SafeSetForms, p: int) -> LMPCProblem:
+    """The LP of (7.23) for N_t = p (see the module docstring)."""
+    n, m, N, Wv = problem.n, problem.m, problem.N, problem.W_vertices
+    A, B = problem.A, problem.B
+    if not 0 <= p <= N:
+        raise ValueError(f"build_problem: argument 'p' must be in 0..{N}, got {p}")
+    # variable layout
+    nz = 0
+    g = []
+    for _ in range(p):
+        g.append(np.arange(nz, nz + m))
+        nz += m
+    M = {}
+    for k in range(p):
+        for s in range(k):
+            M[(k, s)] = np.arange(nz, nz + m * n).reshape(m, n)
+            nz += m * n
+    ub = []
+    for _ in range(p, N):
+        ub.append(np.arange(nz, nz + m))
+        nz += m
+    tx, tu = np.arange(nz, nz + N), np.arange(nz + N, nz + 2 * N)
+    tQ = nz + 2 * N
+    nz += 2 * N + 1
+    D = nz + n + 1                                  # [z; x; 1]
+    xcols, one = np.arange(nz, nz + n), nz + n
+
+    def u_df(k, seq):
+        E = np.zeros((m, D))
+        E[:, g[k]] = np.eye(m)
+        for s in range(k):
+            w = Wv[seq[s]] if seq is not None else np.zeros(n)
+            for i in range(m):
+                E[i, M[(k, s)][i]] += w
+        return E
+
+    rows = _Rows(D)
+    x0 = np.zeros((n, D))
+    x0[:, xcols] = np.eye(n)
+    level = [((), x0)]
+    for k in range(p):
+        for seq, S in level:
+            if k >= 1:
+                rows.le(problem.Hx, S, problem.hx)
+            rows.le(problem.Hu, u_df(k, seq), problem.hu)
+        nxt = []
+        for seq, S in level:
+            base = A @ S + B @ u_df(k, seq)
+            for i in range(problem.l):
+                S2 = base.copy()
+                S2[:, one] += Wv[i]
+                nxt.append((seq + (i,), S2))
+        level = nxt
+    if p >= 1:
+        for _, S in level:
+            rows.le(forms.cs.H, S, forms.cs.h)
+            rows.eq(forms.cs.E, S, forms.cs.e)
+    # nominal path
+    xs, us = [x0], []
+    for k in range(N):
+        if k < p:
+            u = u_df(k, None)
+        else:
+            u = np.zeros((m, D))
+            u[:, ub[k - p]] = np.eye(m)
+            pair = np.vstack([xs[k], u])
+            rows.le(forms.graph.H, pair, forms.graph.h)
+            rows.eq(forms.graph.E, pair, forms.graph.e)
+        us.append(u)
+        xs.append(A @ xs[k] + B @ u)
+    rows.le(forms.cs.H, xs[N], forms.cs.h)
+    rows.eq(forms.cs.E, xs[N], forms.cs.e)
+    Gx, gx = np.asarray(problem.cost_x.G), np.asarray(problem.cost_x.g)
+    Gu, gu = np.asarray(problem.cost_u.G), np.asarray(problem.cost_u.g)
+    for k in range(N):
+        R = problem.w_x * (Gx @ xs[k])
+        R[:, tx[k]] -= 1.0
+        rows.add(R, -INF, problem.w_x * gx)
+        R = problem.w_u * (Gu @ us[k])
+        R[:, tu[k]] -= 1.0
+        rows.add(R, -INF, problem.w_u * gu)
+    R = forms.qG @ xs[N]
+    R[:, tQ] -= 1.0
+    rows.add(R, -INF, forms.qg)
+    Rm = np.vstack(rows.rows)
+    q = np.zeros(nz)
+    q[tx] = q[tu] = 1.0
+    q[tQ] = 1.0
+    return LMPCProblem(p, q, Rm[:, :nz], Rm[:, xcols], Rm[:, one], np.concatenate(rows.lo),
+                       np.concatenate(rows.hi), g, M, ub)
+
+
+class Algorithm1(NamedTuple):
+    """The N + 1 problems of (7.23) padded to one shape: q [N+1, nz], A [N+1, nc, nz]."""
+
+    problems: tuple
+    q: np.ndarray
+    A: np.ndarray
+    Ax: np.ndarray
+    c: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+
+    def bounds(self, x):
+        """l, u [..., N+1, nc] at states x [..., n]."""
+        off = np.einsum("pcn,...n->...pc", self.Ax, np.asarray(x, float)) + self.c
+        return self.lo - off, self.hi - off
+
+
+def algorithm1_problems(problem, forms: SafeSetForms) -> Algorithm1:
+    probs = tuple(build_problem(problem, forms, p) for p in range(problem.N + 1))
+    nz = max(pr.q.size for pr in probs)
+    nc = max(pr.A.shape[0] + nz - pr.q.size for pr in probs)
+    n = problem.n
+    P = len(probs)
+    q, A = np.zeros((P, nz)), np.zeros((P, nc, nz))
+    Ax, c = np.zeros((P, nc, n)), np.zeros((P, nc))
+    lo, hi = np.full((P, nc), -INF), np.full((P, nc), INF)
+    for i, pr in enumerate(probs):
+        r, v = pr.A.shape
+        q[i, :v] = pr.q
+        A[i, :r, :v], Ax[i, :r], c[i, :r] = pr.A, pr.Ax, pr.c
+        lo[i, :r], hi[i, :r] = pr.lo, pr.hi
+        pad = np.arange(v, nz)                       # padding variables fixed at 0
+        A[i, r + np.arange(pad.size), pad] = 1.0
+        lo[i, r:r + pad.size] = hi[i, r:r + pad.size] = 0.0
+    return Algorithm1(probs, q, A, Ax, c, lo, hi)
+
+
+class Step(NamedTuple):
+    """Algorithm 1 at one state: u the input (7.24), cost J^LMPC, p the chosen N_t, z its
+    solution, objs/status of the N + 1 problems."""
+
+    u: np.ndarray
+    cost: float
+    p: int
+    z: np.ndarray
+    objs: np.ndarray
+    status: np.ndarray
+
+
+class LMPCInfeasible(RuntimeError):
+    """No N_t in 0..N gave a usable solution (the state is outside C^j (7.25))."""
+
+
+def solve_algorithm1(alg: Algorithm1, xs, backend: str = "jax-ipm", **kw):
+    """All N + 1 problems at a batch of states xs [B, n] in ONE batched call: Solution with
+    leading axes [B, N+1]."""
+    xs = np.atleast_2d(np.asarray(xs, float))
+    Bn, P = xs.shape[0], alg.q.shape[0]
+    lo, hi = alg.bounds(xs)                                      # [B, P, nc]
+    nz, nc = alg.q.shape[1], alg.A.shape[1]
+    A = np.broadcast_to(alg.A, (Bn, P, nc, nz)).reshape(-1, nc, nz)
+    q = np.broadcast_to(alg.q, (Bn, P, nz)).reshape(-1, nz)
+    Pm = np.zeros((Bn * P, nz, nz))
+    sol = solve_qp(jnp.asarray(Pm), jnp.asarray(q), jnp.asarray(A), jnp.asarray(lo.reshape(-1, nc)),
+                   jnp.asarray(hi.reshape(-1, nc)), backend=backend, **kw)
+    return sol, (Bn, P)
+
+
+def first_input(pr: LMPCProblem, z) -> np.ndarray:
+    return np.asarray(z)[pr.g[0]] if pr.p >= 1 else np.asarray(z)[pr.ub[0]]
+
+
+def select(alg: Algorithm1, sol, shape):
+    """Algorithm 1's argmin over N_t per state: list of Step (None where none is usable)."""
+    Bn, P = shape
+    obj = np.asarray(sol.obj).reshape(Bn, P)
+    st = np.asarray(sol.status).reshape(Bn, P)
+    z = np.asarray(sol.x).reshape(Bn, P, -1)
+    out = []
+    for b in range(Bn):
+        ok = np.asarray(usable(st[b]))
+        if not ok.any():
+            out.append(None)
+            continue
+        o = np.where(ok, obj[b], np.inf)
+        p = int(np.argmin(o))
+        pr = alg.problems[p]
+        zz = z[b, p, :pr.q.size]
+        out.append(Step(first_input(pr, zz), float(o[p]), p, zz, obj[b], st[b]))
+    return out
+
+
+def algorithm1(alg: Algorithm1, x, backend: str = "jax-ipm") -> Step:
+    """Algorithm 1 at one state (7.24); raises LMPCInfeasible if no N_t is usable."""
+    sol, shape = solve_algorithm1(alg, x, backend)
+    step = select(alg, sol, shape)[0]
+    if step is None:
+        raise LMPCInfeasible(f"algorithm1: no N_t usable at x = {np.asarray(x).tolist()} "
+                             f"(statuses {[Status(int(s)).name for s in np.ravel(sol.status)]})")
+    return step
+
+
+def algorithm1_one_by_one(alg: Algorithm1, x, backend: str = "clarabel"):
+    """The N + 1 unpadded problems solved one by one (the reference): [(obj, status, z)]."""
+    out = []
+    for pr in alg.problems:
+        lo, hi = pr.bounds(x)
+        r = solve_qp(np.zeros((pr.q.size,) * 2), pr.q, pr.A, lo, hi, backend=backend)
+        out.append((float(r.obj) if r.status == Status.SOLVED else np.inf, int(r.status),
+                    np.asarray(r.x)))
+    return out
+
+
+def predicted_tree(problem, pr: LMPCProblem, z, x, u0, prev: VertexSafeSet):
+    """The predicted policy's scenario states and inputs, levels 0..N (7.12): the disturbance
+    feedback (g, M) at the vertex sequences for k < p; the safe policy kappa^{j-1,*} (7.21)
+    past p (the applied u0 at the root). Returns per-level (states [l^k, n], inputs [l^k, m])."""
+    n, N, Wv, l = problem.n, problem.N, problem.W_vertices, problem.l
+    A, B = problem.A, problem.B
+    z = np.asarray(z)
+    states, inputs = [np.asarray(x, float)[None]], []
+    seqs = [()]
+    for k in range(N):
+        V = states[k]
+        if k == 0:
+            U = np.asarray(u0, float)[None]
+        elif k < pr.p:
+            U = np.stack([z[pr.g[k]] + sum(z[pr.M[(k, s)]] @ Wv[seq[s]] for s in range(k))
+                          for seq in seqs])
+        else:
+            U, _, st = safe_policy(prev, jnp.asarray(V))
+            U = np.asarray(U)
+            if np.any(np.asarray(st) != Status.SOLVED.value):
+                raise RuntimeError("predicted_tree: the safe policy's LP failed at a node")
+        inputs.append(U)
+        nxt = (V @ A.T + U @ B.T)[:, None, :] + Wv[None]
+        states.append(nxt.reshape(-1, n))
+        seqs = [s + (i,) for s in seqs for i in range(l)]
+    return states, inputs
+
+
+def explore(problem, alg: Algorithm1, direction, fixed=None, margin: float = 1e-6):
+    """x0^j = argmin_{x in C^j, b x = 0} a x (Section 7.5.2), C^j of (7.25): per N_t the LP of
+    (7.23) with x a variable, then the best over N_t; moved back by `margin` along a."""
+    a = np.asarray(direction, float)
+    n = problem.n
+    fixed = np.array([[0.0, 1.0]]) if fixed is None else np.atleast_2d(fixed)
+    best = None
+    for pr in alg.problems:
+        nz = pr.q.size
+        Afull = np.vstack([np.column_stack([pr.A, pr.Ax]),
+                           np.column_stack([np.zeros((len(fixed), nz)), fixed])])
+        lo = np.concatenate([pr.lo - pr.c, np.zeros(len(fixed))])
+        hi = np.concatenate([pr.hi - pr.c, np.zeros(len(fixed))])
+        q = np.concatenate([np.zeros(nz), a])
+        r = solve_qp(np.zeros((nz + n,) * 2), q, Afull, lo, hi, backend="clarabel")
+        if r.status == Status.SOLVED and (best is None or r.obj < best[0]):
+            best = (float(r.obj), np.asarray(r.x)[nz:])
+    if best is None:
+        raise LMPCInfeasible("explore: no N_t gives a feasible LP")
+    return best[1] - margin * a / np.linalg.norm(a)

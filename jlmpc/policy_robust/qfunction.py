@@ -1,0 +1,146 @@
+"""The robust Q-function (7.15)-(7.17) and the safe policy (7.21), batched.
+
+Predicted trees: for each stored time t, the predicted states of the policy pi_t^j at levels
+k = 0..N-1 with their inputs, and the level-N states (`Trees`; all trees of one batch have the
+same level sizes). The columns of X^j (7.13) are the level 0..N-1 states, U^j (7.19) their
+inputs. The cost-to-go of a level-k state v (7.15) is
+
+    J_k(v) = h(v, u(v)) + min_{gamma >= 0, 1'gamma = 1, V_{k+1} gamma = A v + B u(v)}
+             J_{k+1}' gamma,      J_N(v) = Q^{j-1}(v)   (7.16)
+
+with V_{k+1} the level-(k+1) states of the same tree (the thesis' vertices of the (k+1)-step
+robust reachable set; we keep every scenario state: the same hull, and each is a valid column
+of X^j). All LPs of one level, over every tree, are ONE batched call (`stdlp.solve_std_lp`).
+
+    Q^j(x) = min_{lambda in Lambda^j(x)} J^j' lambda      (7.17), one LP per state, batched
+    kappa^{j,*}(x) = U^j lambda^*(x)                      (7.21)
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jlmpc.policy_robust.stdlp import StdLPSolution, solve_std_lp
+from jlmpc.policy_robust.vertex_set import VertexSafeSet
+from jlmpc.shapes import Arr, Float
+from jlmpc.solvers import INF, Status, solve_qp
+
+
+class Trees(NamedTuple):
+    """states[k] [T, n_k, n] and inputs[k] [T, n_k, m] for k < N; states[N] [T, n_N, n]."""
+
+    states: tuple
+    inputs: tuple
+
+    @property
+    def horizon(self) -> int:
+        return len(self.inputs)
+
+    def columns(self):
+        """(X, U) of (7.13), (7.19): every level-0..N-1 state of every tree, as rows."""
+        X = np.concatenate([np.asarray(s).reshape(-1, s.shape[-1])
+                            for s in self.states[:-1]])
+        U = np.concatenate([np.asarray(u).reshape(-1, u.shape[-1]) for u in self.inputs])
+        return X, U
+
+
+class QFunctionFailed(RuntimeError):
+    """An LP of (7.15)-(7.17) did not reach SOLVED (the statuses say which)."""
+
+
+def _lifted(X):
+    X = jnp.asarray(X)
+    return jnp.concatenate([X.T, jnp.ones((1, X.shape[0]), X.dtype)], axis=0)   # [n+1, K]
+
+
+@partial(jax.jit, static_argnames=("eps", "max_iter"))
+def barycentric(X: Float[Arr, "K n"], J: Float[Arr, " K"], xs: Float[Arr, "B n"],
+                eps: float = 1e-9, max_iter: int = 60) -> StdLPSolution:
+    """(7.17) at a batch of states: min J'lambda, X'lambda = x, 1'lambda = 1, lambda >= 0.
+    States outside conv(X) end MAX_ITER (test membership by the facets first)."""
+    X = jnp.asarray(X)
+    mu = jnp.mean(X, axis=0)                      # centred: X'lambda = x <=> (X - mu)'lambda = x - mu
+    b = jnp.concatenate([xs - mu, jnp.ones(xs.shape[:-1] + (1,), xs.dtype)], axis=-1)
+    return solve_std_lp(J, _lifted(X - mu), b, eps, max_iter)
+
+
+@partial(jax.jit, static_argnames=("eps", "max_iter"))
+def safe_policy(cs: VertexSafeSet, xs: Float[Arr, "B n"], eps: float = 1e-9,
+                max_iter: int = 60):
+    """kappa^{j,*}(x) = U^j lambda^*(x) (7.21) for a batch of states: (u [B, m], Q [B], status
+    [B]); u is NaN where the LP did not reach SOLVED."""
+    sol = barycentric(cs.X, cs.J, xs, eps, max_iter)
+    return sol.x @ jnp.asarray(cs.U), sol.obj, sol.status
+
+
+def cost_to_go(problem, trees: Trees, prev: VertexSafeSet, eps: float = 1e-9,
+               max_iter: int = 60):
+    """J_k of every tree state by the backward recursion (7.15)-(7.16): one batched LP call
+    per level. Returns (J list [T, n_k] for k = 0..N, statuses list). Raises QFunctionFailed
+    if any LP is not SOLVED (no number is used from a failed LP)."""
+    A, B = jnp.asarray(problem.A), jnp.asarray(problem.B)
+    N = trees.horizon
+    VN = jnp.asarray(trees.states[N])
+    T, nN, n = VN.shape
+    sol = barycentric(prev.X, prev.J, VN.reshape(-1, n), eps, max_iter)
+    J = [None] * (N + 1)
+    statuses = [None] * (N + 1)
+    J[N], statuses[N] = sol.obj.reshape(T, nN), sol.status.reshape(T, nN)
+    for k in range(N - 1, -1, -1):
+        V, U = jnp.asarray(trees.states[k]), jnp.asarray(trees.inputs[k])
+        obj, statuses[k] = _level(A, B, V, U, jnp.asarray(trees.states[k + 1]), J[k + 1],
+                                  eps, max_iter)
+        J[k] = problem.stage_cost(V, U) + obj
+    bad = [int(np.sum(np.asarray(s) != Status.SOLVED.value)) for s in statuses]
+    if sum(bad):
+        raise QFunctionFailed(f"cost_to_go: LPs not SOLVED per level 0..{N}: {bad}")
+    return [np.asarray(j) for j in J], [np.asarray(s) for s in statuses]
+
+
+@partial(jax.jit, static_argnames=("eps", "max_iter"))
+def _level(A, B, V, U, Vnext, Jnext, eps, max_iter):
+    T, nk, n = V.shape
+    mu = jnp.mean(Vnext, axis=1, keepdims=True)                      # centred, per tree
+    target = V @ A.T + U @ B.T - mu                                  # [T, nk, n]
+    Vnext = Vnext - mu
+    b = jnp.concatenate([target, jnp.ones((T, nk, 1), V.dtype)], axis=-1)
+    Al = jnp.concatenate([jnp.swapaxes(Vnext, 1, 2),
+                          jnp.ones((T, 1, Vnext.shape[1]), V.dtype)], axis=1)  # [T, n+1, K]
+    c = jnp.broadcast_to(Jnext[:, None, :], (T, nk, Jnext.shape[1]))
+    Al = jnp.broadcast_to(Al[:, None], (T, nk) + Al.shape[1:])
+    sol = solve_std_lp(c, Al, b, eps, max_iter)
+    return sol.obj, sol.status
+
+
+def cost_to_go_one_by_one(problem, trees: Trees, prev: VertexSafeSet):
+    """The same recursion with one Clarabel LP per state (the reference and the baseline)."""
+    N = trees.horizon
+    VN = np.asarray(trees.states[N])
+    J = [None] * (N + 1)
+    J[N] = np.array([[clarabel_barycentric(prev.X, prev.J, v) for v in tree] for tree in VN])
+    for k in range(N - 1, -1, -1):
+        V, U, Vn = (np.asarray(a) for a in (trees.states[k], trees.inputs[k],
+                                            trees.states[k + 1]))
+        h = np.asarray(problem.stage_cost(jnp.asarray(V), jnp.asarray(U)))
+        J[k] = np.array([[h[t, i] + clarabel_barycentric(Vn[t], J[k + 1][t],
+                                                         problem.A @ V[t, i] + problem.B @ U[t, i])
+                          for i in range(V.shape[1])] for t in range(V.shape[0])])
+    return J
+
+
+def clarabel_barycentric(X, J, x) -> float:
+    """min J'lambda over Lambda(x) (7.17)/(7.15) by Clarabel (tight); raises if not SOLVED."""
+    X, J, x = np.asarray(X, float), np.asarray(J, float), np.asarray(x, float)
+    K, n = X.shape
+    Aeq = np.vstack([X.T, np.ones((1, K)), np.eye(K)])
+    lo = np.concatenate([x, [1.0], np.zeros(K)])
+    hi = np.concatenate([x, [1.0], np.full(K, INF)])
+    res = solve_qp(np.zeros((K, K)), J, Aeq, lo, hi, backend="clarabel")
+    if res.status != Status.SOLVED:
+        raise QFunctionFailed(f"clarabel_barycentric: {Status(res.status).name}")
+    return float(res.obj)
