@@ -72,7 +72,7 @@ def check_trees(problem, forms: SafeSetForms, trees: Trees, tol: float = 1e-7,
 
 
 def closed_loop(problem, alg: Algorithm1, forms: SafeSetForms, x0, ws=None,
-                steps: int = 60, backend: str = "jax-ipm",
+                steps: int = 60, fallback: bool = True,
                 keep_trees: bool = True) -> ClosedLoop:
     """x_{t+1} = A x_t + B u_t + w_t with u_t from Algorithm 1 (7.24), until x_t in O or
     `steps`; ws [steps, n] or None (the certainty-equivalent system (7.4))."""
@@ -84,7 +84,7 @@ def closed_loop(problem, alg: Algorithm1, forms: SafeSetForms, x0, ws=None,
             arrival = t
             break
         try:
-            st = algorithm1(alg, x, backend)
+            st = algorithm1(alg, x, fallback)
         except LMPCInfeasible as e:
             raise LMPCInfeasible(f"closed_loop: step {t}: {e}") from e
         u = np.asarray(st.u)

@@ -21,15 +21,15 @@ and solves them as ONE batched call (`backend="jax-ipm"`), then picks the least 
 
 from __future__ import annotations
 
-import itertools
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jlmpc.policy_robust.qfunction import Trees, safe_policy
-from jlmpc.policy_robust.vertex_set import HForm, VertexSafeSet, hull_hform, q_pieces
-from jlmpc.solvers import INF, Status, solve_qp, usable
+from jlmpc.policy_robust.qfunction import safe_policy
+from jlmpc.policy_robust.vertex_set import HForm, VertexSafeSet, hull_hform, padded, q_pieces
+from jlmpc.solvers import INF, IPM, Status, solve_qp, usable
 
 
 class SafeSetForms(NamedTuple):
@@ -202,6 +202,7 @@ def algorithm1_problems(problem, forms: SafeSetForms) -> Algorithm1:
     probs = tuple(build_problem(problem, forms, p) for p in range(problem.N + 1))
     nz = max(pr.q.size for pr in probs)
     nc = max(pr.A.shape[0] + nz - pr.q.size for pr in probs)
+    nc = -(-nc // 512) * 512                          # rows in steps of 512: fewer compilations
     n = problem.n
     P = len(probs)
     q, A = np.zeros((P, nz)), np.zeros((P, nc, nz))
@@ -234,19 +235,46 @@ class LMPCInfeasible(RuntimeError):
     """No N_t in 0..N gave a usable solution (the state is outside C^j (7.25))."""
 
 
-def solve_algorithm1(alg: Algorithm1, xs, backend: str = "jax-ipm", **kw):
-    """All N + 1 problems at a batch of states xs [B, n] in ONE batched call: Solution with
-    leading axes [B, N+1]."""
+@jax.jit
+def _ipm_batch(q, A, lo, hi):
+    def one(q, A, lo, hi):
+        return solve_qp(jnp.zeros((A.shape[1], A.shape[1]), A.dtype), q, A, lo, hi,
+                        backend=IPM())
+    return jax.vmap(one)(q, A, lo, hi)
+
+
+class BatchSolution(NamedTuple):
+    """x [B*(N+1), nz], obj, status; `fallback` [B*(N+1)] True where Clarabel re-solved it."""
+
+    x: np.ndarray
+    obj: np.ndarray
+    status: np.ndarray
+    fallback: np.ndarray
+
+
+def solve_algorithm1(alg: Algorithm1, xs, fallback: bool = True):
+    """All N + 1 problems at a batch of states xs [B, n] in ONE batched call of the JAX interior
+    point (jit, vmap; CPU or GPU); with `fallback`, the problems it ends neither SOLVED nor
+    PRIMAL_INFEASIBLE (MAX_ITER at the boundary of C^j, where the LP is degenerate) are
+    re-solved by Clarabel, and marked."""
     xs = np.atleast_2d(np.asarray(xs, float))
     Bn, P = xs.shape[0], alg.q.shape[0]
     lo, hi = alg.bounds(xs)                                      # [B, P, nc]
     nz, nc = alg.q.shape[1], alg.A.shape[1]
     A = np.broadcast_to(alg.A, (Bn, P, nc, nz)).reshape(-1, nc, nz)
     q = np.broadcast_to(alg.q, (Bn, P, nz)).reshape(-1, nz)
-    Pm = np.zeros((Bn * P, nz, nz))
-    sol = solve_qp(jnp.asarray(Pm), jnp.asarray(q), jnp.asarray(A), jnp.asarray(lo.reshape(-1, nc)),
-                   jnp.asarray(hi.reshape(-1, nc)), backend=backend, **kw)
-    return sol, (Bn, P)
+    lo, hi = lo.reshape(-1, nc), hi.reshape(-1, nc)
+    sol = _ipm_batch(jnp.asarray(q), jnp.asarray(A), jnp.asarray(lo), jnp.asarray(hi))
+    x, obj = np.array(sol.x), np.array(sol.obj)
+    status = np.array(sol.status)
+    fb = np.zeros(status.shape, bool)
+    if fallback:
+        redo = np.where((status != Status.SOLVED.value)
+                        & (status != Status.PRIMAL_INFEASIBLE.value))[0]
+        for i in redo:
+            r = solve_qp(np.zeros((nz, nz)), q[i], A[i], lo[i], hi[i], backend="clarabel")
+            x[i], obj[i], status[i], fb[i] = np.asarray(r.x), float(r.obj), int(r.status), True
+    return BatchSolution(x, obj, status, fb), (Bn, P)
 
 
 def first_input(pr: LMPCProblem, z) -> np.ndarray:
@@ -273,9 +301,9 @@ def select(alg: Algorithm1, sol, shape):
     return out
 
 
-def algorithm1(alg: Algorithm1, x, backend: str = "jax-ipm") -> Step:
+def algorithm1(alg: Algorithm1, x, fallback: bool = True) -> Step:
     """Algorithm 1 at one state (7.24); raises LMPCInfeasible if no N_t is usable."""
-    sol, shape = solve_algorithm1(alg, x, backend)
+    sol, shape = solve_algorithm1(alg, x, fallback)
     step = select(alg, sol, shape)[0]
     if step is None:
         raise LMPCInfeasible(f"algorithm1: no N_t usable at x = {np.asarray(x).tolist()} "
@@ -311,7 +339,7 @@ def predicted_tree(problem, pr: LMPCProblem, z, x, u0, prev: VertexSafeSet):
             U = np.stack([z[pr.g[k]] + sum(z[pr.M[(k, s)]] @ Wv[seq[s]] for s in range(k))
                           for seq in seqs])
         else:
-            U, _, st = safe_policy(prev, jnp.asarray(V))
+            U, _, st = safe_policy(padded(prev), jnp.asarray(V))
             U = np.asarray(U)
             if np.any(np.asarray(st) != Status.SOLVED.value):
                 raise RuntimeError("predicted_tree: the safe policy's LP failed at a node")

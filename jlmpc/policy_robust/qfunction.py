@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jlmpc.policy_robust.stdlp import StdLPSolution, solve_std_lp
-from jlmpc.policy_robust.vertex_set import VertexSafeSet
+from jlmpc.policy_robust.vertex_set import VertexSafeSet, padded
 from jlmpc.shapes import Arr, Float
 from jlmpc.solvers import INF, Status, solve_qp
 
@@ -64,7 +64,7 @@ def barycentric(X: Float[Arr, "K n"], J: Float[Arr, " K"], xs: Float[Arr, "B n"]
     """(7.17) at a batch of states: min J'lambda, X'lambda = x, 1'lambda = 1, lambda >= 0.
     States outside conv(X) end MAX_ITER (test membership by the facets first)."""
     X = jnp.asarray(X)
-    mu = jnp.mean(X, axis=0)                      # centred: X'lambda = x <=> (X - mu)'lambda = x - mu
+    mu = jnp.mean(X, axis=0)                  # centred: (X - mu)'lambda = x - mu
     b = jnp.concatenate([xs - mu, jnp.ones(xs.shape[:-1] + (1,), xs.dtype)], axis=-1)
     return solve_std_lp(J, _lifted(X - mu), b, eps, max_iter)
 
@@ -81,29 +81,37 @@ def safe_policy(cs: VertexSafeSet, xs: Float[Arr, "B n"], eps: float = 1e-9,
 def cost_to_go(problem, trees: Trees, prev: VertexSafeSet, eps: float = 1e-9,
                max_iter: int = 60):
     """J_k of every tree state by the backward recursion (7.15)-(7.16): one batched LP call
-    per level. Returns (J list [T, n_k] for k = 0..N, statuses list). Raises QFunctionFailed
-    if any LP is not SOLVED (no number is used from a failed LP)."""
+    per level. An LP the batched interior point leaves unsolved (a state on the boundary of
+    a hull: no interior) is re-solved by Clarabel, status -1 in the returned statuses; if
+    Clarabel fails too, QFunctionFailed. Returns (J list [T, n_k], k = 0..N, statuses)."""
     A, B = jnp.asarray(problem.A), jnp.asarray(problem.B)
     N = trees.horizon
     VN = jnp.asarray(trees.states[N])
     T, nN, n = VN.shape
-    sol = barycentric(prev.X, prev.J, VN.reshape(-1, n), eps, max_iter)
+    pp = padded(prev)
+    sol = barycentric(pp.X, pp.J, VN.reshape(-1, n), eps, max_iter)
     J = [None] * (N + 1)
     statuses = [None] * (N + 1)
-    J[N], statuses[N] = sol.obj.reshape(T, nN), sol.status.reshape(T, nN)
+    obj, st = np.array(sol.obj), np.array(sol.status)
+    for i in np.where(st != Status.SOLVED.value)[0]:      # boundary states: Clarabel
+        obj[i], st[i] = clarabel_barycentric(prev.X, prev.J, VN.reshape(-1, n)[i], True), -1
+    J[N], statuses[N] = obj.reshape(T, nN), st.reshape(T, nN)
     for k in range(N - 1, -1, -1):
         V, U = jnp.asarray(trees.states[k]), jnp.asarray(trees.inputs[k])
-        obj, statuses[k] = _level(A, B, V, U, jnp.asarray(trees.states[k + 1]), J[k + 1],
-                                  eps, max_iter)
-        J[k] = problem.stage_cost(V, U) + obj
-    bad = [int(np.sum(np.asarray(s) != Status.SOLVED.value)) for s in statuses]
-    if sum(bad):
-        raise QFunctionFailed(f"cost_to_go: LPs not SOLVED per level 0..{N}: {bad}")
-    return [np.asarray(j) for j in J], [np.asarray(s) for s in statuses]
+        Vn = np.asarray(trees.states[k + 1])
+        o, s_ = _level(A, B, V, U, jnp.asarray(Vn), jnp.asarray(J[k + 1]), eps, max_iter)
+        o, s_ = np.array(o), np.array(s_)
+        for t, i in zip(*np.where(s_ != Status.SOLVED.value)):
+            target = problem.A @ np.asarray(V[t, i]) + problem.B @ np.asarray(U[t, i])
+            o[t, i], s_[t, i] = clarabel_barycentric(Vn[t], J[k + 1][t], target, True), -1
+        J[k] = np.asarray(problem.stage_cost(V, U)) + o
+        statuses[k] = s_
+    return J, statuses
 
 
 @partial(jax.jit, static_argnames=("eps", "max_iter"))
 def _level(A, B, V, U, Vnext, Jnext, eps, max_iter):
+    """The LPs (7.15) of one level over all trees, one batched call: objectives [T, n_k]."""
     T, nk, n = V.shape
     mu = jnp.mean(Vnext, axis=1, keepdims=True)                      # centred, per tree
     target = V @ A.T + U @ B.T - mu                                  # [T, nk, n]
@@ -133,14 +141,16 @@ def cost_to_go_one_by_one(problem, trees: Trees, prev: VertexSafeSet):
     return J
 
 
-def clarabel_barycentric(X, J, x) -> float:
-    """min J'lambda over Lambda(x) (7.17)/(7.15) by Clarabel (tight); raises if not SOLVED."""
+def clarabel_barycentric(X, J, x, accept_inaccurate: bool = False) -> float:
+    """min J'lambda over Lambda(x) (7.17)/(7.15) by Clarabel (tight); raises if not SOLVED
+    (or SOLVED_INACCURATE, where accepted: states on a hull's boundary to ~1e-8)."""
     X, J, x = np.asarray(X, float), np.asarray(J, float), np.asarray(x, float)
     K, n = X.shape
     Aeq = np.vstack([X.T, np.ones((1, K)), np.eye(K)])
     lo = np.concatenate([x, [1.0], np.zeros(K)])
     hi = np.concatenate([x, [1.0], np.full(K, INF)])
     res = solve_qp(np.zeros((K, K)), J, Aeq, lo, hi, backend="clarabel")
-    if res.status != Status.SOLVED:
+    ok = (Status.SOLVED, Status.SOLVED_INACCURATE) if accept_inaccurate else (Status.SOLVED,)
+    if res.status not in ok:
         raise QFunctionFailed(f"clarabel_barycentric: {Status(res.status).name}")
     return float(res.obj)

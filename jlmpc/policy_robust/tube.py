@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from jlmpc.polytopes import robust_reachable_vertices
 from jlmpc.policy_robust.lmpc import LMPCInfeasible
+from jlmpc.polytopes import robust_reachable_vertices
 from jlmpc.sets import polytope
 from jlmpc.solvers import INF, Status, solve_qp
 

@@ -95,9 +95,23 @@ def hull_hform(points, tol: float = 1e-9) -> HForm:
     return HForm(H[keep], h[keep], E, e)
 
 
-def q_pieces(cs: VertexSafeSet) -> MaxAffine:
-    """Q^j (7.17) on CS^j as max_i (G_i x - g_i): the lower convex envelope of (X_i, J_i)."""
-    return lower_envelope(np.asarray(cs.X), np.asarray(cs.J))
+def q_pieces(cs: VertexSafeSet, tol: float = 1e-6) -> MaxAffine:
+    """Q^j (7.17) on CS^j as max_i (G_i x - g_i): the lower convex envelope of (X_i, J_i).
+    Lower facets within `tol` of vertical (in qhull's unit-scaled coordinates) are dropped:
+    they stand over collinear boundary points, whose envelope the adjacent facets already
+    give, and their slopes (1e10 here) break the LP; equal to (7.17) to 1e-7 (tested)."""
+    return lower_envelope(np.asarray(cs.X), np.asarray(cs.J), tol)
+
+
+def padded(cs: VertexSafeSet, minimum: int = 64) -> VertexSafeSet:
+    """The columns padded to a power of two by repeating the last one (same x, u, J: no LP
+    value changes), so that jitted LPs compile once per size class."""
+    from jlmpc.terminals import pow2_at_least
+
+    K = cs.size
+    size = pow2_at_least(K, minimum)
+    idx = np.concatenate([np.arange(K), np.full(size - K, K - 1)])
+    return VertexSafeSet(np.asarray(cs.X)[idx], np.asarray(cs.U)[idx], np.asarray(cs.J)[idx])
 
 
 def prune(cs: VertexSafeSet, tol: float = 1e-9) -> VertexSafeSet:
