@@ -40,6 +40,9 @@ EXPERIMENTS: dict[str, tuple[str, str | None]] = {
     "ch10-racing-oval": ("experiments.ch10_racing_oval", "mjx"),
     "ch10-racing-lshape": ("experiments.ch10_racing_lshape", "mjx"),
     "sysid-car": ("experiments.sysid_car", "mjx"),
+    "ch7-iterative": ("experiments.ch7_iterative", None),
+    "ch7-domain": ("experiments.ch7_domain", None),
+    "ch7-safe-policy": ("experiments.ch7_safe_policy", None),
 }
 EXTRAS = {"mjx": ("mujoco", "mujoco-mjx", "brax")}  # distributions (pyproject's [mjx] extra)
 COMMANDS = ("run", "list", "report")

@@ -1,0 +1,118 @@
+"""Section 7.5.3: the safe policy (7.21). CS^J from the domain-enlargement iterations (Section
+7.5.2; J = 12, --quick 3); Monte Carlo closed loops of (7.1), (7.21) from random x0 in CS^J
+(Dirichlet weights on the columns), all loops batched in one LP call per step; Table 7.2: the
+LMPC (7.24) against the safe policy on the same x0 and disturbances (a subset of loops: the
+LMPC takes 4 LPs per state)."""
+
+from __future__ import annotations
+
+import time
+
+import jax.numpy as jnp
+import numpy as np
+
+from experiments import _ch7
+from experiments._args import positive_int
+from experiments._compare import Equal, row
+from experiments._output import save_figure
+
+DESCRIPTION = "Sec. 7.5.3: the safe policy (7.21), 1000 Monte Carlo loops, Table 7.2, Fig. 7.7"
+THESIS = {"loops": 1000, "violations": 0, "time_lmpc_s": 4.6, "time_safe_s": 5e-3,
+          "cost_lmpc": 77.1, "cost_safe": 80.0}
+
+
+def add_arguments(parser):
+    parser.add_argument("--quick", action="store_true", help="3 iterations, 100 loops, 5 LMPC")
+    parser.add_argument("--iterations", type=positive_int, default=12)
+    parser.add_argument("--loops", type=positive_int, default=1000)
+    parser.add_argument("--lmpc-loops", type=positive_int, default=30)
+    parser.add_argument("--steps", type=positive_int, default=60)
+    parser.add_argument("--seed", type=int, default=0)
+
+
+def safe_loops(problem, cs, x0, ws):
+    """All loops at once: x [R, T+1, n], u [R, T, m], cost [R], per-step evaluation time."""
+    from jlmpc.policy_robust.qfunction import safe_policy
+    from jlmpc.policy_robust.vertex_set import padded
+
+    pc = padded(cs)
+    x = np.array(x0)
+    R, T = ws.shape[:2]
+    xs, us, cost, t_eval = [x], [], np.zeros(R), []
+    done = problem.in_goal(x)
+    for t in range(T):
+        t0 = time.perf_counter()
+        u, _, st = safe_policy(pc, jnp.asarray(x))
+        u = np.asarray(u)
+        t_eval.append(time.perf_counter() - t0)
+        if np.any(np.asarray(st)[~done] != 0):
+            raise RuntimeError("safe_loops: a safe-policy LP failed")
+        Kx = x @ problem.K.T                           # in O: u = K x (zero cost), Prop. 8
+        u = np.where(done[:, None], Kx, u)
+        cost += np.where(done, 0.0, np.asarray(problem.stage_cost(jnp.asarray(x), jnp.asarray(u))))
+        x = x @ problem.A.T + u @ problem.B.T + ws[:, t]
+        xs.append(x)
+        us.append(u)
+        done = done | problem.in_goal(x)
+    return np.stack(xs, 1), np.stack(us, 1), cost, done, np.array(t_eval)
+
+
+def run(args) -> dict:
+    problem = _ch7.setup()
+    from jlmpc.policy_robust.iteration import closed_loop
+    from jlmpc.policy_robust.lmpc import algorithm1_problems, safe_set_forms
+
+    iters = 3 if args.quick else args.iterations
+    R = 100 if args.quick else args.loops
+    RL = 5 if args.quick else args.lmpc_loops
+    history, records = _ch7.domain_iterations(args, problem, iters, args.seed, 40)
+    cs = history[-1]
+    rng = np.random.default_rng(args.seed + 7)
+    lam = rng.dirichlet(np.full(cs.size, 0.5), size=R)
+    x0 = lam @ np.asarray(cs.X)
+    ws = rng.uniform(-0.1, 0.1, size=(R, args.steps, 2))
+    x, u, cost, done, t_eval = safe_loops(problem, cs, x0, ws)
+    viol = int(np.sum(np.abs(x) > 10 + 1e-9) + np.sum(np.abs(u) > 1 + 1e-9))
+    forms = safe_set_forms(cs)
+    alg = algorithm1_problems(problem, forms)
+    lm_cost, lm_time = [], []
+    for i in range(RL):
+        t0 = time.perf_counter()
+        loop = closed_loop(problem, alg, forms, x0[i], ws[i], steps=args.steps, keep_trees=False)
+        lm_time.append((time.perf_counter() - t0) / max(len(loop.u), 1))
+        lm_cost.append(float(np.sum(loop.cost)))
+    per_state = float(np.median(t_eval[1:]) / R) if len(t_eval) > 1 else float(t_eval[0] / R)
+    _plot(args.out, cs, x)
+    comparison = [
+        row(f"safe-policy loops reaching O ({R})", int(done.sum()), R, Equal()),
+        row("constraint violations (safe policy)", viol, 0, Equal()),
+        row("Table 7.2: time per evaluation, LMPC (s)", float(np.median(lm_time)),
+            THESIS["time_lmpc_s"], None, "one state, 4 LPs batched (jax-ipm, CPU)"),
+        row("Table 7.2: time per evaluation, safe policy (s)", per_state,
+            THESIS["time_safe_s"], None, f"per state, batched over {R} states (CPU)"),
+        row("Table 7.2: mean closed-loop cost, LMPC", float(np.mean(lm_cost)),
+            THESIS["cost_lmpc"], None, f"first {RL} of the {R} loops"),
+        row("Table 7.2: mean closed-loop cost, safe policy (same loops)",
+            float(np.mean(cost[:RL])), THESIS["cost_safe"], None,
+            f"all {R} loops: {float(np.mean(cost)):.2f}"),
+    ]
+    return {"loops": R, "arrived": int(done.sum()), "violations": viol,
+            "safe_policy_cost_mean": float(np.mean(cost)),
+            "safe_policy_cost_mean_lmpc_subset": float(np.mean(cost[:RL])),
+            "lmpc_cost_mean": float(np.mean(lm_cost)), "lmpc_loops": RL,
+            "time_per_evaluation_s": {"lmpc": float(np.median(lm_time)), "safe": per_state},
+            "iterations": records, "thesis": THESIS, "comparison": comparison}
+
+
+def _plot(out, cs, x):
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 4.2))
+    for xi in x[:200]:
+        ax.plot(xi[:, 0], xi[:, 1], lw=0.4)
+    P = _ch7.hull_polygon(cs)
+    ax.plot(P[:, 0], P[:, 1], "k", lw=0.8)
+    ax.set_xlabel("$x_1$")
+    ax.set_ylabel("$x_2$")
+    save_figure(fig, out, "fig7_7_safe_policy")
+    plt.close(fig)
