@@ -369,4 +369,4 @@ def explore(problem, alg: Algorithm1, direction, fixed=None, margin: float = 1e-
             best = (float(r.obj), np.asarray(r.x)[nz:])
     if best is None:
         raise LMPCInfeasible("explore: no N_t gives a feasible LP")
-    return best[1] - margin * a / np.linalg.norm(a)
+    return best[1] + margin * a / np.linalg.norm(a)          # a x is minimised: back inside

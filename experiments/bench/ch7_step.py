@@ -1,0 +1,94 @@
+"""Chapter 7 timings: Algorithm 1's step (N + 1 = 4 LPs of (7.23) in one batched jax-ipm call vs
+one by one with Clarabel), the safe policy (7.21) batched over many states, and the Q-function
+rebuild of one iteration ((7.15), one batched call per level vs one Clarabel LP per state).
+
+    PYTHONPATH=. python experiments/bench/ch7_step.py [--states 100000] [--repeats 5]
+        [--out results/bench/ch7_step.json]
+
+The sets are CS^1 (iteration 0's tube MPC from [5.656, 0]) and CS^2 (one LMPC iteration).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from experiments._output import write_json
+from experiments.bench._machine import machine, timing_stats
+
+
+def _time(f, repeats):
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        f()
+        out.append(time.perf_counter() - t0)
+    return out
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--states", type=int, default=100000)
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--out", type=Path, default=Path("results/bench/ch7_step.json"))
+    args = p.parse_args(argv)
+    jax.config.update("jax_enable_x64", True)
+    from jlmpc.policy_robust.iteration import closed_loop, stack_trees, update_safe_set
+    from jlmpc.policy_robust.lmpc import (
+        algorithm1_one_by_one,
+        algorithm1_problems,
+        safe_set_forms,
+        solve_algorithm1,
+    )
+    from jlmpc.policy_robust.problem import section_7_5
+    from jlmpc.policy_robust.qfunction import cost_to_go, cost_to_go_one_by_one, safe_policy
+    from jlmpc.policy_robust.tube import tube_closed_loop
+    from jlmpc.policy_robust.vertex_set import goal_set, padded
+
+    prob = section_7_5()
+    x0 = np.array([5.656, 0.0])
+    _, _, per = tube_closed_loop(prob, x0, 6)
+    cs0 = goal_set(prob.O_vertices, prob.K)
+    cs1 = update_safe_set(prob, cs0, [stack_trees(per)], safe_set_forms(cs0))
+    f1 = safe_set_forms(cs1)
+    alg = algorithm1_problems(prob, f1)
+    loop = closed_loop(prob, alg, f1, x0)
+    cs2 = update_safe_set(prob, cs1, [loop.trees], f1)
+    rng = np.random.default_rng(0)
+    xs = rng.dirichlet(np.full(cs1.size, 0.2), size=20) @ np.asarray(cs1.X)
+
+    solve_algorithm1(alg, xs[0], fallback=False)                       # compile
+    batched = _time(lambda: [solve_algorithm1(alg, x, fallback=False) for x in xs], 1)[0] / 20
+    serial = _time(lambda: [algorithm1_one_by_one(alg, x) for x in xs], 1)[0] / 20
+    out = {"machine": machine(), "lp_shape": list(alg.A.shape),
+           "algorithm1_step_s": {"batched_jax_ipm": batched, "clarabel_one_by_one": serial,
+                                 "thesis": 4.6}}
+
+    pc = padded(cs2)
+    S = rng.dirichlet(np.full(cs2.size, 0.3), size=args.states) @ np.asarray(cs2.X)
+    Sj = jnp.asarray(S)
+    jax.block_until_ready(safe_policy(pc, Sj))
+    ts = _time(lambda: jax.block_until_ready(safe_policy(pc, Sj)), args.repeats)
+    st = np.asarray(safe_policy(pc, Sj)[2])
+    out["safe_policy"] = {"states": args.states, "columns": cs2.size, "padded": pc.size,
+                          "per_state_s": timing_stats(np.array(ts) / args.states),
+                          "solved": int(np.sum(st == 0)), "thesis_s": 5e-3}
+
+    trees = loop.trees
+    cost_to_go(prob, trees, cs1)                                        # compile
+    tb = _time(lambda: cost_to_go(prob, trees, cs1), args.repeats)
+    t1 = _time(lambda: cost_to_go_one_by_one(prob, trees, cs1), 1)
+    nlp = sum(int(np.prod(s.shape[:2])) for s in trees.states)
+    out["q_rebuild"] = {"lps": nlp, "batched_s": timing_stats(tb), "clarabel_one_by_one_s": t1[0]}
+    write_json(args.out, out)
+    print(out)
+    return out
+
+
+if __name__ == "__main__":
+    main()
