@@ -1,6 +1,6 @@
 """Section 7.5.3: the safe policy (7.21). CS^J from the domain-enlargement iterations (Section
 7.5.2; J = 12, --quick 3); Monte Carlo closed loops of (7.1), (7.21) from random x0 in CS^J
-(Dirichlet weights on the columns), all loops batched in one LP call per step; Table 7.2: the
+(uniform, by rejection), all loops batched in one LP call per step; Table 7.2: the
 LMPC (7.24) against the safe policy on the same x0 and disturbances (a subset of loops: the
 LMPC takes 4 LPs per state)."""
 
@@ -57,6 +57,20 @@ def safe_loops(problem, cs, x0, ws):
     return np.stack(xs, 1), np.stack(us, 1), cost, done, np.array(t_eval)
 
 
+def uniform_in(cs, R, rng):
+    """R states uniform in CS (rejection from its bounding box, by its facets)."""
+    from jlmpc.policy_robust.vertex_set import hull_hform
+
+    X = np.asarray(cs.X)
+    hf = hull_hform(X)
+    lo, hi = X.min(0), X.max(0)
+    out = []
+    while sum(len(o) for o in out) < R:
+        P = rng.uniform(lo, hi, size=(4 * R, X.shape[1]))
+        out.append(P[hf.contains(P, -1e-6)])
+    return np.concatenate(out)[:R]
+
+
 def run(args) -> dict:
     problem = _ch7.setup()
     from jlmpc.policy_robust.iteration import closed_loop
@@ -68,8 +82,7 @@ def run(args) -> dict:
     history, records = _ch7.domain_iterations(args, problem, iters, args.seed, 40)
     cs = history[-1]
     rng = np.random.default_rng(args.seed + 7)
-    lam = rng.dirichlet(np.full(cs.size, 0.5), size=R)
-    x0 = lam @ np.asarray(cs.X)
+    x0 = uniform_in(cs, R, rng)
     ws = rng.uniform(-0.1, 0.1, size=(R, args.steps, 2))
     x, u, cost, done, t_eval = safe_loops(problem, cs, x0, ws)
     viol = int(np.sum(np.abs(x) > 10 + 1e-9) + np.sum(np.abs(u) > 1 + 1e-9))
@@ -79,7 +92,8 @@ def run(args) -> dict:
     for i in range(RL):
         t0 = time.perf_counter()
         loop = closed_loop(problem, alg, forms, x0[i], ws[i], steps=args.steps, keep_trees=False)
-        lm_time.append((time.perf_counter() - t0) / max(len(loop.u), 1))
+        if len(loop.u):
+            lm_time.append((time.perf_counter() - t0) / len(loop.u))
         lm_cost.append(float(np.sum(loop.cost)))
     per_state = float(np.median(t_eval[1:]) / R) if len(t_eval) > 1 else float(t_eval[0] / R)
     _plot(args.out, cs, x)
