@@ -65,8 +65,10 @@ def barycentric(X: Float[Arr, "K n"], J: Float[Arr, " K"], xs: Float[Arr, "B n"]
     States outside conv(X) end MAX_ITER (test membership by the facets first)."""
     X = jnp.asarray(X)
     mu = jnp.mean(X, axis=0)                  # centred: (X - mu)'lambda = x - mu
-    b = jnp.concatenate([xs - mu, jnp.ones(xs.shape[:-1] + (1,), xs.dtype)], axis=-1)
-    return solve_std_lp(J, _lifted(X - mu), b, eps, max_iter)
+    xs = jnp.asarray(xs)
+    xc = xs - mu.reshape((1,) * (xs.ndim - 1) + (-1,))
+    b = jnp.concatenate([xc, jnp.ones(xs.shape[:-1] + (1,), xs.dtype)], axis=-1)
+    return solve_std_lp(J, _lifted(X - mu[None, :]), b, eps, max_iter)
 
 
 @partial(jax.jit, static_argnames=("eps", "max_iter"))
@@ -130,13 +132,15 @@ def cost_to_go_one_by_one(problem, trees: Trees, prev: VertexSafeSet):
     N = trees.horizon
     VN = np.asarray(trees.states[N])
     J = [None] * (N + 1)
-    J[N] = np.array([[clarabel_barycentric(prev.X, prev.J, v) for v in tree] for tree in VN])
+    J[N] = np.array([[clarabel_barycentric(prev.X, prev.J, v, True) for v in tree]
+                     for tree in VN])
     for k in range(N - 1, -1, -1):
         V, U, Vn = (np.asarray(a) for a in (trees.states[k], trees.inputs[k],
                                             trees.states[k + 1]))
         h = np.asarray(problem.stage_cost(jnp.asarray(V), jnp.asarray(U)))
         J[k] = np.array([[h[t, i] + clarabel_barycentric(Vn[t], J[k + 1][t],
-                                                         problem.A @ V[t, i] + problem.B @ U[t, i])
+                                                         problem.A @ V[t, i] + problem.B @ U[t, i],
+                                                         True)
                           for i in range(V.shape[1])] for t in range(V.shape[0])])
     return J
 
