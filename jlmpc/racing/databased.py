@@ -25,9 +25,8 @@ from jlmpc.databased import DataStep, HostDataPolicy, PolicyData, local_data_hos
 @dataclass(frozen=True)
 class DataBasedConfig:
     """laps M, points K per lap (Section 10.4.2: 8 and 10), weight: the diagonal of D (the
-    thesis does not give it; default: nearest in (s, e_y), progress and lateral offset:
-    docs/DATABASED.md has the measured comparison with nearest in s only, as the Chapter 9
-    safe set, Table 9.1),
+    thesis does not give it; default: nearest in s, as the Chapter 9 safe set, Table 9.1;
+    docs/DATABASED.md compares nearest in (s, e_y)),
     history: states of the previous lap prepended to each stored lap; backend: the host LP
     solver (DAQP on the dual LP, `jlmpc.databased`); penalty: None for the thesis' LP
     (10.11), or 6 weights of its exact-penalty relaxation (`jlmpc.databased.envelope_lp`),
@@ -38,7 +37,7 @@ class DataBasedConfig:
 
     laps: int = 8
     points: int = 10
-    weight: tuple = (0.0, 0.0, 0.0, 0.0, 1.0, 1.0)
+    weight: tuple = (0.0, 0.0, 0.0, 0.0, 1.0, 0.0)
     history: int = 20
     backend: str = "daqp"
     penalty: tuple | None = None
