@@ -46,7 +46,13 @@ def main(argv=None) -> dict:
         solve_algorithm1,
     )
     from jlmpc.policy_robust.problem import section_7_5
-    from jlmpc.policy_robust.qfunction import cost_to_go, cost_to_go_one_by_one, safe_policy
+    from jlmpc.policy_robust.qfunction import (
+        cost_to_go,
+        cost_to_go_one_by_one,
+        safe_policy,
+        safe_policy_envelope,
+        safe_policy_facets,
+    )
     from jlmpc.policy_robust.tube import tube_closed_loop
     from jlmpc.policy_robust.vertex_set import goal_set, padded
 
@@ -74,10 +80,24 @@ def main(argv=None) -> dict:
     Sj = jnp.asarray(S)
     jax.block_until_ready(safe_policy(pc, Sj))
     ts = _time(lambda: jax.block_until_ready(safe_policy(pc, Sj)), args.repeats)
-    st = np.asarray(safe_policy(pc, Sj)[2])
+    _, q_lp, st = (np.asarray(v) for v in safe_policy(pc, Sj))
     out["safe_policy"] = {"states": args.states, "columns": cs2.size, "padded": pc.size,
                           "per_state_s": timing_stats(np.array(ts) / args.states),
                           "solved": int(np.sum(st == 0)), "thesis_s": 5e-3}
+    t0 = time.perf_counter()
+    env = safe_policy_facets(cs2)
+    build = time.perf_counter() - t0
+    f = jax.jit(lambda Z: safe_policy_envelope(env, Z))
+    jax.block_until_ready(f(Sj))
+    te = _time(lambda: jax.block_until_ready(f(Sj)), args.repeats)
+    ue, qe, se = (np.asarray(v) for v in f(Sj))
+    ok = st == 0
+    out["safe_policy_envelope"] = {
+        "states": args.states, "facets": int(len(env.g)), "build_s": build,
+        "per_state_s": timing_stats(np.array(te) / args.states),
+        "solved": int(np.sum(se == 0)),
+        "max_abs_q_diff_vs_lp": float(np.max(np.abs(qe[ok] - q_lp[ok]))) if ok.any() else None,
+        "device": jax.devices()[0].device_kind}
 
     trees = loop.trees
     cost_to_go(prob, trees, cs1)                                        # compile

@@ -31,6 +31,28 @@ from jlmpc.shapes import Arr, Float
 from jlmpc.solvers import INF, Status, solve_qp
 
 
+def safe_policy_facets(cs: VertexSafeSet):
+    """(7.17)/(7.21) precomputed for a fixed X^j: Q^j's lower facets over the lifted columns
+    (X^j, J^j) and each facet's barycentric map (`jlmpc.databased.envelope`: (7.17) is the
+    barycentric LP (10.8) of Chapter 10 with the columns of X^j as samples). Host, once per
+    iteration; then `safe_policy_envelope`."""
+    from jlmpc.databased import PolicyData, envelope
+
+    X, U, J = (np.asarray(v, np.float64) for v in cs)
+    return envelope(PolicyData(X, U, J, np.ones(len(J), bool)))
+
+
+def safe_policy_envelope(env, xs: Float[Arr, "B n"]):
+    """kappa^{j,*}(x) (7.21) for a batch of states from `safe_policy_facets`: (u [B, m],
+    Q [B], status [B]) as `safe_policy`; a matrix product, an argmax and one (n+1) x (n+1) map
+    per state (jit, vmap, any device). u is an optimal input of (7.21) where the LP's lambda
+    is not unique (tested against Clarabel); outside CS^j status PRIMAL_INFEASIBLE, u NaN."""
+    from jlmpc.databased import envelope_policy
+
+    s = envelope_policy(env, xs)
+    return s.u, s.value, s.status
+
+
 class Trees(NamedTuple):
     """states[k] [T, n_k, n] and inputs[k] [T, n_k, m] for k < N; states[N] [T, n_N, n]."""
 

@@ -83,3 +83,27 @@ def test_prediction_outside_constraints_is_a_named_error():
     inputs[1] = inputs[1] + 1.5                                  # |u| = 1.5 > 1
     with pytest.raises(InvalidTrajectory, match="level 1"):
         check_trees(p, forms, Trees(states, tuple(inputs)))
+
+
+def test_safe_policy_from_facets_equals_clarabel(data):
+    """(7.21) from Q^j's precomputed facets: Q^j(x) = Clarabel's optimum of (7.17), and the
+    input is one an optimal lambda attains (Clarabel's LP with |U'lambda - u| <= 1e-7 added keeps
+    the optimum); a state outside CS^j is infeasible, u NaN."""
+    from jlmpc.policy_robust.qfunction import safe_policy_envelope, safe_policy_facets
+    from jlmpc.qfunctions import barycentric_lp
+    from jlmpc.solvers import Status, solve_qp, usable
+
+    cs, xs = data
+    env = safe_policy_facets(cs)
+    u, q, status = (np.asarray(v) for v in safe_policy_envelope(env, xs))
+    assert np.all(status == Status.SOLVED)
+    for x, ux, qx in zip(xs, u, q):
+        P, c, A, l, h = (np.asarray(v) for v in barycentric_lp(cs.X, cs.J, np.ones(cs.size, bool),
+                                                               x))
+        ref = solve_qp(P, c, A, l, h, backend="clarabel")
+        assert usable(ref.status) and abs(qx - ref.obj) <= 1e-7 * max(1.0, abs(ref.obj))
+        same = solve_qp(P, c, np.vstack([A, cs.U.T]), np.concatenate([l, ux - 1e-7]),
+                        np.concatenate([h, ux + 1e-7]), backend="clarabel")
+        assert usable(same.status) and abs(same.obj - ref.obj) <= 1e-7 * max(1.0, abs(ref.obj))
+    out = safe_policy_envelope(env, np.array([[20.0, 20.0]]))
+    assert int(out[2][0]) == Status.PRIMAL_INFEASIBLE and np.isnan(np.asarray(out[0])).all()
