@@ -29,7 +29,8 @@ PUBLIC = {
         "terminals", "timevarying", "usable", "with_initial_state",
     },
     "jlmpc.solvers": {
-        "ADMM", "BACKENDS", "Clarabel", "ClarabelSettings", "DAQP", "DAQPSettings", "Eliminate",
+        "ADMM", "BACKENDS", "Clarabel", "ClarabelSettings", "DAQP", "DAQP_INF", "DAQPSettings",
+        "Eliminate", "daqp_status",
         "EqualityEliminated", "Fallback", "HostState", "INF", "IPM", "IPMSettings", "ImplicitKKT",
         "ImplicitKKTJVP", "JaxQPSettings",
         "OSQP", "OSQPSettings", "OpForm", "QP", "QPStructure", "Result", "RhoRule", "Solution",

@@ -29,23 +29,24 @@ from jlmpc.databased._policy import (
 )
 from jlmpc.solvers import (
     DAQP,
+    DAQP_INF,
     INF,
     Fallback,
     Solution,
     Stats,
     Status,
+    daqp_status,
     init,
     solve,
     solve_qp,
     update,
 )
-from jlmpc.solvers._solver.daqp import _INF, _STATUS
 
 
 def _bound(v):
     """jlmpc's bounds (|v| >= INF: none) as DAQP's (+-1e30)."""
     v = np.asarray(v, np.float64)
-    return np.where(v >= INF, _INF, np.where(v <= -INF, -_INF, v))
+    return np.where(v >= INF, DAQP_INF, np.where(v <= -INF, -DAQP_INF, v))
 
 
 class _DualModel:
@@ -80,7 +81,7 @@ class _DualModel:
 
     def _solve(self):
         z, _, flag, info = self._model.solve()
-        status = int(_STATUS.get(int(flag), Status.NUMERICAL_ERROR))
+        status = int(daqp_status(flag))
         self._cold = status not in (int(Status.SOLVED), int(Status.SOLVED_INACCURATE))
         return z, status, info
 

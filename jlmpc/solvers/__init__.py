@@ -40,7 +40,9 @@ from jlmpc.solvers._solver.admm_structure import QPStructure as QPStructure
 from jlmpc.solvers._solver.clarabel import Clarabel as Clarabel
 from jlmpc.solvers._solver.clarabel import ClarabelSettings as ClarabelSettings
 from jlmpc.solvers._solver.daqp import DAQP as DAQP
+from jlmpc.solvers._solver.daqp import DAQP_INF as DAQP_INF
 from jlmpc.solvers._solver.daqp import DAQPSettings as DAQPSettings
+from jlmpc.solvers._solver.daqp import daqp_status as daqp_status
 from jlmpc.solvers._solver.fallback import Fallback as Fallback
 from jlmpc.solvers._solver.ipm import IPM as IPM
 from jlmpc.solvers._solver.ipm import IPMSettings as IPMSettings
@@ -49,10 +51,10 @@ from jlmpc.solvers._solver.osqp import OSQPSettings as OSQPSettings
 from jlmpc.solvers._transforms.eq_elim import EqualityEliminated as EqualityEliminated
 
 __all__ = [
-    "ADMM", "BACKENDS", "DAQP", "DAQPSettings", "INF", "IPM", "QP", "Clarabel",
+    "ADMM", "BACKENDS", "DAQP", "DAQP_INF", "DAQPSettings", "INF", "IPM", "QP", "Clarabel",
     "ClarabelSettings", "Eliminate", "EqualityEliminated", "Fallback", "HostState",
     "IPMSettings", "ImplicitKKT", "ImplicitKKTJVP",
     "JaxQPSettings", "OSQP", "OSQPSettings", "OpForm", "QPStructure", "Result", "RhoRule",
     "Solution", "SolverState", "Stats", "Status", "as_solver", "init", "qp_structure",
-    "row_kinds", "solve", "solve_batch", "solve_qp", "update", "usable",
+    "daqp_status", "row_kinds", "solve", "solve_batch", "solve_qp", "update", "usable",
 ]

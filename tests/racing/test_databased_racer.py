@@ -15,15 +15,23 @@ LAPS = 3            # stored laps M of the policy (the thesis' 8: too long a rac
 
 @pytest.fixture(scope="module")
 def race():
-    from experiments.bench.racing_step import record_steps
-    from jlmpc.racing import RacingConfig
+    import jax
+    import jax.numpy as jnp
+
+    from jlmpc.racing import RacingConfig, race
+    from rollouts.envs import bicycle as bic
     from rollouts.envs import track as trk
 
     track = trk.get_track("oval")
-    rec, res = record_steps(track, RacingConfig(lateral_accel_max=0.9 * 0.8 * 9.81), LAPS + 1)
+    bp = bic.BicycleParams()
+    f = jax.jit(lambda x, u: bic.step(bp, track, x, u))
+    res = race(lambda x, u: np.asarray(f(jnp.asarray(x), jnp.asarray(u))), track,
+               RacingConfig(lateral_accel_max=0.9 * 0.8 * 9.81), n_lmpc_laps=LAPS + 1)
     j = len(res.lap_starts) - 2
-    states = [d.x for d in rec if d.x[4] >= 0][-(res.lap_starts[j + 1] - res.lap_starts[j]):]
-    return res, j, float(track.length), np.asarray(states)
+    L = float(track.length)
+    states = res.states[res.lap_starts[j]:res.lap_starts[j + 1]].copy()   # the last LMPC lap
+    states[:, 4] -= j * L                                                # in its coordinates
+    return res, j, L, states
 
 
 def _racer(race, **kw):

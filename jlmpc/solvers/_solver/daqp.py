@@ -24,6 +24,7 @@ from jlmpc.solvers._qp import INF
 from jlmpc.solvers._solution import Solution, Stats, Status, usable
 
 _INF = 1e30                     # DAQP's infinity (DAQP_INF)
+DAQP_INF = _INF
 _EQUALITY = 5                   # sense: ACTIVE | IMMUTABLE
 
 _STATUS = {
@@ -38,6 +39,11 @@ _STATUS = {
     -6: Status.NUMERICAL_ERROR,  # overdetermined initial working set
     -7: Status.MAX_ITER,         # time limit
 }
+
+
+def daqp_status(flag: int) -> Status:
+    """The jlmpc Status of a DAQP exit flag (for code that drives a daqp.Model itself)."""
+    return _STATUS.get(int(flag), Status.NUMERICAL_ERROR)
 
 
 @dataclass(frozen=True)
