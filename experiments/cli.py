@@ -173,6 +173,9 @@ def run_experiment(name: str, argv: list[str]) -> dict:
     prepare_output(args.out, args.resume)
     import jax
 
+    from experiments import _jaxcache
+
+    _jaxcache.enable()   # compiled executables reused across runs (experiments/_jaxcache.py)
     jax.config.update("jax_enable_x64", not args.float32)
     start = time.perf_counter()
     results = module.run(args)

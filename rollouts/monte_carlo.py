@@ -5,7 +5,6 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from scipy import stats
 
 
 class Proportion(NamedTuple):
@@ -25,6 +24,8 @@ def proportion(events, confidence: float = 0.95) -> Proportion:
     n, k = e.size, int(e.sum())
     if n == 0:
         raise ValueError("proportion: argument 'events' is empty")
+    from scipy import stats  # imported on use (0.3 s at start-up)
+
     z = stats.norm.ppf(0.5 + confidence / 2)
     p = k / n
     denom = 1 + z**2 / n
@@ -53,5 +54,7 @@ def summary(values, confidence: float = 0.95) -> Summary:
         raise ValueError("summary: argument 'values' has no finite entry")
     m = float(v.mean())
     s = float(v.std(ddof=1)) if v.size > 1 else 0.0
+    from scipy import stats
+
     half = float(stats.t.ppf(0.5 + confidence / 2, max(1, v.size - 1)) * s / np.sqrt(v.size))
     return Summary(m, s, m - half, m + half, float(v.min()), float(v.max()), int(v.size))

@@ -40,8 +40,13 @@ class ConvexLMPC:
 
     def host(self, terminal: TerminalHull, backend: str = "clarabel",
              settings=None) -> HostFTOCP:
-        """A CPU solver for (4.19) with this hull (default Clarabel: the QP is LP-like)."""
+        """A CPU solver for (4.19) with this hull (default Clarabel: the QP is LP-like). The
+        hull's masked (padding) points are dropped from the host QP (`unpadded`): the same
+        solutions, a smaller problem; the solution's `lam` holds the unmasked points'
+        multipliers, in order."""
         qp, lay = self.qp(jnp.zeros(self.system.n), terminal)
+        if isinstance(terminal, TerminalHull):
+            qp, lay = unpadded(qp, lay, terminal.mask)
         return HostFTOCP(qp, lay, backend, settings)
 
     def __call__(self, x, terminal: TerminalHull, backend: str = "osqp", settings=None):
@@ -51,6 +56,24 @@ class ConvexLMPC:
         z = jnp.asarray(res.x)
         return lay.inputs(z)[0], (res.status, lay.states(z), lay.inputs(z),
                                   lay.multipliers(z), res.obj)
+
+
+def unpadded(qp: QP, lay: Layout, mask) -> tuple[QP, Layout]:
+    """The FTOCP (4.19) without the multipliers of masked hull points (NumPy).
+
+    A masked point's lam_i is fixed to 0 by its row `0 <= lam_i <= 0` and its column of the
+    hull rows is zero, so deleting lam_i and that row leaves every other variable's problem
+    unchanged. mask [K] bool; the hull multipliers are the last K variables and their bound
+    rows the last K rows (`build_ftocp`)."""
+    keep = np.asarray(mask, bool)
+    if keep.all():
+        return qp, lay
+    P, q, A, l, u = (np.asarray(a, np.float64) for a in qp)
+    nz, nc, K = P.shape[0], A.shape[0], lay.K
+    cols = np.concatenate([np.ones(nz - K, bool), keep])
+    rows = np.concatenate([np.ones(nc - K, bool), keep])
+    return (QP(P[np.ix_(cols, cols)], q[cols], A[np.ix_(rows, cols)], l[rows], u[rows]),
+            lay._replace(K=int(keep.sum())))
 
 
 class HostMixedInteger:

@@ -11,10 +11,11 @@ P and A objects again skips even the comparison.
 
 from __future__ import annotations
 
+import functools
+import importlib
 from dataclasses import dataclass, field
 
 import numpy as np
-import osqp
 import scipy.sparse as sp
 
 from jlmpc.solvers._qp import INF
@@ -62,13 +63,21 @@ class OSQPSettings:
         return {**d, "verbose": False}
 
 
-_OSQP_INF = float(osqp.constant("OSQP_INFTY"))
+@functools.cache
+def _osqp():
+    """The `osqp` module, imported on first use (it pulls in jinja2: 0.15 s at start-up)."""
+    return importlib.import_module("osqp")
+
+
+@functools.cache
+def _osqp_inf() -> float:
+    return float(_osqp().constant("OSQP_INFTY"))
 
 
 def _clip_bounds(v: np.ndarray) -> np.ndarray:
     """Bounds beyond +-INF become OSQP's own infinity (it treats anything smaller as finite)."""
     v = np.asarray(v, dtype=np.float64)
-    return np.where(np.abs(v) >= INF, np.copysign(_OSQP_INF, v), v)  # NaN stays NaN
+    return np.where(np.abs(v) >= INF, np.copysign(_osqp_inf(), v), v)  # NaN stays NaN
 
 
 def _upper_csc(P) -> sp.csc_matrix:
@@ -116,7 +125,7 @@ class OSQPSession:
         self._pending = (A, np.asarray(A_data, dtype=np.float64))
 
     def _setup(self, P, q, A, l, u):
-        self._solver = osqp.OSQP()
+        self._solver = _osqp().OSQP()
         self._solver.setup(P, q, A, l, u, **self.settings.as_dict())
         self._key = (_pattern(P), _pattern(A))
         self._P, self._A = P, A
@@ -129,7 +138,7 @@ class OSQPSession:
         The front door validates the data first (`_validate`), so this is a safety net."""
         try:
             return self._solve(P, q, A, l, u, x0, y0, warm_start)
-        except osqp.OSQPException:
+        except _osqp().OSQPException:
             self._solver = None
             self._P_in = self._A_in = self._P_obj = None
             nz, nc = np.shape(q)[0], np.shape(l)[0]
