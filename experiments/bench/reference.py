@@ -1,0 +1,235 @@
+"""Benchmark: the authors' public code (urosolia/LMPC) run beside ours, interleaved.
+
+Given a path to YOUR OWN clone of https://github.com/urosolia/LMPC, this script copies the
+workload's folder into a temporary directory, applies the few edits the 2019 code needs under
+Python 3 and today's libraries to that copy (listed below; nothing of it is vendored here),
+and runs, alternating, `runs` times each:
+
+* `clqr`: the authors' `LinearLMPC/main.py` (CVXPY + ECOS, 20 iterations from
+  x0 = [-15, 0]) beside `jlmpc run ch4-clqr` (both x0 of Section 4.6.1, 20 iterations each, a
+  third timed run, the CLQR optimum, figures): whole command, and the learning loop alone
+  (theirs timed by two inserted `perf_counter` prints around their iteration loop, ours
+  `learning_wall_time_warm_s` of results.json, the loop after compilation);
+* `dubins`: the authors' `NonlinearLMPC/DubinsObstacleAvoidance_SampledSafeSet/main.py`
+  (CasADi + IPOPT, 6 iterations) beside `jlmpc run ch4-dubins` (10 iterations, Table 4.1):
+  whole command, closed-loop steps, and time per step (theirs: the LMPC solve times the
+  script itself stores in storedData/meanTimeLMPC_P_40.txt; ours: step_time_s).
+
+Edits to the copy (each must apply, else the script stops and names it):
+
+* LinearLMPC/main.py: `matplotlib.use('TkAgg')` -> `'Agg'` (no display); the two timing
+  prints (measurement only);
+* the Dubins folder: Python 2 `print x` statements -> `print(x)`; tabs expanded to 8 columns
+  (Python 2's rule, so the indentation means what it meant; Python 3 rejects the mix).
+
+Both sides run as separate processes (`subprocess`, wall time around each), warnings off
+(`PYTHONWARNINGS=ignore`: CVXPY warns on each `*` matmul, 5000 times). Ours first runs once
+with an empty JAX compilation cache (cold, reported apart) that the timed runs then reuse
+(experiments/_jaxcache.py), as a user's second run does. Ratio = ours / theirs (median);
+below 1 is faster.
+
+    python -m experiments.bench.reference --lmpc /path/to/LMPC \\
+        --python /path/to/venv-with-cvxpy-ecos-casadi/bin/python [--only clqr dubins]
+
+The reference interpreter needs numpy, scipy, matplotlib, cvxpy, ecos, casadi and dill.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shlex
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+CLQR_DIR = "LinearLMPC"
+DUBINS_DIR = "NonlinearLMPC/DubinsObstacleAvoidance_SampledSafeSet"
+LOOP_TAG = "JLMPC_BENCH loop_s"
+
+CLQR_EDITS = [
+    ("main.py", "matplotlib.use('TkAgg')", "matplotlib.use('Agg')"),
+    ("main.py", 'print("Starting LMPC")',
+     'print("Starting LMPC"); import time as _jt; _jt0 = _jt.perf_counter()'),
+    ("main.py", "N = 100 # Set a very long horizon",
+     f"print('{LOOP_TAG}', _jt.perf_counter() - _jt0); N = 100 # Set a very long horizon"),
+]
+
+
+class EditError(RuntimeError):
+    """A compatibility edit did not apply to the user's clone (another version of it)."""
+
+
+def _replace(path: Path, old: str, new: str) -> None:
+    text = path.read_text()
+    if text.count(old) != 1:
+        raise EditError(f"{path}: expected exactly one {old!r} (found {text.count(old)}); "
+                        "is this urosolia/LMPC?")
+    path.write_text(text.replace(old, new))
+
+
+def python3_prints(text: str) -> str:
+    """Python 2 `print x` statements as `print(x)` (one statement per line, as in this code);
+    tabs expanded to 8 columns."""
+    out = []
+    for line in text.expandtabs(8).splitlines():
+        m = re.match(r"^(\s*)print(\s+(.*))?$", line)
+        if m and not (m.group(3) or "").startswith("("):
+            line = f"{m.group(1)}print({m.group(3) or ''})"
+        out.append(line)
+    return "\n".join(out) + "\n"
+
+
+def prepare(clone: Path, tmp: Path, which: str) -> Path:
+    """A patched copy of the workload's folder of the clone; returns the folder to run in."""
+    sub = CLQR_DIR if which == "clqr" else DUBINS_DIR
+    src = clone / sub
+    if not (src / "main.py").is_file():
+        raise SystemExit(f"reference: argument --lmpc: {src / 'main.py'} not found "
+                         "(expected a clone of https://github.com/urosolia/LMPC)")
+    dst = tmp / which
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns("*.png", "*.gif", ".git"))
+    if which == "clqr":
+        for fname, old, new in CLQR_EDITS:
+            _replace(dst / fname, old, new)
+    else:
+        for f in dst.glob("*.py"):
+            f.write_text(python3_prints(f.read_text()))
+    return dst
+
+
+def _run(cmd, cwd, env, timeout) -> tuple[float, str]:
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
+    wall = time.perf_counter() - t0
+    if p.returncode:
+        raise RuntimeError(f"{' '.join(map(str, cmd))} (in {cwd}) failed with status "
+                           f"{p.returncode}:\n{p.stdout[-2000:]}\n{p.stderr[-3000:]}")
+    return wall, p.stdout
+
+
+def reference_run(which: str, folder: Path, python: str, env, timeout) -> dict:
+    shutil.rmtree(folder / "storedData", ignore_errors=True)
+    wall, out = _run([python, "main.py"], folder, env, timeout)
+    r = {"wall_s": wall}
+    if which == "clqr":
+        m = re.search(rf"{LOOP_TAG} ([0-9.eE+-]+)", out)
+        r["loop_s"] = float(m.group(1)) if m else None
+    else:
+        steps = out.count("State trajectory at time")
+        rows = [list(map(float, ln.split())) for ln in
+                (folder / "storedData" / "meanTimeLMPC_P_40.txt").read_text().splitlines()
+                if ln.strip()]
+        solve = sum(mean * cost for mean, cost in rows)   # their mean time per step x steps
+        r.update(steps=steps, durations=[int(c) for _, c in rows],
+                 solve_s=solve, per_step_s=solve / steps if steps else None,
+                 wall_per_step_s=wall / steps if steps else None)
+    return r
+
+
+def ours_run(which: str, out: Path, env, timeout, extra) -> dict:
+    name = "ch4-clqr" if which == "clqr" else "ch4-dubins"
+    wall, _ = _run([sys.executable, "-m", "experiments.cli", "run", name, "--out", str(out),
+                    "--quiet", *extra], ROOT, env, timeout)
+    res = json.loads((out / "results.json").read_text())
+    r = {"wall_s": wall}
+    if which == "clqr":
+        r["loop_s"] = res["learning_wall_time_warm_s"]
+    else:
+        st = res["step_time_s"]
+        r.update(steps=len(st), durations=res["iteration_durations"],
+                 per_step_s=statistics.mean(st), median_step_s=statistics.median(st),
+                 wall_per_step_s=wall / len(st))
+    return r
+
+
+def _median(runs, key):
+    v = [r[key] for r in runs if r.get(key) is not None]
+    return statistics.median(v) if v else None
+
+
+def compare(which: str, args, tmp: Path) -> dict:
+    folder = prepare(args.lmpc, tmp, which)
+    ref_env = {**os.environ, "PYTHONWARNINGS": "ignore", "MPLBACKEND": "Agg"}
+    ours_env = {**os.environ, "PYTHONWARNINGS": "ignore", "MPLBACKEND": "Agg",
+                "JLMPC_JAX_CACHE": str(tmp / f"jax-cache-{which}")}
+    ours_env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    if args.single_thread:
+        for e in (ref_env, ours_env):
+            e["OPENBLAS_NUM_THREADS"] = e["OMP_NUM_THREADS"] = "1"
+    extra = args.clqr_args if which == "clqr" else args.dubins_args
+    print(f"[{which}] ours, cold compilation cache ...", flush=True)
+    cold = ours_run(which, tmp / f"ours-{which}", ours_env, args.timeout, extra)
+    ref, ours = [], []
+    for k in range(args.runs):                           # interleaved
+        ref.append(reference_run(which, folder, args.python, ref_env, args.timeout))
+        ours.append(ours_run(which, tmp / f"ours-{which}", ours_env, args.timeout, extra))
+        print(f"[{which}] run {k + 1}/{args.runs}: authors {ref[-1]['wall_s']:.2f} s, ours "
+              f"{ours[-1]['wall_s']:.2f} s", flush=True)
+    keys = ["wall_s", "loop_s"] if which == "clqr" else ["wall_s", "per_step_s",
+                                                          "wall_per_step_s", "steps"]
+    summary = {}
+    for key in keys:
+        a, b = _median(ref, key), _median(ours, key)
+        summary[key] = {"authors": a, "ours": b,
+                        "ratio": (b / a) if a and b is not None else None}
+    return {"authors_runs": ref, "ours_runs": ours, "ours_cold_cache": cold,
+            "median": summary}
+
+
+def _fmt(x) -> str:
+    return "-" if x is None else f"{x:.4g}"
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--lmpc", type=Path, required=True,
+                   help="path to your clone of https://github.com/urosolia/LMPC")
+    p.add_argument("--python", default=sys.executable,
+                   help="interpreter for the authors' code (needs cvxpy, ecos, casadi, dill)")
+    p.add_argument("--only", nargs="+", choices=["clqr", "dubins"], default=["clqr", "dubins"])
+    p.add_argument("--runs", type=int, default=3)
+    p.add_argument("--timeout", type=float, default=1800.0, help="seconds per run")
+    p.add_argument("--single-thread", action="store_true",
+                   help="OPENBLAS_NUM_THREADS=OMP_NUM_THREADS=1 for both sides")
+    p.add_argument("--clqr-args", type=shlex.split, default=[],
+                   help="extra arguments of jlmpc run ch4-clqr, one string")
+    p.add_argument("--dubins-args", type=shlex.split, default=[],
+                   help="extra arguments of jlmpc run ch4-dubins, one string")
+    p.add_argument("--out", type=Path, default=Path("results/bench/reference.json"))
+    args = p.parse_args(argv)
+    args.lmpc = args.lmpc.expanduser().resolve()
+    from experiments.bench._machine import machine
+
+    out = {"machine": machine(), "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
+           "command": " ".join(sys.argv), "lmpc_clone": str(args.lmpc), "workloads": {}}
+    with tempfile.TemporaryDirectory(prefix="jlmpc-reference-") as tmp:
+        for which in args.only:
+            out["workloads"][which] = compare(which, args, Path(tmp))
+    print(f"\n{'workload':34s} {'authors':>10s} {'ours':>10s} {'ratio':>8s}")
+    labels = {"wall_s": "whole command (s)", "loop_s": "learning loop, warm (s)",
+              "per_step_s": "time per step (s, solve)", "wall_per_step_s":
+              "whole command per step (s)", "steps": "closed-loop steps"}
+    for which, res in out["workloads"].items():
+        for key, v in res["median"].items():
+            a, b, r = v["authors"], v["ours"], v["ratio"]
+            print(f"{which + ': ' + labels[key]:34s} {_fmt(a):>10s} {_fmt(b):>10s} {_fmt(r):>8s}")
+        print(f"{which + ': ours, cold JAX cache (s)':34s} {'':>10s} "
+              f"{res['ours_cold_cache']['wall_s']:>10.4g}")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(out, indent=2) + "\n")
+    print(f"wrote {args.out}")
+    return out
+
+
+if __name__ == "__main__":
+    main()
