@@ -20,7 +20,9 @@ from jlmpc.examples import clqr_first_trajectory as first_trajectory
 from jlmpc.examples import clqr_optimum, clqr_problem
 from jlmpc.learning import learn
 
-REFERENCE = {"cvxpy_seconds_20_iterations": 25.0, "cvxpy_ms_per_qp": 55.0}
+#: No figure of the authors' code here: their LinearLMPC main is timed side by side by
+#: experiments/bench/reference.py (docs/BENCHMARKS.md, "Against the authors' code").
+REFERENCE = {"authors_code": "experiments/bench/reference.py"}
 
 
 def main(argv=None) -> dict:
@@ -65,10 +67,9 @@ def main(argv=None) -> dict:
             "final_relative_gap": float((J[-1] - J_opt) / J_opt),
             "non_increasing": bool(np.all(np.diff(J) <= 1e-9 * J[:-1])),
             "max_increase": float(np.diff(J).max()) if J.size > 1 else 0.0,
-            "speedup_vs_cvxpy": REFERENCE["cvxpy_seconds_20_iterations"] / wall,
         }
         b = out["backends"][backend]
-        print(f"{backend:9s} loop {wall:.3f} s ({b['speedup_vs_cvxpy']:.1f}x CVXPY), "
+        print(f"{backend:9s} loop {wall:.3f} s, "
               f"step median {b['step_time_ms']['median']:.2f} ms, QP median "
               f"{b['qp_solve_time_ms']['median']:.2f} ms, gap {b['final_relative_gap']:.2e}, "
               f"non-increasing {b['non_increasing']}, first run {first:.2f} s")

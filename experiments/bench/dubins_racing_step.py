@@ -1,9 +1,9 @@
 """Benchmark: time per closed-loop step of the Chapter 5 Dubins racing example (5.26)-(5.27)
 with the relaxed time-varying LMPC, N = 4, 10 iterations from the 100-step first
-trajectory, beside the authors' CasADi/IPOPT figure (about 187 s for the whole run, N + 1
-IPOPT solves per step, on this kind of machine). Each step here is one vmapped batch of N
-arrival problems (box-constrained LM, jitted) plus, when no arrival is feasible, the hull
-SQP on the host (Clarabel QPs). Compilation is excluded by a warm-up iteration.
+trajectory (the authors' CasADi/IPOPT code is not run here: docs/BENCHMARKS.md). Each
+step here is one vmapped batch of N arrival problems (box-constrained LM, jitted) plus,
+when no arrival is feasible, the hull SQP on the host (Clarabel QPs). Compilation is
+excluded by a warm-up iteration.
 
     python -m experiments.bench.dubins_racing_step [--configs 15:1 25:3 50:4 200:10]
         [--iterations 10] [--out results/bench/dubins_racing_step.json]
@@ -21,10 +21,9 @@ import numpy as np
 from experiments._output import write_json
 from experiments.bench._machine import machine, timing_stats
 
-REFERENCE = {"authors_casadi_ipopt_run_s": 187.0,
-             "note": "the authors' NonlinearLMPC/DubinsRacing_ConvexSafeSet main.py, 10 "
-                     "iterations, as measured on this kind of machine (issue 5)",
-             "target_speedup": 10.0}
+#: No figure of the authors' DubinsRacing main here: a number from another day is not a
+#: side-by-side ratio (docs/BENCHMARKS.md); experiments/bench/reference.py runs their code.
+REFERENCE = {"authors_code": "not run by this bench"}
 
 
 
@@ -54,12 +53,10 @@ def main(argv=None) -> dict:
         entry = {"P": P, "i": i, "run_s": wall, "steps_total": int(times.size),
                  "per_step": timing_stats(times), "T": res.steps, "monotone": res.monotone,
                  "failures": res.failures,
-                 "hull_steps": kinds.count("hull"), "arrival_steps": kinds.count("arrival"),
-                 "speedup_vs_authors_run": REFERENCE["authors_casadi_ipopt_run_s"] / wall}
+                 "hull_steps": kinds.count("hull"), "arrival_steps": kinds.count("arrival")}
         out["configs"][spec] = entry
         print(f"P={P} i={i}: run {wall:.2f} s ({times.size} steps), median "
-              f"{entry['per_step']['median_ms']:.1f} ms/step, T {res.steps}, "
-              f"x{entry['speedup_vs_authors_run']:.0f} vs 187 s")
+              f"{entry['per_step']['median_ms']:.1f} ms/step, T {res.steps}")
     write_json(args.out, out)
     return out
 

@@ -28,9 +28,9 @@ import numpy as np
 from experiments._output import write_json
 from experiments.bench._machine import machine, timing_stats
 
-REFERENCE = {"authors_casadi_ipopt_s_per_step": [0.26, 0.41],
-             "authors_6_iterations_s": [26.0, 40.0],
-             "target_speedup": 10.0}
+#: The authors' CasADi/IPOPT main is timed side by side by experiments/bench/reference.py
+#: (docs/BENCHMARKS.md); this bench compares with IPOPT in the same process only.
+REFERENCE = {"authors_code": "experiments/bench/reference.py"}
 
 
 def main(argv=None) -> dict:
@@ -137,8 +137,6 @@ def main(argv=None) -> dict:
                       "n": len(sqp_t)},
         "ipopt_per_step_same_search": timing_stats(ipopt_same),
         "ipopt_per_step_all_candidates": timing_stats(ipopt_all),
-        "speedup_vs_authors_figure": [REFERENCE["authors_casadi_ipopt_s_per_step"][0] / med,
-                                      REFERENCE["authors_casadi_ipopt_s_per_step"][1] / med],
         "speedup_vs_ipopt_all_candidates_same_process":
             float(np.median(ipopt_all)) / med if ipopt_all else None,
     }

@@ -20,9 +20,9 @@ import numpy as np
 from experiments._output import write_json
 from experiments.bench._machine import machine, timing_stats
 
-REFERENCE = {"thesis_qp_ms": "< 10 (average, Fig. 9.6)",
-             "public_code_ms_per_step": 35.0, "public_code_sysid_share": 0.81,
-             "public_code_qp_ms": 2.8, "target_ms_per_step": 5.0}
+#: The thesis' figure; the authors' RacingLMPC is not run by this bench (a figure of it
+#: measured on another day would not be a side-by-side ratio; docs/BENCHMARKS.md).
+REFERENCE = {"thesis_qp_ms": "< 10 (average, Fig. 9.6)", "target_ms_per_step": 5.0}
 
 
 def record_steps(track, cfg, laps: int):
