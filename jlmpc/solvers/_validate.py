@@ -42,6 +42,11 @@ RTOL = 1e-9
 #: Above this block size the PSD error message omits the smallest eigenvalue (cost).
 _EIG_REPORT_MAX = 1000
 
+#: A dense P up to this size is factorised whole: one small Cholesky (~0.1 ms) costs less than
+#: finding the blocks of its pattern (~0.8 ms: SciPy COO + connected components), e.g. per
+#: subproblem of the SQP (jlmpc.nlp.sqp).
+_DENSE_MAX = 64
+
 
 def tolerance(dtype) -> float:
     """The relative tolerance of the symmetry and PSD tests for P of this dtype."""
@@ -125,12 +130,14 @@ def _psd_error(S, tol) -> str | None:
     """None if symmetric S (dense or sparse) is PSD within tol (module docstring): the
     diagonal test, then one batched Cholesky per block size of the connected blocks of S's
     pattern (MPC costs: small blocks, or a diagonal and no factorisation at all); a dense S
-    with more than 10% nonzeros is factorised whole."""
+    with more than 10% nonzeros, or of size <= `_DENSE_MAX`, is factorised whole."""
     n = S.shape[0]
     if n == 0:
         return None
-    if not sp.issparse(S) and np.count_nonzero(S) > 0.1 * n * n:
+    if not sp.issparse(S) and (n <= _DENSE_MAX or np.count_nonzero(S) > 0.1 * n * n):
         scale = float(np.abs(S).max())
+        if scale == 0.0:                   # P = 0 (an LP)
+            return None
         d = np.diagonal(S)
         if d.min() < -tol * scale:
             i = int(np.argmin(d))

@@ -55,6 +55,17 @@ def _partition(l, u):
     return eq, fin_u & ~eq, fin_l & ~eq
 
 
+def dense_csc(M) -> sp.csc_matrix:
+    """Dense M [r, c] as CSC with its explicit zeros dropped, built directly from the nonzero
+    pattern (a few us; SciPy's generic dense conversion goes through COO and its checks, ~0.3
+    ms per matrix, which the SQP pays for each subproblem: docs/NLP.md)."""
+    M = np.asarray(M, dtype=np.float64)
+    cols, rows = np.nonzero(M.T)                 # column-major: CSC order
+    indptr = np.zeros(M.shape[1] + 1, np.int64)
+    np.cumsum(np.bincount(cols, minlength=M.shape[1]), out=indptr[1:])
+    return sp.csc_matrix((M[rows, cols], rows, indptr), shape=M.shape)
+
+
 def _stack_rows(A, eq, up, lo, nz):
     """[A_eq; A_up; -A_lo] as CSC (A dense or sparse)."""
     if A.shape[0] == 0:
@@ -63,7 +74,7 @@ def _stack_rows(A, eq, up, lo, nz):
         A = sp.csr_matrix(A, dtype=np.float64)
         A.eliminate_zeros()
         return sp.vstack([A[eq], A[up], -A[lo]], format="csc")
-    return sp.csc_matrix(np.vstack([A[eq], A[up], -A[lo]]))
+    return dense_csc(np.concatenate([A[eq], A[up], -A[lo]]))
 
 
 def _dense_or_symmetric(P):
@@ -121,7 +132,7 @@ class ClarabelSession:
                 Pu = sp.triu(Pd, format="csc")
                 Pu.eliminate_zeros()
             else:
-                Pu = sp.triu(sp.csc_matrix(Pd), format="csc")
+                Pu = dense_csc(np.triu(Pd))
             self._solver = clarabel.DefaultSolver(Pu, q, Ac, b, cones, self.settings.build())
             self._P_in, self._A_in, self._P_obj, self._key = P, A, Pd, key
             self.setups += 1
