@@ -17,6 +17,10 @@ from jlmpc.examples import dubins_first_trajectory, dubins_task
 from jlmpc.nlp import SQPSettings
 from jlmpc.policies.local_lmpc import LocalLMPC, learn_local
 
+#: Default tie-breaker (docs/NLP.md, "Why 17, and the `--progress` option"): the chosen
+#: candidate's plan is re-solved with progress * sum_k |x_k - x_F|^2, kept only if feasible.
+PROGRESS = 1e-2
+
 DESCRIPTION = ("Sec. 4.6.2: local LMPC (4.21) by SQP on the minimum-time Dubins car (4.26), "
                "N=6, K=10, last 2 iterations")
 
@@ -52,10 +56,11 @@ def add_arguments(parser):
                         help="QP backend of the SQP")
     parser.add_argument("--reg", type=nonneg_float, default=0.0,
                         help="reg * |u|^2 added to each FTOCP (thesis: none)")
-    parser.add_argument("--progress", type=nonneg_float, default=0.0,
-                        help="progress * sum_k |x_k - x_F|^2 added to each FTOCP: a tie-breaker "
-                             "among the equal-cost feasible plans (thesis: none; 1e-2 reaches "
-                             "the thesis' 16 steps, see docs/NLP.md)")
+    parser.add_argument("--progress", type=nonneg_float, default=PROGRESS,
+                        help="progress * sum_k |x_k - x_F|^2: a lexicographic tie-breaker "
+                             "among the chosen candidate's equal-cost feasible plans (default "
+                             f"{PROGRESS:g}: the thesis' 16 steps; 0: the plain FTOCP (4.21), "
+                             "17 steps; docs/NLP.md)")
     parser.add_argument("--norm", type=positive_float, default=2,
                         help="norm of the nearest-neighbour search (4.9) (thesis: 2)")
     parser.add_argument("--goal-tol", type=positive_float, default=1e-6,
@@ -100,7 +105,8 @@ def run(args) -> dict:
     st = np.array(step_times)
     thesis = THESIS["table_4_1_iteration_cost"]
     seventeen = ("17 is one of several feasible plans (16 is feasible for our model); which "
-                 "one the FTOCPs pick depends on the solver's path; --progress 1e-2 (a "
+                 "one the FTOCPs pick depends on the solver's path; --progress 1e-2 (the "
+                 "default; a "
                  "tie-breaker towards x_F) gives 16; docs/NLP.md")
     comparison = [
         row("iteration durations (steps), j = 0, 1, ...", durations,

@@ -25,17 +25,20 @@ from jlmpc.examples import tv_dubins_first_trajectory as dubins_first_trajectory
 DESCRIPTION = ("Ch. 5.6.1: Dubins obstacle avoidance, mixed-integer time-varying LMPC "
                "(Fig. 5.5-5.8)")
 CONFIGS = [(8, 1), (10, 2), (40, 3)]
+#: Default tie-breaker, as ch4-dubins' (docs/NLP.md, docs/TIME_VARYING.md).
+PROGRESS = 1e-2
 THESIS = {"converged_steps": 16, "first_steps": 39, "steps_before_braking": 8}
 
 
 def add_arguments(parser):
     parser.add_argument("--quick", action="store_true", help="2 configurations, 5 iterations")
     parser.add_argument("--iterations", type=positive_int, default=8)
-    parser.add_argument("--progress", type=nonneg_float, default=0.0,
-                        help="progress * sum_k |x_k - x_F|^2: a tie-breaker among the chosen "
-                             "candidate's feasible plans (re-solved by the SQP after the exact "
-                             "argmin; kept only if it passes the LM certificate); default 0 = "
-                             "the thesis' FTOCP (docs/TIME_VARYING.md)")
+    parser.add_argument("--progress", type=nonneg_float, default=PROGRESS,
+                        help="progress * sum_k |x_k - x_F|^2: a lexicographic tie-breaker "
+                             "among the chosen candidate's feasible plans (re-solved by the SQP "
+                             "after the exact argmin; kept only if it passes the LM "
+                             f"certificate); default {PROGRESS:g}: the thesis' 16 steps; 0: the "
+                             "plain FTOCP, 17 (docs/TIME_VARYING.md)")
 
 
 def _plots(runs, first, out):
@@ -100,7 +103,7 @@ def run(args) -> dict:
         elif conf_row["verdict"] == "differs":
             conf_row["note"] += ("; the 17-step closed loop is a fixed point: no stored state "
                                  "one step further along is reachable in N = 6 steps (checked "
-                                 "also with IPOPT); --progress 1e-2 reaches 16")
+                                 "also with IPOPT); the default --progress 1e-2 reaches 16")
     r = runs[0]
     ua = np.asarray(r["u_final"])[:, 1]
     first_brake = int(np.argmax(ua < 0)) if np.any(ua < 0) else len(ua)
