@@ -11,7 +11,9 @@ per-loop scans).
 The hull: the memory of a few LMPC iterations from x_S = [-15, 1]. On a machine with
 Clarabel these are learned (`jlmpc.learning.learn`, Clarabel) and saved next to --out; on a
 GPU machine without Clarabel pass --memory FILE (that .npz), or the script learns them with
-the JAX backend (`--learn-backend jax`, default when Clarabel is absent). Initial states:
+another host backend (`--learn-backend daqp|osqp`; default: the first of clarabel, daqp,
+osqp that is installed; `learn` runs on the host, so the JAX backends are not options).
+Initial states:
 random convex combinations of stored states (inside the convex safe set, so feasible).
 Reference (skippable with --no-cpu-baselines): the same closed loops one by one on the host
 with OSQP and with Clarabel, both on the K-multiplier form (4.19); reported: max relative
@@ -63,6 +65,21 @@ def host_closed_loop(solve, problem, x0, steps):
     return J
 
 
+#: host backends `learn` can use, in the order the default picks the first installed one
+LEARN_BACKENDS = ("clarabel", "daqp", "osqp")
+
+
+def learn_backend() -> str:
+    """The first installed of LEARN_BACKENDS (ValueError naming --memory when none is)."""
+    import importlib.util
+
+    for name in LEARN_BACKENDS:
+        if importlib.util.find_spec(name) is not None:
+            return name
+    raise ValueError("closed_loop_batch: no host QP solver (clarabel, daqp, osqp) to learn "
+                     "the hull with; pass --memory FILE (a .npz saved by a run elsewhere)")
+
+
 def learned_memory(problem, iterations, backend):
     """Memory after `iterations` LMPC iterations from X_START (capacity = longest loop)."""
     from jlmpc.learning import learn
@@ -100,7 +117,7 @@ def main(argv=None):
     ap.add_argument("--iterations", type=int, default=2, help="LMPC iterations in the hull")
     ap.add_argument("--eps", type=float, default=1e-8, help="ADMM eps_abs = eps_rel")
     ap.add_argument("--memory", default=None, help=".npz with the stored trajectories")
-    ap.add_argument("--learn-backend", default=None, choices=["clarabel", "jax"])
+    ap.add_argument("--learn-backend", default=None, choices=list(LEARN_BACKENDS))
     ap.add_argument("--reference", type=int, default=100,
                     help="closed loops re-run one by one with Clarabel for the agreement")
     ap.add_argument("--no-cpu-baselines", action="store_true")
@@ -128,7 +145,7 @@ def main(argv=None):
         xs = [d[f"x{j}"] for j in range(int(d["count"]))]
         us = [d[f"u{j}"] for j in range(int(d["count"]))]
     else:
-        backend = args.learn_backend or ("clarabel" if have_cpu else "jax")
+        backend = args.learn_backend or learn_backend()
         xs, us = learned_memory(problem, args.iterations, backend)
         out.parent.mkdir(parents=True, exist_ok=True)
         np.savez(out.with_suffix(".memory.npz"), count=len(xs),

@@ -12,6 +12,9 @@ loop). Default accuracy mode: ADMM to 1e-7 (float64) / 1e-4 (float32) without po
 Accuracy: max relative objective error against Clarabel (tight) on a subsample.
 OSQP runs twice: eps 1e-6 with polishing (its most accurate) and eps 1e-7 without (the JAX
 settings); it updates q, l, u and warm-starts between problems (its best case for MPC).
+DAQP (through the solver layer, a persistent session: working-set warm start), PIQP (its
+dense solver, updated per problem) and qpax (vmap of its JAX interior point, one jitted
+call) beside them when installed (`time_piqp`, `time_qpax`).
 
     python experiments/bench/qp_batch.py                      # full, CPU baselines included
     python experiments/bench/qp_batch.py --quick
@@ -139,6 +142,83 @@ def time_cpu_loop(backend, settings, P, q, A, L, U):
     return out, (time.perf_counter() - t0) / L.shape[0]
 
 
+def split_rows(l, u):
+    """Row masks of the shared structure: equalities (l = u in every problem), and the
+    finite upper / lower sides of the others (the peers' own forms)."""
+    from jlmpc.solvers import INF
+
+    eq = np.all(l == u, axis=0) & np.all(np.abs(u) < INF, axis=0)
+    up = ~eq & np.all(u < INF, axis=0)
+    lo = ~eq & np.all(l > -INF, axis=0)
+    return eq, up, lo
+
+
+def time_piqp(P, q, A, L, U):
+    """PIQP's dense solver (`piqp.DenseSolver`: eq. rows A z = b, two-sided h_l <= G z <= h_u),
+    set up once and updated with each problem's b, h_l, h_u (its best case for MPC); None if
+    piqp is not installed. Returns (objectives, statuses, seconds per QP)."""
+    try:
+        import piqp
+    except ImportError:
+        return None
+    from jlmpc.solvers import INF
+
+    eq, _, _ = split_rows(L, U)
+    G = A[~eq]
+    big = 1e30
+    hl = np.where(L[:, ~eq] <= -INF, -big, L[:, ~eq])
+    hu = np.where(U[:, ~eq] >= INF, big, U[:, ~eq])
+    solver = piqp.DenseSolver()
+    solver.settings.verbose = False
+    solver.setup(P, q, A[eq], L[0, eq], G, hl[0], hu[0])
+    obj, status = [], []
+    t0 = time.perf_counter()
+    for b in range(L.shape[0]):
+        if b:
+            solver.update(b=L[b, eq], h_l=hl[b], h_u=hu[b])
+        st = solver.solve()
+        status.append(0 if st == piqp.PIQP_SOLVED else int(st.value) if hasattr(st, "value")
+                      else 1)
+        x = np.asarray(solver.result.x)
+        obj.append(0.5 * x @ P @ x + q @ x)
+    return np.array(obj), status, (time.perf_counter() - t0) / L.shape[0]
+
+
+def time_qpax(P, q, A, L, U, tol=1e-8, repeats=3, reg=1e-9):
+    """qpax (JAX primal-dual interior point; eq. rows A z = b, G z <= h; its retraction-manifold
+    backend "i", which converges here where the default "e" stops at its iteration limit)
+    batched by `vmap`, one jitted call after a compile; None if qpax is not installed. qpax
+    needs a positive definite cost: it gets P + reg I (this P is singular, x_N has no cost;
+    with reg = 0 it returns NaN), the objective is evaluated with P. Returns (objectives,
+    converged flags, seconds per QP)."""
+    try:
+        import qpax
+    except ImportError:
+        return None
+    eq, up, lo = split_rows(L, U)
+    G = np.concatenate([A[up], -A[lo]])
+    H = np.concatenate([U[:, up], -L[:, lo]], axis=1)
+    Aeq, Beq = A[eq], L[:, eq]
+    Preg = P + reg * np.eye(P.shape[0])
+
+    @jax.jit
+    def run(Beq, H):
+        def one(b, h):
+            return qpax.solve_qp(Preg, q, Aeq, b, G, h, solver_tol=tol, backend="i")
+        x, _, _, _, conv, _ = jax.vmap(one)(Beq, H)
+        return x, conv
+
+    jax.block_until_ready(run(Beq, H))
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        x, conv = jax.block_until_ready(run(Beq, H))
+        best = min(best, time.perf_counter() - t0)
+    x = np.asarray(x, np.float64)
+    obj = 0.5 * np.einsum("bi,ij,bj->b", x, P, x) + x @ q
+    return obj, np.asarray(conv), best / L.shape[0]
+
+
 def status_counts(statuses):
     vals, cnt = np.unique(np.asarray(statuses), return_counts=True)
     return {int(v): int(c) for v, c in zip(vals, cnt)}
@@ -242,10 +322,13 @@ def main(argv=None):
                   f"err {row.get('max_rel_obj_error_vs_clarabel')}", flush=True)
     if have_cpu:
         cpu_sizes = sorted({min(B, loop_max) for B in sizes})
+        from jlmpc.solvers import DAQPSettings
+
         for name, sett in (("osqp", OSQPSettings(eps_abs=1e-6, eps_rel=1e-6)),
                            ("osqp", OSQPSettings(eps_abs=1e-7, eps_rel=1e-7, polishing=False,
                                                  refine_eps=None)),
-                           ("clarabel", ClarabelSettings())):
+                           ("clarabel", ClarabelSettings()),
+                           ("daqp", DAQPSettings())):
             for n in cpu_sizes:
                 out, per = time_cpu_loop(name, sett, P, q, A, L_all[:n], U_all[:n])
                 k = min(n, sample)
@@ -262,6 +345,23 @@ def main(argv=None):
                 print(f"{name:8s} loop n={n:>5d} eps {eps_s}: {per * 1e6:9.2f} us/QP, "
                       f"err {err.max():.2e}",
                       flush=True)
+        for n in cpu_sizes:            # peers outside the solver layer (if installed)
+            for name, fn in (("piqp", time_piqp), ("qpax", time_qpax)):
+                r = fn(P, q, A, L_all[:n], U_all[:n])
+                if r is None:
+                    print(f"{name}: not installed; skipped", flush=True)
+                    continue
+                obj, flags, per = r
+                k = min(n, sample)
+                ok = ref_status[:k] == 0
+                err = np.abs(obj[:k][ok] - ref_obj[:k][ok]) / np.maximum(
+                    1.0, np.abs(ref_obj[:k][ok]))
+                payload["cpu"].append({"solver": name, "problems_timed": n,
+                                       "seconds_per_qp": per, "qps_per_second": 1 / per,
+                                       "statuses_or_converged": status_counts(flags),
+                                       "max_rel_obj_error_vs_clarabel": float(err.max())})
+                print(f"{name:8s} {'vmap' if name == 'qpax' else 'loop'} n={n:>5d}: "
+                      f"{per * 1e6:9.2f} us/QP, err {err.max():.2e}", flush=True)
     from experiments._output import write_json
 
     write_json(Path(args.out), payload)
