@@ -1,0 +1,29 @@
+"""The compatibility edits of experiments/bench/reference.py on a stand-in clone."""
+
+import pytest
+
+from experiments.bench.reference import EditError, prepare, python3_prints
+
+
+def test_python3_prints_and_tabs():
+    src = "def f():\n\tprint \"a\", 1\n\tprint\n\tprint(2)\n        x = 1 # print y\n"
+    out = python3_prints(src)
+    assert out == ("def f():\n        print(\"a\", 1)\n        print()\n        print(2)\n"
+                   "        x = 1 # print y\n")
+    compile(out, "f", "exec")
+
+
+def test_prepare_patches_a_copy_only(tmp_path):
+    clone = tmp_path / "LMPC"
+    (clone / "LinearLMPC").mkdir(parents=True)
+    main = ("import matplotlib\nmatplotlib.use('TkAgg')\ndef main():\n"
+            "\tprint(\"Starting LMPC\")\n\tN = 100 # Set a very long horizon to fake\n")
+    (clone / "LinearLMPC" / "main.py").write_text(main)
+    dst = prepare(clone, tmp_path / "tmp", "clqr")
+    text = (dst / "main.py").read_text()
+    assert "matplotlib.use('Agg')" in text and "JLMPC_BENCH loop_s" in text
+    compile(text, "main.py", "exec")
+    assert (clone / "LinearLMPC" / "main.py").read_text() == main      # the clone untouched
+    (clone / "LinearLMPC" / "main.py").write_text("print(1)\n")        # another version
+    with pytest.raises(EditError, match="TkAgg"):
+        prepare(clone, tmp_path / "tmp2", "clqr")
