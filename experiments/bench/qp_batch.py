@@ -12,7 +12,8 @@ loop). Default accuracy mode: ADMM to 1e-7 (float64) / 1e-4 (float32) without po
 Accuracy: max relative objective error against Clarabel (tight) on a subsample.
 OSQP runs twice: eps 1e-6 with polishing (its most accurate) and eps 1e-7 without (the JAX
 settings); it updates q, l, u and warm-starts between problems (its best case for MPC).
-DAQP (through the solver layer, a persistent session: working-set warm start), PIQP (its
+DAQP (through the solver layer, a persistent session: working-set warm start; and its own
+`daqp.Model` with nothing around it, "daqp-raw"), PIQP (its
 dense solver, updated per problem) and qpax (vmap of its JAX interior point, one jitted
 call) beside them when installed (`time_piqp`, `time_qpax`).
 
@@ -184,6 +185,35 @@ def time_piqp(P, q, A, L, U):
     return np.array(obj), status, (time.perf_counter() - t0) / L.shape[0]
 
 
+def time_daqp_raw(P, q, A, L, U):
+    """DAQP's own Python interface (`daqp.Model`, no solver layer around it): set up once,
+    then per problem `update(blower=, bupper=)` and `solve()` from the previous working set;
+    None if daqp is not installed. Returns (objectives, statuses, seconds per QP)."""
+    try:
+        import daqp
+    except ImportError:
+        return None
+    from jlmpc.solvers import INF
+
+    eq, _, _ = split_rows(L, U)
+    sense = np.where(eq, 5, 0).astype(np.intc)
+    bl = np.clip(np.where(L <= -INF, -1e30, L), -1e30, 1e30)
+    bu = np.clip(np.where(U >= INF, 1e30, U), -1e30, 1e30)
+    H, f, Ad = (np.ascontiguousarray(a, np.float64) for a in (P, q, A))
+    m = daqp.Model()
+    m.setup(H, f.copy(), Ad, bu[0].copy(), bl[0].copy(), sense)
+    obj, status = [], []
+    t0 = time.perf_counter()
+    for b in range(L.shape[0]):
+        if b:
+            m.update(blower=bl[b], bupper=bu[b])
+        x, _, flag, _ = m.solve()
+        status.append(0 if flag == 1 else int(flag))
+        x = np.asarray(x)
+        obj.append(0.5 * x @ P @ x + q @ x)
+    return np.array(obj), status, (time.perf_counter() - t0) / L.shape[0]
+
+
 def time_qpax(P, q, A, L, U, tol=1e-8, repeats=3, reg=1e-9):
     """qpax (JAX primal-dual interior point; eq. rows A z = b, G z <= h; its retraction-manifold
     backend "i", which converges here where the default "e" stops at its iteration limit)
@@ -346,7 +376,8 @@ def main(argv=None):
                       f"err {err.max():.2e}",
                       flush=True)
         for n in cpu_sizes:            # peers outside the solver layer (if installed)
-            for name, fn in (("piqp", time_piqp), ("qpax", time_qpax)):
+            for name, fn in (("daqp-raw", time_daqp_raw), ("piqp", time_piqp),
+                             ("qpax", time_qpax)):
                 r = fn(P, q, A, L_all[:n], U_all[:n])
                 if r is None:
                     print(f"{name}: not installed; skipped", flush=True)
