@@ -13,14 +13,24 @@ and runs, alternating, `runs` times each:
 * `dubins`: the authors' `NonlinearLMPC/DubinsObstacleAvoidance_SampledSafeSet/main.py`
   (CasADi + IPOPT, 6 iterations) beside `jlmpc run ch4-dubins` (10 iterations, Table 4.1):
   whole command, closed-loop steps, and time per step (theirs: the LMPC solve times the
-  script itself stores in storedData/meanTimeLMPC_P_40.txt; ours: step_time_s).
+  script itself stores in storedData/meanTimeLMPC_P_40.txt; ours: step_time_s);
+* `racing` (needs `--racing`, a clone of https://github.com/urosolia/RacingLMPC): their
+  `src/main.py` (PID, MPC, TV-MPC laps, then `--racing-laps` LMPC laps; OSQP) with its
+  `LMPC.solve` timed (sys-ID + QP build + solve, one control step) beside
+  `python -m experiments.bench.racing_step --backends osqp` (the same three parts of our
+  racing LMPC step, replayed from a recorded race on the bicycle plant): median per step.
 
 Edits to the copy (each must apply, else the script stops and names it):
 
 * LinearLMPC/main.py: `matplotlib.use('TkAgg')` -> `'Agg'` (no display); the two timing
   prints (measurement only);
 * the Dubins folder: Python 2 `print x` statements -> `print(x)`; tabs expanded to 8 columns
-  (Python 2's rule, so the indentation means what it meant; Python 3 rejects the mix).
+  (Python 2's rule, so the indentation means what it meant; Python 3 rejects the mix);
+* RacingLMPC's src: a dataclass field default `np.array((n, n))` -> None (Python 3.11
+  rejects mutable defaults; the field is always set), NumPy 2's `int()` of a 1-element array
+  (`[0]` -> `[0][0]`) and `array == []` (-> `len(...) == 0`); `Laps = 40 + numSS_it` ->
+  `--racing-laps` + numSS_it (measurement length); a timer around `LMPC.solve` and a
+  `return` before the plots and animation (measurement only).
 
 Both sides run as separate processes (`subprocess`, wall time around each), warnings off
 (`PYTHONWARNINGS=ignore`: CVXPY warns on each `*` matmul, 5000 times). Ours first runs once
@@ -64,6 +74,35 @@ CLQR_EDITS = [
 ]
 
 
+RACING_TAG = "JLMPC_BENCH lmpc_step_s"
+RACING_TIMER = '''import time as _jt
+_jt_times = []
+_jt_solve = LMPC.solve
+def _jt_timed(self, *a, **k):
+    _t = _jt.perf_counter()
+    _r = _jt_solve(self, *a, **k)
+    _jt_times.append(_jt.perf_counter() - _t)
+    return _r
+LMPC.solve = _jt_timed
+
+def main():'''
+
+
+def racing_edits(laps: int):
+    """(file, old, new) edits of RacingLMPC's src (module docstring)."""
+    ctrl = "fnc/controller/PredictiveControllers.py"
+    return [
+        (ctrl, "Q: np.array = field(default=np.array((n, n)))",
+         "Q: np.array = field(default=None)"),
+        (ctrl, "if self.xPred == []:", "if len(self.xPred) == 0:"),
+        ("initControllerParameters.py", "Laps       = 40+numSS_it", f"Laps = {laps}+numSS_it"),
+        ("main.py", "def main():", RACING_TIMER),
+        ("main.py", '    print("===== Start Plotting")',
+         f'    print("{RACING_TAG}", float(np.median(_jt_times)), float(np.mean(_jt_times)), '
+         'len(_jt_times)); return'),
+    ]
+
+
 class EditError(RuntimeError):
     """A compatibility edit did not apply to the user's clone (another version of it)."""
 
@@ -88,18 +127,29 @@ def python3_prints(text: str) -> str:
     return "\n".join(out) + "\n"
 
 
-def prepare(clone: Path, tmp: Path, which: str) -> Path:
+def prepare(clone: Path, tmp: Path, which: str, racing_laps: int = 3) -> Path:
     """A patched copy of the workload's folder of the clone; returns the folder to run in."""
-    sub = CLQR_DIR if which == "clqr" else DUBINS_DIR
+    sub = {"clqr": CLQR_DIR, "dubins": DUBINS_DIR, "racing": "src"}[which]
     src = clone / sub
     if not (src / "main.py").is_file():
-        raise SystemExit(f"reference: argument --lmpc: {src / 'main.py'} not found "
-                         "(expected a clone of https://github.com/urosolia/LMPC)")
+        repo = "RacingLMPC" if which == "racing" else "LMPC"
+        arg = "--racing" if which == "racing" else "--lmpc"
+        raise SystemExit(f"reference: argument {arg}: {src / 'main.py'} not found "
+                         f"(expected a clone of https://github.com/urosolia/{repo})")
     dst = tmp / which
     shutil.copytree(src, dst, ignore=shutil.ignore_patterns("*.png", "*.gif", ".git"))
     if which == "clqr":
         for fname, old, new in CLQR_EDITS:
             _replace(dst / fname, old, new)
+    elif which == "racing":
+        for fname, old, new in racing_edits(racing_laps):
+            _replace(dst / fname, old, new)
+        track = dst / "fnc" / "simulator" / "Track.py"
+        text = track.read_text()
+        old = "i = int(np.where(np.squeeze(index))[0])"
+        if old not in text:
+            raise EditError(f"{track}: expected {old!r}; is this urosolia/RacingLMPC?")
+        track.write_text(text.replace(old, "i = int(np.where(np.squeeze(index))[0][0])"))
     else:
         for f in dst.glob("*.py"):
             f.write_text(python3_prints(f.read_text()))
@@ -123,6 +173,11 @@ def reference_run(which: str, folder: Path, python: str, env, timeout) -> dict:
     if which == "clqr":
         m = re.search(rf"{LOOP_TAG} ([0-9.eE+-]+)", out)
         r["loop_s"] = float(m.group(1)) if m else None
+    elif which == "racing":
+        m = re.search(rf"{RACING_TAG} ([0-9.eE+-]+) ([0-9.eE+-]+) ([0-9]+)", out)
+        if m:
+            r.update(step_s=float(m.group(1)), mean_step_s=float(m.group(2)),
+                     steps=int(m.group(3)))
     else:
         steps = out.count("State trajectory at time")
         rows = [list(map(float, ln.split())) for ln in
@@ -136,6 +191,15 @@ def reference_run(which: str, folder: Path, python: str, env, timeout) -> dict:
 
 
 def ours_run(which: str, out: Path, env, timeout, extra) -> dict:
+    if which == "racing":
+        out.mkdir(parents=True, exist_ok=True)
+        wall, _ = _run([sys.executable, "-m", "experiments.bench.racing_step", "--backends",
+                        "osqp", "--out", str(out / "racing_step.json"), *extra], ROOT, env,
+                       timeout)
+        osqp = json.loads((out / "racing_step.json").read_text())["backends"]["osqp"]
+        return {"wall_s": wall, "step_s": osqp["total"]["median_ms"] / 1e3,
+                "mean_step_s": osqp["total"]["mean_ms"] / 1e3,
+                "steps": osqp["total"]["n"]}
     name = "ch4-clqr" if which == "clqr" else "ch4-dubins"
     wall, _ = _run([sys.executable, "-m", "experiments.cli", "run", name, "--out", str(out),
                     "--quiet", *extra], ROOT, env, timeout)
@@ -157,7 +221,11 @@ def _median(runs, key):
 
 
 def compare(which: str, args, tmp: Path) -> dict:
-    folder = prepare(args.lmpc, tmp, which)
+    if which == "racing" and args.racing is None:
+        raise SystemExit("reference: the racing workload needs --racing PATH (a clone of "
+                         "https://github.com/urosolia/RacingLMPC)")
+    clone = args.racing if which == "racing" else args.lmpc
+    folder = prepare(clone, tmp, which, args.racing_laps)
     ref_env = {**os.environ, "PYTHONWARNINGS": "ignore", "MPLBACKEND": "Agg"}
     ours_env = {**os.environ, "PYTHONWARNINGS": "ignore", "MPLBACKEND": "Agg",
                 "JLMPC_JAX_CACHE": str(tmp / f"jax-cache-{which}")}
@@ -165,7 +233,8 @@ def compare(which: str, args, tmp: Path) -> dict:
     if args.single_thread:
         for e in (ref_env, ours_env):
             e["OPENBLAS_NUM_THREADS"] = e["OMP_NUM_THREADS"] = "1"
-    extra = args.clqr_args if which == "clqr" else args.dubins_args
+    extra = {"clqr": args.clqr_args, "dubins": args.dubins_args,
+             "racing": args.racing_args}[which]
     print(f"[{which}] ours, cold compilation cache ...", flush=True)
     cold = ours_run(which, tmp / f"ours-{which}", ours_env, args.timeout, extra)
     ref, ours = [], []
@@ -174,8 +243,9 @@ def compare(which: str, args, tmp: Path) -> dict:
         ours.append(ours_run(which, tmp / f"ours-{which}", ours_env, args.timeout, extra))
         print(f"[{which}] run {k + 1}/{args.runs}: authors {ref[-1]['wall_s']:.2f} s, ours "
               f"{ours[-1]['wall_s']:.2f} s", flush=True)
-    keys = ["wall_s", "loop_s"] if which == "clqr" else ["wall_s", "per_step_s",
-                                                          "wall_per_step_s", "steps"]
+    keys = {"clqr": ["wall_s", "loop_s"],
+            "dubins": ["wall_s", "per_step_s", "wall_per_step_s", "steps"],
+            "racing": ["step_s", "mean_step_s"]}[which]
     summary = {}
     for key in keys:
         a, b = _median(ref, key), _median(ours, key)
@@ -196,7 +266,15 @@ def main(argv=None) -> dict:
                    help="path to your clone of https://github.com/urosolia/LMPC")
     p.add_argument("--python", default=sys.executable,
                    help="interpreter for the authors' code (needs cvxpy, ecos, casadi, dill)")
-    p.add_argument("--only", nargs="+", choices=["clqr", "dubins"], default=["clqr", "dubins"])
+    p.add_argument("--racing", type=Path, default=None,
+                   help="path to your clone of https://github.com/urosolia/RacingLMPC (adds "
+                        "the racing workload; its interpreter needs cvxopt and osqp)")
+    p.add_argument("--racing-laps", type=int, default=3,
+                   help="LMPC laps of the authors' racing main (theirs: 40)")
+    p.add_argument("--racing-args", type=shlex.split, default=[],
+                   help="extra arguments of experiments.bench.racing_step, one string")
+    p.add_argument("--only", nargs="+", choices=["clqr", "dubins", "racing"], default=None,
+                   help="default: clqr and dubins, and racing when --racing is given")
     p.add_argument("--runs", type=int, default=3)
     p.add_argument("--timeout", type=float, default=1800.0, help="seconds per run")
     p.add_argument("--single-thread", action="store_true",
@@ -208,6 +286,10 @@ def main(argv=None) -> dict:
     p.add_argument("--out", type=Path, default=Path("results/bench/reference.json"))
     args = p.parse_args(argv)
     args.lmpc = args.lmpc.expanduser().resolve()
+    if args.racing is not None:
+        args.racing = args.racing.expanduser().resolve()
+    if args.only is None:
+        args.only = ["clqr", "dubins"] + (["racing"] if args.racing is not None else [])
     from experiments.bench._machine import machine
 
     out = {"machine": machine(), "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
@@ -218,7 +300,8 @@ def main(argv=None) -> dict:
     print(f"\n{'workload':34s} {'authors':>10s} {'ours':>10s} {'ratio':>8s}")
     labels = {"wall_s": "whole command (s)", "loop_s": "learning loop, warm (s)",
               "per_step_s": "time per step (s, solve)", "wall_per_step_s":
-              "whole command per step (s)", "steps": "closed-loop steps"}
+              "whole command per step (s)", "steps": "closed-loop steps",
+              "step_s": "control step, median (s)", "mean_step_s": "control step, mean (s)"}
     for which, res in out["workloads"].items():
         for key, v in res["median"].items():
             a, b, r = v["authors"], v["ours"], v["ratio"]

@@ -27,3 +27,22 @@ def test_prepare_patches_a_copy_only(tmp_path):
     (clone / "LinearLMPC" / "main.py").write_text("print(1)\n")        # another version
     with pytest.raises(EditError, match="TkAgg"):
         prepare(clone, tmp_path / "tmp2", "clqr")
+
+
+def test_prepare_racing_edits(tmp_path):
+    src = tmp_path / "RacingLMPC" / "src"
+    (src / "fnc" / "controller").mkdir(parents=True)
+    (src / "fnc" / "simulator").mkdir(parents=True)
+    (src / "main.py").write_text("import numpy as np\nclass LMPC:\n    def solve(self):\n"
+                                 "        pass\ndef main():\n    print(\"===== Start Plotting\")\n")
+    (src / "initControllerParameters.py").write_text("Laps       = 40+numSS_it\n")
+    (src / "fnc" / "controller" / "PredictiveControllers.py").write_text(
+        "Q: np.array = field(default=np.array((n, n)))\nif self.xPred == []:\n")
+    (src / "fnc" / "simulator" / "Track.py").write_text(
+        "i = int(np.where(np.squeeze(index))[0])\n")
+    dst = prepare(tmp_path / "RacingLMPC", tmp_path / "tmp", "racing", racing_laps=2)
+    assert "Laps = 2+numSS_it" in (dst / "initControllerParameters.py").read_text()
+    main = (dst / "main.py").read_text()
+    assert "LMPC.solve = _jt_timed" in main and "JLMPC_BENCH lmpc_step_s" in main
+    compile(main, "main.py", "exec")
+    assert "[0][0])" in (dst / "fnc" / "simulator" / "Track.py").read_text()
