@@ -306,8 +306,9 @@ def run_track(args, name: str) -> dict:
                 if summ["track_violations"] else ""),
             row(f"{plant}: step time median [ms]", summ["step_ms"]["total_median"], 10.0,
                 AtMost(), f"p95 {summ['step_ms']['total_p95']:.2f} ms; sys-ID + build + "
-                          "solve + host; thesis: QP < 10 ms (the authors' RacingLMPC is not "
-                          "timed side by side yet: docs/BENCHMARKS.md)"),
+                          "solve + host; thesis: QP < 10 ms (the authors' RacingLMPC step is "
+                          "timed side by side by experiments/bench/reference.py: "
+                          "docs/BENCHMARKS.md)"),
             row(f"{plant}: max lane / terminal slack",
                 [summ["lane_slack"]["max"], summ["terminal_slack"]["max"]],
                 note="soft constraints (ours); lane slack in the plan, not the closed loop"),

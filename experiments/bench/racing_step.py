@@ -20,8 +20,8 @@ import numpy as np
 from experiments._output import write_json
 from experiments.bench._machine import machine, timing_stats
 
-#: The thesis' figure; the authors' RacingLMPC is not run by this bench (a figure of it
-#: measured on another day would not be a side-by-side ratio; docs/BENCHMARKS.md).
+#: The thesis' figure; the authors' RacingLMPC is run beside this bench by
+#: experiments/bench/reference.py --racing (docs/BENCHMARKS.md), not here.
 REFERENCE = {"thesis_qp_ms": "< 10 (average, Fig. 9.6)", "target_ms_per_step": 5.0}
 
 
