@@ -61,24 +61,30 @@ def run(args) -> dict:
         _progress.note(args, f"ch7-iterative: iteration {j}: cost {costs[-1]:.4f}, "
                              f"Q^(j-1)(x0) {q_at_x0[-1]:.4f}, {times[-1]:.1f} s")
     bound_ok = [c <= q + 1e-6 * max(1.0, q) for c, q in zip(costs[1:], q_at_x0)]
+    from jlmpc.policy_robust.bounds import nominal_optimum
+
+    lower = nominal_optimum(problem, x0).cost       # w = 0 optimum: J^j(x0) >= it for every j
+    above_lower = all(c >= lower - 1e-6 * max(1.0, lower) for c in costs)
     nonincr = all(b <= a + 1e-6 * max(1.0, a) for a, b in zip(costs, costs[1:]))
     g, Qg, _ = _ch7.q_grid([history[0], history[-1]])
     q_ok = bool(np.all((Qg[1] <= Qg[0] + 1e-6 * (1 + np.abs(Qg[0])))[np.isfinite(Qg[0])]))
     _plot(args.out, history, loops, g, Qg)
     note = (f"iteration 0 is our tube MPC (horizon {N0}), not the thesis' unspecified robust "
-            "MPC; "
-            "our costs are about 4x lower than Table 7.1 at every iteration, the cause is not "
-            "identified (same system, cost weights, x0; O and K of Chapter 6)")
+            f"MPC; under the typeset h = 10|x|_O + |u|_KO no controller can cost less than the "
+            f"w = 0 optimum {lower:.4f}, ~4x below Table 7.1; the thesis' numbers fit a squared "
+            "cost (docs/POLICY_ROBUST.md, 'Table 7.1 gap')")
     comparison = [
         row("Table 7.1: iteration cost J^j(x0)", [round(c, 4) for c in costs],
             THESIS["iteration_cost"][:len(costs)], Close(rtol=0.01), note),
         row("non-increasing iteration cost", nonincr, True, Holds(nonincr, "J^{j+1} <= J^j")),
+        row("J^j(x0) >= the w = 0 optimum (lower bound)", above_lower, True,
+            Holds(above_lower, f"every iteration; bound {lower:.4f}")),
         row("Theorem 19: J^j(x0) <= Q^{j-1}(x0)", all(bound_ok), True,
             Holds(all(bound_ok), "every LMPC iteration")),
         row("Q^last <= Q^first on CS^first (grid)", q_ok, True, Holds(q_ok, "41x41 grid")),
     ]
     return {"iteration_cost": costs, "lmpc_cost_at_x0": lmpc_costs,
-            "q_prev_at_x0": q_at_x0, "iteration0_horizon": N0,
+            "q_prev_at_x0": q_at_x0, "iteration0_horizon": N0, "nominal_lower_bound": lower,
             "safe_set_columns": [h.size for h in history], "iteration_seconds": times,
             "thesis": THESIS, "comparison": comparison}
 
