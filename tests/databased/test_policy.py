@@ -37,6 +37,13 @@ def data(problem):
     return policy_data(add_iteration(empty_memory(1, len(x), 2, 1), problem.cost, x, u))
 
 
+@pytest.fixture(scope="module")
+def batch(data):
+    """data_policy_batch on the JAX interior point, jitted once for the module's BATCH shape
+    (an eager call compiles its vmapped while-loop anew every time)."""
+    return jax.jit(lambda Z: data_policy_batch(data, Z))
+
+
 def _in_hull(rng, data, count):
     pts = np.asarray(data.x)[np.asarray(data.mask)]
     return np.stack([rng.dirichlet(np.ones(3)) @ pts[rng.choice(len(pts), 3, replace=False)]
@@ -66,14 +73,14 @@ def test_value_and_input_equal_the_primal_lp_solved_by_clarabel(data):
         np.testing.assert_allclose(s.u, u_ref, atol=10 * TOL)
 
 
-def test_proposition_1_next_state_in_cs_and_input_in_u(problem, data):
+def test_proposition_1_next_state_in_cs_and_input_in_u(problem, data, batch):
     A, B = np.asarray(problem.system.A), np.asarray(problem.system.B)
     X = _in_hull(np.random.default_rng(1), data, BATCH)
-    s = data_policy_batch(data, X)
+    s = batch(X)
     assert np.all(np.asarray(usable(s.status)))
     u = np.asarray(s.u)
     assert np.all(np.asarray(problem.input_set.contains(u, tol=1e-7)))
-    s_next = data_policy_batch(data, X @ A.T + u @ B.T)
+    s_next = batch(X @ A.T + u @ B.T)
     assert np.all(np.asarray(usable(s_next.status)))            # x+ in CS^M
     # and the Lyapunov decrease (10.16): Q(x+) <= Q(x) - h(x, u)
     h = np.sum(X ** 2, 1) + np.sum(u ** 2, 1)
@@ -96,17 +103,19 @@ def test_proposition_3_realised_cost_at_most_q(problem, data):
         assert x @ x <= 1e-10 and J <= Q0 + TOL * max(1.0, Q0)
 
 
-def test_batched_equals_host_equals_a_loop_and_jit_vmap(data):
+def test_batched_equals_host_equals_a_loop_and_jit_vmap(data, batch):
     X = _in_hull(np.random.default_rng(3), data, BATCH)
-    b = data_policy_batch(data, X)
+    b = data_policy_batch(data, X)             # the eager call, once
+    np.testing.assert_allclose(np.asarray(batch(X).value), np.asarray(b.value), rtol=1e-12)
     host = data_policy_batch(data, X, backend="daqp")
-    loop = [data_policy(data, jnp.asarray(x)) for x in X]
+    loop = [data_policy(data, jnp.asarray(x)) for x in X[:6]]     # eager: one compile each
     vm = jax.jit(jax.vmap(lambda x: data_policy(data, x)))(jnp.asarray(X))
     np.testing.assert_allclose(np.asarray(b.value), np.asarray(vm.value), rtol=1e-9)
     np.testing.assert_allclose(np.asarray(b.u), np.asarray(vm.u), atol=1e-9)
     np.testing.assert_allclose(np.asarray(b.value), np.asarray(host.value), rtol=0, atol=TOL)
     np.testing.assert_allclose(np.asarray(b.u), np.asarray(host.u), atol=10 * TOL)
-    np.testing.assert_allclose(np.asarray(b.value), [float(s.value) for s in loop], rtol=1e-9)
+    np.testing.assert_allclose(np.asarray(b.value)[:6], [float(s.value) for s in loop],
+                               rtol=1e-9)
 
 
 @pytest.mark.parametrize("backend", ["daqp", "jax-ipm", "clarabel"])
