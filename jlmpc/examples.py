@@ -76,32 +76,38 @@ def clqr_first_trajectory(problem: LinearProblem, x0=CLQR_START, N: int = 10,
     return traj
 
 
-def clqr_optimum(problem: LinearProblem, x0=CLQR_START, N: int = 100) -> dict:
-    """The infinite-horizon optimum of (4.25), independently of the LMPC: a horizon-N QP with
-    the unconstrained LQR cost-to-go x'P x (DARE) as terminal cost, solved by Clarabel. Exact
-    when the constraints are inactive after step N; checked by also solving with the
-    terminal constraint x_N = 0 (an upper bound) and 2N. Returns the three values and the
-    optimal states "x" [N+1, n]."""
-    A, B = np.asarray(problem.system.A), np.asarray(problem.system.B)
-    Q, R = np.asarray(problem.cost.Q), np.asarray(problem.cost.R)
-    P = scipy.linalg.solve_discrete_are(A, B, Q, R)
-    n = problem.system.n
+def dare_tail_optimum(system: LinearSystem, cost, X, U, N: int, qp_of, where: str) -> dict:
+    """The infinite-horizon optimum of a constrained LQR, independently of any LMPC: the
+    horizon-N QP with the unconstrained LQR cost-to-go x'P x (DARE) as terminal cost, solved by
+    Clarabel; exact when the constraints are inactive after step N, checked by also solving
+    with horizon 2N and with the terminal constraint x_N = 0 (an upper bound). qp_of(mpc) ->
+    ((P, q, A, l, u), layout): the QP of each `MPC` (e.g. `mpc.qp(x0)`). Returns
+    {"dare_terminal", "dare_terminal_2N", "zero_terminal"} and the first's states "x" [N+1, n]
+    and inputs "u" [N, m]."""
+    A, B = np.asarray(system.A), np.asarray(system.B)
+    P = scipy.linalg.solve_discrete_are(A, B, np.asarray(cost.Q), np.asarray(cost.R))
+    n = system.n
     out = {}
     for name, terminal, horizon in (
             ("dare_terminal", TerminalSet(box(-np.inf, np.inf, dim=n), P), N),
             ("dare_terminal_2N", TerminalSet(box(-np.inf, np.inf, dim=n), P), 2 * N),
             ("zero_terminal", TerminalSet(box(0.0, 0.0, dim=n)), N)):
-        mpc = MPC(problem.system, problem.cost, problem.state_set, problem.input_set, horizon,
-                  terminal)
-        qp, lay = mpc.qp(jnp.asarray(x0))
+        qp, lay = qp_of(MPC(system, cost, X, U, horizon, terminal))
         res = solve_qp(*qp, backend="clarabel")
         if not usable(res.status):
-            raise RuntimeError(f"clqr_optimum ({name}): status {Status(res.status).name}")
+            raise RuntimeError(f"{where} ({name}): status {Status(res.status).name}")
         out[name] = float(res.obj)
         if name == "dare_terminal":
-            out["x"] = lay.states(res.x)
-            out["u"] = lay.inputs(res.x)
+            out["x"] = np.asarray(lay.states(res.x))
+            out["u"] = np.asarray(lay.inputs(res.x))
     return out
+
+
+def clqr_optimum(problem: LinearProblem, x0=CLQR_START, N: int = 100) -> dict:
+    """The infinite-horizon optimum of (4.25) (`dare_tail_optimum` from x0)."""
+    return dare_tail_optimum(problem.system, problem.cost, problem.state_set,
+                             problem.input_set, N, lambda mpc: mpc.qp(jnp.asarray(x0)),
+                             "clqr_optimum")
 
 
 # ----------------------------------------------------------------------------- Ch. 10

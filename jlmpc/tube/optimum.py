@@ -9,14 +9,11 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 import numpy as np
-import scipy.linalg
 
+from jlmpc.examples import dare_tail_optimum
 from jlmpc.learning import LinearProblem
-from jlmpc.policies import MPC
 from jlmpc.polytopes import as_h
-from jlmpc.sets import box
-from jlmpc.solvers import INF, Status, solve_qp, usable
-from jlmpc.terminals import TerminalSet
+from jlmpc.solvers import INF
 from jlmpc.tube.tightening import TubeSets
 
 __all__ = ["robust_optimum"]
@@ -41,29 +38,17 @@ def robust_optimum(problem: LinearProblem, sets: TubeSets, x_start, N: int = 100
     """J*_{0->inf}(x_S) of (8.19). Returns {"dare_terminal", "dare_terminal_2N",
     "zero_terminal"} values and the optimal nominal states "x" [N+1, n], inputs "u" [N, m]
     of the first."""
-    A, B = np.asarray(problem.system.A), np.asarray(problem.system.B)
-    Q, R = np.asarray(problem.cost.Q), np.asarray(problem.cost.R)
     if np.any(np.asarray(problem.cost.x_ref) != 0) or np.any(np.asarray(problem.cost.u_ref)
                                                              != 0):
         raise ValueError("robust_optimum: the DARE tail needs the goal at the origin "
                          "(cost.x_ref = 0, cost.u_ref = 0)")
-    Pd = scipy.linalg.solve_discrete_are(A, B, Q, R)
     n = problem.system.n
-    out = {}
-    for name, terminal, horizon in (
-            ("dare_terminal", TerminalSet(box(-np.inf, np.inf, dim=n), Pd), N),
-            ("dare_terminal_2N", TerminalSet(box(-np.inf, np.inf, dim=n), Pd), 2 * N),
-            ("zero_terminal", TerminalSet(box(0.0, 0.0, dim=n)), N)):
-        mpc = MPC(problem.system, problem.cost, sets.X_bar, sets.U_bar, horizon, terminal)
-        qp, lay = mpc.qp(jnp.zeros(n))
-        P, q, Am, lo, hi = _free_start(qp, n, sets, x_start)
+
+    def qp_of(mpc):
         # the MPC's state rows act on x_1..x_{N-1} only; xbar_N is unconstrained but the DARE
-        # tail is exact only if the optimal tail stays in X_bar, U_bar: checked below
-        res = solve_qp(P, q, Am, lo, hi, backend="clarabel")
-        if not usable(res.status):
-            raise RuntimeError(f"robust_optimum ({name}): status {Status(res.status).name}")
-        out[name] = float(res.obj)
-        if name == "dare_terminal":
-            out["x"] = np.asarray(lay.states(res.x))
-            out["u"] = np.asarray(lay.inputs(res.x))
-    return out
+        # tail is exact only if the optimal tail stays in X_bar, U_bar (the 2N and x_N = 0 solves)
+        qp, lay = mpc.qp(jnp.zeros(n))
+        return _free_start(qp, n, sets, x_start), lay
+
+    return dare_tail_optimum(problem.system, problem.cost, sets.X_bar, sets.U_bar, N, qp_of,
+                             "robust_optimum")
