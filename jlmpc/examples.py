@@ -37,7 +37,8 @@ from jlmpc.timevarying.problem import MinTimeProblem
 __all__ = [
     "CLQR_START", "DATABASED_START", "DATABASED_STARTS", "DUBINS_GOAL", "DUBINS_OBSTACLE",
     "RACING_R", "ROBUST_U_BOUND", "ROBUST_W_BOUND", "ROBUST_X_BOUND", "clqr_first_trajectory",
-    "clqr_optimum", "clqr_problem", "clqr_trajectory", "databased_problem", "double_integrator",
+    "clqr_optimum", "clqr_problem", "clqr_trajectory", "dare_tail_optimum", "databased_problem",
+    "double_integrator",
     "dubins_first_trajectory", "dubins_obstacle",
     "dubins_racing", "dubins_task", "min_time_double_integrator",
     "min_time_double_integrator_first_trajectory", "racing_first_trajectory",
