@@ -99,6 +99,7 @@ def test_level_sizes_properties(B):
     assert s[-1] <= max(B, MIN_LEVEL) and (s[-1] == MIN_LEVEL or len(s) == 1)
 
 
+@pytest.mark.slow   # ~20 s; the default run keeps the ADMM's FD gradient tests (test_adjoint)
 def test_solve_batch_gradients_match_finite_differences():
     """d sum_b obj_b / d (x0 of each problem, q) through the reduction and the batched VJP,
     vs central differences (float64), and equal to the vmap(solve) gradient."""
