@@ -71,9 +71,11 @@ def main(argv=None) -> dict:
     solve_algorithm1(alg, xs[0], fallback=False)                       # compile
     batched = _time(lambda: [solve_algorithm1(alg, x, fallback=False) for x in xs], 1)[0] / 20
     serial = _time(lambda: [algorithm1_one_by_one(alg, x) for x in xs], 1)[0] / 20
+    daqp = _time(lambda: [solve_algorithm1(alg, x, fallback=False, backend="daqp")
+                          for x in xs], 1)[0] / 20
     out = {"machine": machine(), "lp_shape": list(alg.A.shape),
-           "algorithm1_step_s": {"batched_jax_ipm": batched, "clarabel_one_by_one": serial,
-                                 "thesis": 4.6}}
+           "algorithm1_step_s": {"batched_jax_ipm": batched, "host_daqp": daqp,
+                                 "clarabel_one_by_one": serial, "thesis": 4.6}}
 
     pc = padded(cs2)
     S = rng.dirichlet(np.full(cs2.size, 0.3), size=args.states) @ np.asarray(cs2.X)

@@ -252,15 +252,27 @@ class BatchSolution(NamedTuple):
     fallback: np.ndarray
 
 
-def solve_algorithm1(alg: Algorithm1, xs, fallback: bool = True):
-    """All N + 1 problems at a batch of states xs [B, n] in ONE batched call of the JAX interior
-    point (jit, vmap; CPU or GPU); with `fallback`, the problems it ends neither SOLVED nor
-    PRIMAL_INFEASIBLE (MAX_ITER at the boundary of C^j, where the LP is degenerate) are
-    re-solved by Clarabel, and marked."""
+def solve_algorithm1(alg: Algorithm1, xs, fallback: bool = True, backend: str = "jax-ipm"):
+    """All N + 1 problems at a batch of states xs [B, n] in ONE call. backend "jax-ipm": one
+    batched call of the JAX interior point on the padded problems (jit, vmap; the accelerator
+    path); "daqp": the unpadded problems on the host by DAQP (dual active set; 1.2 ms for the
+    4 LPs of Section 7.5 on this project's 2-core CPU, where the batched interior point took
+    37 ms and Clarabel 23 ms: docs/BENCHMARKS.md). DAQP's tolerances are absolute (1e-6):
+    the predicted states of its solutions can sit ~1e-7 outside CS^{j-1}, where the safe
+    policy's LP of the next tree fails, so the closed loops (`iteration.closed_loop`) keep the
+    interior point. With `fallback`, problems that end unusable are re-solved by Clarabel
+    and marked: for the interior point those it ends neither SOLVED nor PRIMAL_INFEASIBLE
+    (MAX_ITER at the boundary of C^j, where the LP is degenerate); for DAQP every one not
+    SOLVED (its infeasibility verdicts are checked, not trusted)."""
+    if backend not in ("jax-ipm", "daqp"):
+        raise ValueError(f"solve_algorithm1: argument 'backend' must be 'jax-ipm' or 'daqp', "
+                         f"got {backend!r}")
     xs = np.atleast_2d(np.asarray(xs, float))
     Bn, P = xs.shape[0], alg.q.shape[0]
-    lo, hi = alg.bounds(xs)                                      # [B, P, nc]
     nz, nc = alg.q.shape[1], alg.A.shape[1]
+    if backend == "daqp":
+        return _host_algorithm1(alg, xs, fallback), (Bn, P)
+    lo, hi = alg.bounds(xs)                                      # [B, P, nc]
     A = np.broadcast_to(alg.A, (Bn, P, nc, nz)).reshape(-1, nc, nz)
     q = np.broadcast_to(alg.q, (Bn, P, nz)).reshape(-1, nz)
     lo, hi = lo.reshape(-1, nc), hi.reshape(-1, nc)
@@ -275,6 +287,26 @@ def solve_algorithm1(alg: Algorithm1, xs, fallback: bool = True):
             r = solve_qp(np.zeros((nz, nz)), q[i], A[i], lo[i], hi[i], backend="clarabel")
             x[i], obj[i], status[i], fb[i] = np.asarray(r.x), float(r.obj), int(r.status), True
     return BatchSolution(x, obj, status, fb), (Bn, P)
+
+
+def _host_algorithm1(alg: Algorithm1, xs, fallback: bool) -> BatchSolution:
+    """The unpadded problems by DAQP, state by state, in the padded layout of `BatchSolution`
+    (x beyond each problem's variables 0)."""
+    Bn, P, nz = xs.shape[0], len(alg.problems), alg.q.shape[1]
+    x, obj = np.zeros((Bn * P, nz)), np.full(Bn * P, np.nan)
+    status, fb = np.zeros(Bn * P, np.int32), np.zeros(Bn * P, bool)
+    for b, xb in enumerate(xs):
+        for p, pr in enumerate(alg.problems):
+            i = b * P + p
+            lo, hi = pr.bounds(xb)
+            Z = np.zeros((pr.q.size,) * 2)
+            r = solve_qp(Z, pr.q, pr.A, lo, hi, backend="daqp", check=False)
+            if fallback and int(r.status) != Status.SOLVED.value:
+                r = solve_qp(Z, pr.q, pr.A, lo, hi, backend="clarabel", check=False)
+                fb[i] = True
+            status[i], obj[i] = int(r.status), float(r.obj)
+            x[i, :pr.q.size] = np.nan_to_num(np.asarray(r.x))
+    return BatchSolution(x, obj, status, fb)
 
 
 def first_input(pr: LMPCProblem, z) -> np.ndarray:

@@ -45,11 +45,12 @@ def _random_states(cs, k, seed):
     return lam @ np.asarray(cs.X)
 
 
-def test_algorithm1_batched_equals_clarabel(sets):
+@pytest.mark.parametrize("backend", ["jax-ipm", "daqp"])
+def test_algorithm1_batched_equals_clarabel(sets, backend):
     p, cs1, _ = sets
     alg = algorithm1_problems(p, safe_set_forms(cs1))
     xs = _random_states(cs1, 6, 0)
-    sol, shape = solve_algorithm1(alg, xs, fallback=False)
+    sol, shape = solve_algorithm1(alg, xs, fallback=False, backend=backend)
     obj = sol.obj.reshape(shape)
     st = sol.status.reshape(shape)
     for b, x in enumerate(xs):
