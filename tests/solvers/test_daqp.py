@@ -73,3 +73,17 @@ def test_warm_start_from_the_working_set_saves_iterations():
     warm = solve(state, q * (1 + 1e-6), l, u)
     assert usable(cold.status) and usable(warm.status)
     assert warm.iterations < cold.iterations
+
+
+def test_failed_setup_is_a_status_and_the_session_recovers():
+    """DAQP refuses to set up an overdetermined set of equality rows (exit -6): a status, not
+    an exception at solve; the same session then solves a valid problem."""
+    A = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+    b = np.array([1.0, 1.0, 3.0])                      # x = (1, 1) and x1 + x2 = 3: none
+    state = init(DAQP(), np.eye(2), A)
+    r = solve(state, np.zeros(2), b, b)
+    assert not usable(r.status) and int(r.status) == Status.NUMERICAL_ERROR
+    assert np.isnan(np.asarray(r.x)).all()
+    ok = solve(state, np.zeros(2), np.array([1.0, 1.0, -10.0]), np.array([1.0, 1.0, 10.0]))
+    assert int(ok.status) == Status.SOLVED
+    np.testing.assert_allclose(ok.x, [1.0, 1.0], atol=1e-8)

@@ -117,9 +117,15 @@ class DAQPSession:
             self._P = _dense(P)
             self._model = daqp.Model()       # (P = 0: DAQP regularises, eps_prox < 0)
             self._model.settings = self.settings.as_dict()
-            self._model.setup(self._P, q, Ad, bu, bl, np.where(eq, _EQUALITY, 0).astype(np.intc))
-            self._P_in, self._A_in, self._eq = P, A, eq
+            flag, _ = self._model.setup(self._P, q, Ad, bu, bl,
+                                        np.where(eq, _EQUALITY, 0).astype(np.intc))
             self.setups += 1
+            if flag < 0:       # e.g. -6: overdetermined initial working set; no model to solve
+                self._model = None
+                return Solution(x=np.full(q.shape, np.nan), y=np.full(l.shape, np.nan),
+                                obj=np.nan, status=int(daqp_status(flag)),
+                                stats=Stats(0, np.nan, np.nan, np.nan))
+            self._P_in, self._A_in, self._eq = P, A, eq
         self._last = (q, bl, bu)
         x, _, flag, info = self._model.solve()
         status = _STATUS.get(int(flag), Status.NUMERICAL_ERROR)
