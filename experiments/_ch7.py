@@ -24,9 +24,16 @@ def iteration_cost(problem, loop) -> float:
 
 def domain_iterations(args, problem, iterations: int, seed: int, steps: int):
     """Section 7.5.2: x0^j the furthest feasible point along a^j = [(-1)^j, 0] (C^j of (7.25)),
-    the closed loop of (7.1), (7.24) under uniform disturbances on W, then CS^j, Q^j."""
+    the closed loop of (7.1), (7.24) under uniform disturbances on W, then CS^j, Q^j. An
+    iteration whose loop meets a state with no usable LP ends the run there: its record has
+    `failure`, and `history` holds the sets of the iterations before it."""
     from jlmpc.policy_robust.iteration import closed_loop, update_safe_set
-    from jlmpc.policy_robust.lmpc import algorithm1_problems, explore, safe_set_forms
+    from jlmpc.policy_robust.lmpc import (
+        LMPCInfeasible,
+        algorithm1_problems,
+        explore,
+        safe_set_forms,
+    )
     from jlmpc.policy_robust.vertex_set import goal_set
 
     rng = np.random.default_rng(seed)
@@ -40,7 +47,13 @@ def domain_iterations(args, problem, iterations: int, seed: int, steps: int):
         a = np.array([(-1.0) ** j, 0.0])
         x0 = explore(problem, alg, a, margin=1e-4)
         ws = rng.uniform(-0.1, 0.1, size=(steps, problem.n))
-        loop = closed_loop(problem, alg, forms, x0, ws, steps=steps)
+        try:
+            loop = closed_loop(problem, alg, forms, x0, ws, steps=steps)
+        except LMPCInfeasible as e:          # no usable LP at a step: reported, not raised
+            records.append({"j": j, "x0": x0.tolist(), "failure": str(e)[:500],
+                            "seconds": time.perf_counter() - t0})
+            _progress.note(args, f"ch7: iteration {j} failed: {str(e)[:200]}")
+            break
         cs = update_safe_set(problem, cs, [loop.trees], forms)
         history.append(cs)
         records.append({"j": j, "x0": x0.tolist(), "steps": int(len(loop.u)),

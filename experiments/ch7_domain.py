@@ -42,9 +42,13 @@ def run(args) -> dict:
     for a, b in zip(Qg, Qg[1:]):
         m = np.isfinite(a)
         q_mono.append(bool(np.all(b[m] <= a[m] + 1e-6 * (1 + np.abs(a[m])))))
-    forms = safe_set_forms(history[-2])            # the LMPC of the last iteration
+    done = [r for r in records if "failure" not in r]
+    failure = next((r for r in records if "failure" in r), None)
+    if not done:
+        raise RuntimeError(f"ch7-domain: iteration 1 failed: {failure['failure']}")
+    forms = safe_set_forms(history[-2])            # the LMPC of the last completed iteration
     alg = algorithm1_problems(problem, forms)
-    x0 = np.array(records[-1]["x0"])
+    x0 = np.array(done[-1]["x0"])
     rng = np.random.default_rng(args.seed + 1)
     mc, viol, arrived = [], 0, 0
     for _ in range(loops_n):
@@ -60,11 +64,15 @@ def run(args) -> dict:
         row("CS^j nested", all(nested), True, Holds(all(nested), "vertices of CS^j in CS^j+1")),
         row("Q^{j+1} <= Q^j on CS^j (41x41 grid)", all(q_mono), True,
             Holds(all(q_mono), "every consecutive pair")),
-        row(f"constraint violations in {loops_n} Monte Carlo loops", viol, 0, Equal()),
+        row("iterations completed", len(done), iters, Equal(),
+            "" if failure is None else f"iteration {failure['j']}: {failure['failure'][:160]}"),
+        row(f"constraint violations in {loops_n} Monte Carlo loops (iteration {len(done)})",
+            viol, 0, Equal()),
         row("Monte Carlo loops that reach O", arrived, loops_n, Equal(),
             f"within {args.steps} steps"),
     ]
     return {"x0": [r["x0"] for r in records], "iterations": records,
+            "iterations_completed": len(done), "failure": failure,
             "nested": nested, "q_non_increasing": q_mono, "monte_carlo_loops": loops_n,
             "violations": viol, "arrived": arrived, "thesis": THESIS, "comparison": comparison}
 
