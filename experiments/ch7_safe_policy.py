@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import time
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -80,7 +81,9 @@ def run(args) -> dict:
     R = 100 if args.quick else args.loops
     RL = 5 if args.quick else args.lmpc_loops
     history, records = _ch7.domain_iterations(args, problem, iters, args.seed, 40)
-    cs = history[-1]
+    cs = history[-1]                    # CS of the last completed iteration
+    done_iters = sum("failure" not in r for r in records)
+    failure = next((r for r in records if "failure" in r), None)
     rng = np.random.default_rng(args.seed + 7)
     x0 = uniform_in(cs, R, rng)
     ws = rng.uniform(-0.1, 0.1, size=(R, args.steps, 2))
@@ -96,14 +99,30 @@ def run(args) -> dict:
             lm_time.append((time.perf_counter() - t0) / len(loop.u))
         lm_cost.append(float(np.sum(loop.cost)))
     per_state = float(np.median(t_eval[1:]) / R) if len(t_eval) > 1 else float(t_eval[0] / R)
+    from jlmpc.policy_robust.qfunction import safe_policy_envelope, safe_policy_facets
+
+    env = safe_policy_facets(cs)                   # (7.21) from Q's precomputed facets
+    f = jax.jit(lambda Z: safe_policy_envelope(env, Z))
+    jax.block_until_ready(f(jnp.asarray(x0)))
+    t_env = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        jax.block_until_ready(f(jnp.asarray(x0)))
+        t_env.append(time.perf_counter() - t0)
+    per_state_facets = float(np.median(t_env) / R)
     _plot(args.out, cs, x)
     comparison = [
+        row("iterations completed (CS^j used)", done_iters, iters, Equal(),
+            "" if failure is None else f"iteration {failure['j']}: {failure['failure'][:160]}"),
         row(f"safe-policy loops reaching O ({R})", int(done.sum()), R, Equal()),
         row("constraint violations (safe policy)", viol, 0, Equal()),
         row("Table 7.2: time per evaluation, LMPC (s)", float(np.median(lm_time)),
             THESIS["time_lmpc_s"], None, "one state, 4 LPs batched (jax-ipm, CPU)"),
         row("Table 7.2: time per evaluation, safe policy (s)", per_state,
-            THESIS["time_safe_s"], None, f"per state, batched over {R} states (CPU)"),
+            THESIS["time_safe_s"], None, f"per state, batched LP over {R} states (CPU)"),
+        row("Table 7.2: time per evaluation, safe policy from Q's facets (s)", per_state_facets,
+            THESIS["time_safe_s"], None, f"per state, batched over {R} states (CPU); "
+            "the same policy (docs/POLICY_ROBUST.md)"),
         row("Table 7.2: mean closed-loop cost, LMPC", float(np.mean(lm_cost)),
             THESIS["cost_lmpc"], None, f"first {RL} of the {R} loops"),
         row("Table 7.2: mean closed-loop cost, safe policy (same loops)",
@@ -114,7 +133,9 @@ def run(args) -> dict:
             "safe_policy_cost_mean": float(np.mean(cost)),
             "safe_policy_cost_mean_lmpc_subset": float(np.mean(cost[:RL])),
             "lmpc_cost_mean": float(np.mean(lm_cost)), "lmpc_loops": RL,
-            "time_per_evaluation_s": {"lmpc": float(np.median(lm_time)), "safe": per_state},
+            "time_per_evaluation_s": {"lmpc": float(np.median(lm_time)), "safe": per_state,
+                                      "safe_facets": per_state_facets},
+            "iterations_completed": done_iters, "failure": failure,
             "iterations": records, "thesis": THESIS, "comparison": comparison}
 
 
