@@ -38,10 +38,17 @@ def run(args) -> dict:
     for a, b in zip(history, history[1:]):
         nested.append(bool(np.all(hull_hform(np.asarray(b.X)).contains(np.asarray(a.X), 1e-7))))
     g, Qg, _ = _ch7.q_grid(history[1:])
-    q_mono = []
+    q_mono, q_excess = [], []
     for a, b in zip(Qg, Qg[1:]):
         m = np.isfinite(a)
         q_mono.append(bool(np.all(b[m] <= a[m] + 1e-6 * (1 + np.abs(a[m])))))
+        q_excess.append(float(np.max(np.where(m, (b - a) / (1 + np.abs(a)), -np.inf)))
+                        if m.any() else None)
+    bad = [(j + 1, e) for j, (ok, e) in enumerate(zip(q_mono, q_excess)) if not ok]
+    q_note = "every consecutive pair" if not bad else (
+        "fails for (j, j+1) = " + ", ".join(f"({j}, {j + 1}): max (Q^{{j+1}} - Q^j)/(1 + |Q^j|) "
+                                              f"= {e:.2e}" for j, e in bad[:4])
+        + " (not investigated: grid points near the boundary of CS^j, or a real increase)")
     done = [r for r in records if "failure" not in r]
     failure = next((r for r in records if "failure" in r), None)
     if not done:
@@ -63,7 +70,7 @@ def run(args) -> dict:
             "the thesis gives no numbers for x0^j"),
         row("CS^j nested", all(nested), True, Holds(all(nested), "vertices of CS^j in CS^j+1")),
         row("Q^{j+1} <= Q^j on CS^j (41x41 grid)", all(q_mono), True,
-            Holds(all(q_mono), "every consecutive pair")),
+            Holds(all(q_mono), "every consecutive pair"), "" if all(q_mono) else q_note),
         row("iterations completed", len(done), iters, Equal(),
             "" if failure is None else f"iteration {failure['j']}: {failure['failure'][:160]}"),
         row(f"constraint violations in {loops_n} Monte Carlo loops (iteration {len(done)})",
@@ -73,7 +80,8 @@ def run(args) -> dict:
     ]
     return {"x0": [r["x0"] for r in records], "iterations": records,
             "iterations_completed": len(done), "failure": failure,
-            "nested": nested, "q_non_increasing": q_mono, "monte_carlo_loops": loops_n,
+            "nested": nested, "q_non_increasing": q_mono, "q_max_relative_increase": q_excess,
+            "monte_carlo_loops": loops_n,
             "violations": viol, "arrived": arrived, "thesis": THESIS, "comparison": comparison}
 
 
