@@ -68,18 +68,18 @@ def domain_iterations(args, problem, iterations: int, seed: int, steps: int):
 
 
 def q_grid(cs_list, n_grid: int = 41):
-    """Q^j on a grid (NaN outside CS^j) for every j: [J, n_grid, n_grid]."""
-    from jlmpc.policy_robust.qfunction import barycentric
-    from jlmpc.policy_robust.vertex_set import hull_hform, padded
+    """Q^j on a grid (NaN outside CS^j) for every j: [J, n_grid, n_grid], from Q^j's
+    precomputed facets (`safe_policy_facets`: exact, tested against Clarabel; the batched LP
+    ends MAX_ITER at some grid points on the hull's boundary)."""
+    from jlmpc.policy_robust.qfunction import safe_policy_envelope, safe_policy_facets
+    from jlmpc.solvers import Status
 
     g = np.linspace(-10, 10, n_grid)
     P = np.stack(np.meshgrid(g, g, indexing="xy"), -1).reshape(-1, 2)
     out = []
     for cs in cs_list:
-        inside = hull_hform(np.asarray(cs.X)).contains(P, 1e-9)
-        pc = padded(cs)
-        sol = barycentric(pc.X, pc.J, jnp.asarray(P))
-        v = np.where(inside & (np.asarray(sol.status) == 0), np.asarray(sol.obj), np.nan)
+        _, v, st = safe_policy_envelope(safe_policy_facets(cs), jnp.asarray(P))
+        v = np.where(np.asarray(st) == Status.SOLVED, np.asarray(v), np.nan)
         out.append(v.reshape(n_grid, n_grid))
     return g, np.array(out), P
 

@@ -38,17 +38,19 @@ def run(args) -> dict:
     for a, b in zip(history, history[1:]):
         nested.append(bool(np.all(hull_hform(np.asarray(b.X)).contains(np.asarray(a.X), 1e-7))))
     g, Qg, _ = _ch7.q_grid(history[1:])
-    q_mono, q_excess = [], []
+    q_mono, q_excess, q_missing = [], [], []
     for a, b in zip(Qg, Qg[1:]):
         m = np.isfinite(a)
-        q_mono.append(bool(np.all(b[m] <= a[m] + 1e-6 * (1 + np.abs(a[m])))))
-        q_excess.append(float(np.max(np.where(m, (b - a) / (1 + np.abs(a)), -np.inf)))
+        q_mono.append(bool(np.all(b[m] <= a[m] + 1e-6 * (1 + np.abs(a[m])))))   # NaN: False
+        q_excess.append(float(np.nanmax(np.where(m, (b - a) / (1 + np.abs(a)), -np.inf)))
                         if m.any() else None)
+        q_missing.append(int(np.sum(m & ~np.isfinite(b))))       # in CS^j, no Q^{j+1}
     bad = [(j + 1, e) for j, (ok, e) in enumerate(zip(q_mono, q_excess)) if not ok]
     q_note = "every consecutive pair" if not bad else (
-        "fails for (j, j+1) = " + ", ".join(f"({j}, {j + 1}): max (Q^{{j+1}} - Q^j)/(1 + |Q^j|) "
-                                              f"= {e:.2e}" for j, e in bad[:4])
-        + " (not investigated: grid points near the boundary of CS^j, or a real increase)")
+        "fails for (j, j+1) = " + ", ".join(
+            f"({j}, {j + 1}): max (Q^{{j+1}} - Q^j)/(1 + |Q^j|) = {e:.2e}, grid points "
+            f"without Q^{{j+1}} {q_missing[j - 1]}" for j, e in bad[:4])
+        + " (not investigated further)")
     done = [r for r in records if "failure" not in r]
     failure = next((r for r in records if "failure" in r), None)
     if not done:
@@ -81,6 +83,7 @@ def run(args) -> dict:
     return {"x0": [r["x0"] for r in records], "iterations": records,
             "iterations_completed": len(done), "failure": failure,
             "nested": nested, "q_non_increasing": q_mono, "q_max_relative_increase": q_excess,
+            "q_grid_points_missing": q_missing,
             "monte_carlo_loops": loops_n,
             "violations": viol, "arrived": arrived, "thesis": THESIS, "comparison": comparison}
 

@@ -32,22 +32,23 @@ def add_arguments(parser):
 
 
 def safe_loops(problem, cs, x0, ws):
-    """All loops at once: x [R, T+1, n], u [R, T, m], cost [R], per-step evaluation time."""
-    from jlmpc.policy_robust.qfunction import safe_policy
-    from jlmpc.policy_robust.vertex_set import padded
+    """All loops at once, the safe policy (7.21) from Q's precomputed facets (exact; the
+    batched LP is timed separately): x [R, T+1, n], u [R, T, m], cost [R], per-step time."""
+    from jlmpc.policy_robust.qfunction import safe_policy_envelope, safe_policy_facets
 
-    pc = padded(cs)
+    env = safe_policy_facets(cs)
+    policy = jax.jit(lambda Z: safe_policy_envelope(env, Z))
     x = np.array(x0)
     R, T = ws.shape[:2]
     xs, us, cost, t_eval = [x], [], np.zeros(R), []
     done = problem.in_goal(x)
     for t in range(T):
         t0 = time.perf_counter()
-        u, _, st = safe_policy(pc, jnp.asarray(x))
+        u, _, st = jax.block_until_ready(policy(jnp.asarray(x)))
         u = np.asarray(u)
         t_eval.append(time.perf_counter() - t0)
         if np.any(np.asarray(st)[~done] != 0):
-            raise RuntimeError("safe_loops: a safe-policy LP failed")
+            raise RuntimeError("safe_loops: a state left CS (the safe policy has no input)")
         Kx = x @ problem.K.T                           # in O: u = K x (zero cost), Prop. 8
         u = np.where(done[:, None], Kx, u)
         cost += np.where(done, 0.0, np.asarray(problem.stage_cost(jnp.asarray(x), jnp.asarray(u))))
@@ -98,18 +99,20 @@ def run(args) -> dict:
         if len(loop.u):
             lm_time.append((time.perf_counter() - t0) / len(loop.u))
         lm_cost.append(float(np.sum(loop.cost)))
-    per_state = float(np.median(t_eval[1:]) / R) if len(t_eval) > 1 else float(t_eval[0] / R)
-    from jlmpc.policy_robust.qfunction import safe_policy_envelope, safe_policy_facets
+    per_state_facets = float(np.median(t_eval[1:]) / R) if len(t_eval) > 1 \
+        else float(t_eval[0] / R)
+    from jlmpc.policy_robust.qfunction import safe_policy
+    from jlmpc.policy_robust.vertex_set import padded
 
-    env = safe_policy_facets(cs)                   # (7.21) from Q's precomputed facets
-    f = jax.jit(lambda Z: safe_policy_envelope(env, Z))
-    jax.block_until_ready(f(jnp.asarray(x0)))
-    t_env = []
-    for _ in range(5):
+    pc = padded(cs)                                # (7.21) by the batched LP, timed on x0
+    jax.block_until_ready(safe_policy(pc, jnp.asarray(x0)))
+    t_lp = []
+    for _ in range(3):
         t0 = time.perf_counter()
-        jax.block_until_ready(f(jnp.asarray(x0)))
-        t_env.append(time.perf_counter() - t0)
-    per_state_facets = float(np.median(t_env) / R)
+        _, _, st_lp = jax.block_until_ready(safe_policy(pc, jnp.asarray(x0)))
+        t_lp.append(time.perf_counter() - t0)
+    per_state = float(np.median(t_lp) / R)
+    lp_solved = int(np.sum(np.asarray(st_lp) == 0))
     _plot(args.out, cs, x)
     comparison = [
         row("iterations completed (CS^j used)", done_iters, iters, Equal(),
@@ -119,10 +122,11 @@ def run(args) -> dict:
         row("Table 7.2: time per evaluation, LMPC (s)", float(np.median(lm_time)),
             THESIS["time_lmpc_s"], None, "one state, 4 LPs batched (jax-ipm, CPU)"),
         row("Table 7.2: time per evaluation, safe policy (s)", per_state,
-            THESIS["time_safe_s"], None, f"per state, batched LP over {R} states (CPU)"),
+            THESIS["time_safe_s"], None, f"per state, batched LP over the {R} initial states "
+            f"(CPU; {lp_solved} of {R} SOLVED)"),
         row("Table 7.2: time per evaluation, safe policy from Q's facets (s)", per_state_facets,
             THESIS["time_safe_s"], None, f"per state, batched over {R} states (CPU); "
-            "the same policy (docs/POLICY_ROBUST.md)"),
+            "the same policy, the one the loops use (docs/POLICY_ROBUST.md)"),
         row("Table 7.2: mean closed-loop cost, LMPC", float(np.mean(lm_cost)),
             THESIS["cost_lmpc"], None, f"first {RL} of the {R} loops"),
         row("Table 7.2: mean closed-loop cost, safe policy (same loops)",
