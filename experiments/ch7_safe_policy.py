@@ -76,7 +76,7 @@ def uniform_in(cs, R, rng):
 def run(args) -> dict:
     problem = _ch7.setup()
     from jlmpc.policy_robust.iteration import closed_loop
-    from jlmpc.policy_robust.lmpc import algorithm1_problems, safe_set_forms
+    from jlmpc.policy_robust.lmpc import LMPCInfeasible, algorithm1_problems, safe_set_forms
 
     iters = 3 if args.quick else args.iterations
     R = 100 if args.quick else args.loops
@@ -92,13 +92,19 @@ def run(args) -> dict:
     viol = int(np.sum(np.abs(x) > 10 + 1e-9) + np.sum(np.abs(u) > 1 + 1e-9))
     forms = safe_set_forms(cs)
     alg = algorithm1_problems(problem, forms)
-    lm_cost, lm_time = [], []
+    lm_cost, lm_time, lm_idx, lm_failed = [], [], [], []
     for i in range(RL):
         t0 = time.perf_counter()
-        loop = closed_loop(problem, alg, forms, x0[i], ws[i], steps=args.steps, keep_trees=False)
+        try:
+            loop = closed_loop(problem, alg, forms, x0[i], ws[i], steps=args.steps,
+                               keep_trees=False)
+        except LMPCInfeasible as e:        # no usable LP at a step: counted, reported
+            lm_failed.append({"loop": i, "error": str(e)[:300]})
+            continue
         if len(loop.u):
             lm_time.append((time.perf_counter() - t0) / len(loop.u))
         lm_cost.append(float(np.sum(loop.cost)))
+        lm_idx.append(i)
     per_state_facets = float(np.median(t_eval[1:]) / R) if len(t_eval) > 1 \
         else float(t_eval[0] / R)
     from jlmpc.policy_robust.qfunction import safe_policy
@@ -119,7 +125,8 @@ def run(args) -> dict:
             "" if failure is None else f"iteration {failure['j']}: {failure['failure'][:160]}"),
         row(f"safe-policy loops reaching O ({R})", int(done.sum()), R, Equal()),
         row("constraint violations (safe policy)", viol, 0, Equal()),
-        row("Table 7.2: time per evaluation, LMPC (s)", float(np.median(lm_time)),
+        row("Table 7.2: time per evaluation, LMPC (s)",
+            float(np.median(lm_time)) if lm_time else None,
             THESIS["time_lmpc_s"], None, "one state, 4 LPs batched (jax-ipm, CPU)"),
         row("Table 7.2: time per evaluation, safe policy (s)", per_state,
             THESIS["time_safe_s"], None, f"per state, batched LP over the {R} initial states "
@@ -127,17 +134,23 @@ def run(args) -> dict:
         row("Table 7.2: time per evaluation, safe policy from Q's facets (s)", per_state_facets,
             THESIS["time_safe_s"], None, f"per state, batched over {R} states (CPU); "
             "the same policy, the one the loops use (docs/POLICY_ROBUST.md)"),
-        row("Table 7.2: mean closed-loop cost, LMPC", float(np.mean(lm_cost)),
-            THESIS["cost_lmpc"], None, f"first {RL} of the {R} loops"),
+        row("LMPC loops without a usable LP at some step", len(lm_failed), 0, Equal(),
+            "" if not lm_failed else f"of the first {RL}; e.g. {lm_failed[0]['error'][:160]}"),
+        row("Table 7.2: mean closed-loop cost, LMPC", float(np.mean(lm_cost)) if lm_cost
+            else None, THESIS["cost_lmpc"], None,
+            f"the {len(lm_idx)} completed of the first {RL} of the {R} loops"),
         row("Table 7.2: mean closed-loop cost, safe policy (same loops)",
-            float(np.mean(cost[:RL])), THESIS["cost_safe"], None,
+            float(np.mean(cost[lm_idx])) if lm_idx else None, THESIS["cost_safe"], None,
             f"all {R} loops: {float(np.mean(cost)):.2f}"),
     ]
     return {"loops": R, "arrived": int(done.sum()), "violations": viol,
             "safe_policy_cost_mean": float(np.mean(cost)),
-            "safe_policy_cost_mean_lmpc_subset": float(np.mean(cost[:RL])),
-            "lmpc_cost_mean": float(np.mean(lm_cost)), "lmpc_loops": RL,
-            "time_per_evaluation_s": {"lmpc": float(np.median(lm_time)), "safe": per_state,
+            "safe_policy_cost_mean_lmpc_subset": float(np.mean(cost[lm_idx])) if lm_idx
+            else None,
+            "lmpc_cost_mean": float(np.mean(lm_cost)) if lm_cost else None, "lmpc_loops": RL,
+            "lmpc_failed_loops": lm_failed,
+            "time_per_evaluation_s": {"lmpc": float(np.median(lm_time)) if lm_time else None,
+                                      "safe": per_state,
                                       "safe_facets": per_state_facets},
             "iterations_completed": done_iters, "failure": failure,
             "iterations": records, "thesis": THESIS, "comparison": comparison}
