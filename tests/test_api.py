@@ -85,7 +85,8 @@ PUBLIC = {
     "jlmpc.examples": {
         "CLQR_START", "DATABASED_START", "DATABASED_STARTS", "DUBINS_GOAL", "DUBINS_OBSTACLE",
         "RACING_R", "ROBUST_U_BOUND", "ROBUST_W_BOUND", "ROBUST_X_BOUND", "clqr_first_trajectory",
-        "clqr_optimum", "clqr_problem", "dare_tail_optimum", "clqr_trajectory", "databased_problem", "double_integrator",
+        "clqr_optimum", "clqr_problem", "dare_tail_optimum", "clqr_trajectory",
+        "databased_problem", "double_integrator",
         "dubins_first_trajectory", "dubins_obstacle",
         "dubins_racing", "dubins_task", "min_time_double_integrator",
         "min_time_double_integrator_first_trajectory", "racing_first_trajectory",

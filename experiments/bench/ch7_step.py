@@ -38,11 +38,9 @@ def main(argv=None) -> dict:
     p.add_argument("--out", type=Path, default=Path("results/bench/ch7_step.json"))
     args = p.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
-    from jlmpc.policy_robust.iteration import closed_loop, stack_trees, update_safe_set
+    from jlmpc.policy_robust.iteration import first_iterations
     from jlmpc.policy_robust.lmpc import (
         algorithm1_one_by_one,
-        algorithm1_problems,
-        safe_set_forms,
         solve_algorithm1,
     )
     from jlmpc.policy_robust.problem import section_7_5
@@ -53,18 +51,11 @@ def main(argv=None) -> dict:
         safe_policy_envelope,
         safe_policy_facets,
     )
-    from jlmpc.policy_robust.tube import tube_closed_loop
-    from jlmpc.policy_robust.vertex_set import goal_set, padded
+    from jlmpc.policy_robust.vertex_set import padded
 
     prob = section_7_5()
     x0 = np.array([5.656, 0.0])
-    _, _, per = tube_closed_loop(prob, x0, 6)
-    cs0 = goal_set(prob.O_vertices, prob.K)
-    cs1 = update_safe_set(prob, cs0, [stack_trees(per)], safe_set_forms(cs0))
-    f1 = safe_set_forms(cs1)
-    alg = algorithm1_problems(prob, f1)
-    loop = closed_loop(prob, alg, f1, x0)
-    cs2 = update_safe_set(prob, cs1, [loop.trees], f1)
+    _, cs1, cs2, alg, loop = first_iterations(prob, x0)
     rng = np.random.default_rng(0)
     xs = rng.dirichlet(np.full(cs1.size, 0.2), size=20) @ np.asarray(cs1.X)
 

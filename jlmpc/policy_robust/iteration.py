@@ -120,3 +120,32 @@ def update_safe_set(problem, prev: VertexSafeSet, trees_list, forms: SafeSetForm
         Jc = np.concatenate([j.reshape(-1) for j in J[:-1]])
         cs = append(cs, X, U, Jc)
     return prune(cs) if do_prune else cs
+
+
+class FirstIterations(NamedTuple):
+    """Section 7.5.1's first sets: CS^0 = O, CS^1 from iteration 0 (the tube MPC), CS^2 after
+    one LMPC iteration (7.24) from x0, the LMPC of iteration 1 (alg1 over CS^1) and its loop."""
+
+    cs0: VertexSafeSet
+    cs1: VertexSafeSet
+    cs2: VertexSafeSet
+    alg1: Algorithm1
+    loop: object
+
+
+def first_iterations(problem, x0, horizon: int = 6) -> FirstIterations:
+    """CS^0, CS^1 and CS^2 of Section 7.5.1 from x0 (iteration 0: the tube MPC of `horizon`
+    steps; iteration 1: the LMPC on the certainty-equivalent system)."""
+    from jlmpc.policy_robust.lmpc import algorithm1_problems, safe_set_forms
+    from jlmpc.policy_robust.tube import tube_closed_loop
+    from jlmpc.policy_robust.vertex_set import goal_set
+
+    x0 = np.asarray(x0, float)
+    _, _, per = tube_closed_loop(problem, x0, horizon)
+    cs0 = goal_set(problem.O_vertices, problem.K)
+    cs1 = update_safe_set(problem, cs0, [stack_trees(per)], safe_set_forms(cs0))
+    f1 = safe_set_forms(cs1)
+    alg1 = algorithm1_problems(problem, f1)
+    loop = closed_loop(problem, alg1, f1, x0)
+    return FirstIterations(cs0, cs1, update_safe_set(problem, cs1, [loop.trees], f1), alg1,
+                           loop)

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jlmpc.policy_robust.iteration import closed_loop, stack_trees, update_safe_set
+from jlmpc.policy_robust.iteration import closed_loop, first_iterations
 from jlmpc.policy_robust.lmpc import (
     algorithm1_one_by_one,
     algorithm1_problems,
@@ -17,8 +17,7 @@ from jlmpc.policy_robust.lmpc import (
 )
 from jlmpc.policy_robust.problem import section_7_5
 from jlmpc.policy_robust.qfunction import safe_policy
-from jlmpc.policy_robust.tube import tube_closed_loop
-from jlmpc.policy_robust.vertex_set import goal_set, padded
+from jlmpc.policy_robust.vertex_set import padded
 from jlmpc.solvers import INF, Status, solve_qp
 
 jax.config.update("jax_enable_x64", True)
@@ -29,14 +28,8 @@ X0 = np.array([5.656, 0.0])
 @pytest.fixture(scope="module")
 def sets():
     p = section_7_5()
-    _, _, per = tube_closed_loop(p, X0, 6)
-    cs0 = goal_set(p.O_vertices, p.K)
-    cs1 = update_safe_set(p, cs0, [stack_trees(per)], safe_set_forms(cs0))
-    f1 = safe_set_forms(cs1)
-    alg1 = algorithm1_problems(p, f1)
-    loop = closed_loop(p, alg1, f1, X0)
-    cs2 = update_safe_set(p, cs1, [loop.trees], f1)
-    return p, cs1, cs2
+    first = first_iterations(p, X0)
+    return p, first.cs1, first.cs2
 
 
 def _random_states(cs, k, seed):
