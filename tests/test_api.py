@@ -50,6 +50,8 @@ PUBLIC = {
         # issue 17: sensitivity of the robust closed loops (jlmpc/robust/sensitivity.py)
         "BoundLP", "FiniteDifferences", "LoopInfo", "LoopModel", "Sensitivity",
         "closed_loop_costs", "finite_differences", "loop_cost", "loop_model", "sensitivity",
+        # issue 14: the bounded LP (jlmpc/robust/reduction.py) and the host executor's solver
+        "ReducedLifted", "default_solver", "reduce_lifted", "reduced_terminal",
     },
     "jlmpc.timevarying": {
         "Assumption4Result", "Assumption6Result", "Goal", "LearnResult", "MinTimeProblem", "Plan",

@@ -16,6 +16,7 @@ The terminal blocks (CS~, Q~ in facet form) are in `jlmpc.terminals`; the exampl
 """
 
 from jlmpc.robust.host_loops import HostLoops as HostLoops
+from jlmpc.robust.host_loops import default_solver as default_solver
 from jlmpc.robust.host_loops import disturbance_weights as disturbance_weights
 from jlmpc.robust.host_loops import host_closed_loops as host_closed_loops
 from jlmpc.robust.iteration import RobustIterationResult as RobustIterationResult
@@ -28,12 +29,15 @@ from jlmpc.robust.iteration import learn_robust as learn_robust
 from jlmpc.robust.iteration import linear_iteration as linear_iteration
 from jlmpc.robust.iteration import next_terminal as next_terminal
 from jlmpc.robust.iteration import realised_costs as realised_costs
+from jlmpc.robust.iteration import reduced_terminal as reduced_terminal
 from jlmpc.robust.iteration import robust_linear_gain as robust_linear_gain
 from jlmpc.robust.iteration import robust_problem as robust_problem
 from jlmpc.robust.iteration import run_robust_iteration as run_robust_iteration
 from jlmpc.robust.lmpc import RobustInfo as RobustInfo
 from jlmpc.robust.lmpc import RobustLMPC as RobustLMPC
 from jlmpc.robust.pwa import distance_1norm_pieces as distance_1norm_pieces
+from jlmpc.robust.reduction import ReducedLifted as ReducedLifted
+from jlmpc.robust.reduction import reduce_lifted as reduce_lifted
 from jlmpc.robust.sample_based import Hyperplanes as Hyperplanes
 from jlmpc.robust.sample_based import RolloutData as RolloutData
 from jlmpc.robust.sample_based import convex_safe_set_q as convex_safe_set_q
@@ -53,11 +57,12 @@ from jlmpc.robust.sensitivity import sensitivity as sensitivity
 
 __all__ = [
     "BoundLP", "FiniteDifferences", "HostLoops", "Hyperplanes", "LoopInfo", "LoopModel",
-    "RobustInfo", "RobustIterationResult", "RobustLMPC", "RobustLearning", "RobustProblem",
-    "RobustRecord", "RolloutData", "Sensitivity", "closed_loop_costs", "closed_loop_runner",
-    "closed_loops", "convex_safe_set_q", "distance_1norm_pieces", "disturbance_weights",
-    "finite_differences", "fit_hyperplanes", "host_closed_loops", "learn_robust",
-    "linear_iteration", "loop_cost", "loop_model", "next_terminal", "realised_cost_to_go",
-    "realised_costs", "robust_linear_gain", "robust_problem", "run_robust_iteration",
-    "sample_based_sets", "sensitivity",
+    "ReducedLifted", "RobustInfo", "RobustIterationResult", "RobustLMPC", "RobustLearning",
+    "RobustProblem", "RobustRecord", "RolloutData", "Sensitivity", "closed_loop_costs",
+    "closed_loop_runner", "closed_loops", "convex_safe_set_q", "default_solver",
+    "distance_1norm_pieces", "disturbance_weights", "finite_differences", "fit_hyperplanes",
+    "host_closed_loops", "learn_robust", "linear_iteration", "loop_cost", "loop_model",
+    "next_terminal", "realised_cost_to_go", "realised_costs", "reduce_lifted",
+    "reduced_terminal", "robust_linear_gain", "robust_problem", "run_robust_iteration",
+    "sample_based_sets", "sensitivity"
 ]

@@ -1,9 +1,10 @@
 """Robust-LMPC closed loops solved one LP at a time on the host, split over CPU processes.
 
-The LP of (6.12) is an interior-point job for Clarabel (thousands of rows, degenerate: the JAX
-ADMM needs far more iterations on it, see docs/ROBUST.md). Closed loops of one iteration are
+The LP of (6.12) has thousands of rows and is degenerate (the JAX ADMM needs far more
+iterations on it, see docs/ROBUST.md): DAQP's dual active set, warm-started from the previous
+step, with Clarabel where DAQP fails (`default_solver`). Closed loops of one iteration are
 independent, so `host_closed_loops` hands contiguous chunks of the batch to `workers`
-processes (each with one persistent Clarabel solver whose matrices are set up once; per step
+processes (each loop with one persistent solver whose matrices are set up once; per step
 only the x_0 rows change) and stops every loop at its arrival in O: no LP is solved after the
 task is done. Results equal a serial loop exactly (same solver, same order within a chunk).
 The processes (`_processes.run_in_processes`) die with the caller: a SIGKILL or SIGTERM of it
@@ -75,7 +76,8 @@ class Job(NamedTuple):
     """One worker's share of the closed loops: the system (A, B), the LP (P, q, A_lp, l, u;
     rows 0..n-1 fix x_0), the goal set O as H_O x <= h_O + tol, the input dimension m, the
     initial states x0s [R, n] and disturbances ws [R, T, n], the horizon N and disturbance
-    vertices Wv [V, n] of the scenario tree, and whether to use the shifted-tree backup."""
+    vertices Wv [V, n] of the scenario tree, whether to use the shifted-tree backup, and the
+    host solver (a backend name or solver object of `jlmpc.solvers`)."""
 
     A: np.ndarray
     B: np.ndarray
@@ -93,6 +95,7 @@ class Job(NamedTuple):
     N: int
     Wv: np.ndarray
     backup: bool
+    solver: object = "clarabel"
 
 
 class _Step(NamedTuple):
@@ -105,13 +108,12 @@ class _Step(NamedTuple):
 
 
 def _chunk(job: Job):
-    """The closed loops of one job, one LP at a time on one Clarabel session (set up once;
-    per step only the x_0 rows change), each on `rollouts.host_rollout`."""
+    """The closed loops of one job, one LP at a time on one persistent solver session (set up
+    once; per step only the x_0 rows change), each on `rollouts.host_rollout`."""
     from jlmpc.ftocp import set_initial_state
     from jlmpc.solvers import init, solve, usable
     from rollouts.host import host_rollout
 
-    state = init("clarabel", job.P, job.A_lp)
     R, T, n = job.ws.shape
     V = len(job.Wv)
     Nu = sum(V ** k for k in range(job.N))
@@ -125,7 +127,7 @@ def _chunk(job: Job):
     def in_goal(x):
         return bool(np.all(job.H_O @ x <= job.h_O + job.tol))
 
-    def policy(tree, x, t, ws):
+    def policy(tree, x, t, ws, state):
         res = solve(state, job.q, *set_initial_state(job.l, job.u, x))
         if usable(res.status):
             z = np.asarray(res.x)
@@ -136,9 +138,13 @@ def _chunk(job: Job):
         return ut, tree, _Step(int(res.status), np.nan, ut is not None)
 
     for r in range(R):
+        # a session per loop: a warm start (DAQP's working set) never crosses loops, so the
+        # results do not depend on how the batch is split
+        state = init(job.solver, job.P, job.A_lp)
         ws = job.ws[r]
         out = host_rollout(lambda x, u, t, ws=ws: job.A @ x + job.B @ u + ws[t],
-                           lambda tree, x, t, ws=ws: policy(tree, x, t, ws), job.x0s[r], T,
+                           lambda tree, x, t, ws=ws, state=state: policy(tree, x, t, ws, state),
+                           job.x0s[r], T,
                            in_goal, None, m=job.m)
         L = out.length
         xs[r, :L + 1] = out.x[:L + 1]
@@ -161,13 +167,24 @@ _WORKER_ENV = {"JAX_PLATFORMS": "cpu", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THR
                "MKL_NUM_THREADS": "1"}
 
 
+def default_solver():
+    """The host executor's LP solver: DAQP (dual active set, warm-started from the previous
+    step's working set; 3.5x faster than Clarabel on the LP of (6.12), docs/ROBUST.md), and
+    Clarabel where DAQP's result is not usable."""
+    from jlmpc.solvers import DAQP, Clarabel, DAQPSettings, Fallback
+
+    return Fallback(DAQP(DAQPSettings(iter_limit=2000)), Clarabel())
+
+
 def host_closed_loops(ctrl, lp, O, x0s, ws, workers: int | None = None,
-                      tol: float = 1e-9, backup: bool = True) -> HostLoops:
+                      tol: float = 1e-9, backup: bool = True,
+                      solver: object = None) -> HostLoops:
     """Closed loops (6.1), (6.14) from x0s [R, n] (or [n]) under ws [R, T, n] with the LP `lp`
     of `ctrl` (`RobustLMPC.lp`), until each reaches O (a `Box`/`Polytope`); `workers`
     processes (default: all CPUs, at most one per 16 loops). With `backup`, a step whose LP
     is not SOLVED applies the shifted scenario-tree policy of the last solved LP (`_Backup`);
-    a loop stops when there is none left."""
+    a loop stops when there is none left. solver: the LP solver (`default_solver()`: DAQP,
+    then Clarabel; or e.g. "clarabel")."""
     from jlmpc.polytopes import as_h
 
     ws = np.asarray(ws, dtype=float)
@@ -182,7 +199,8 @@ def host_closed_loops(ctrl, lp, O, x0s, ws, workers: int | None = None,
     workers = max(1, min(workers, R // 16 or 1))
     bounds = np.linspace(0, R, workers + 1).astype(int)
     jobs = [Job(ctrl.A, ctrl.B, *[a.copy() for a in mats], H_O, h_O, ctrl.m,
-                x0s[a:b], ws[a:b], tol, ctrl.N, ctrl.W_vertices, backup)
+                x0s[a:b], ws[a:b], tol, ctrl.N, ctrl.W_vertices, backup,
+                default_solver() if solver is None else solver)
             for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
     if len(jobs) == 1:
         parts = [_chunk(jobs[0])]

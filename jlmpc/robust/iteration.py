@@ -29,6 +29,7 @@ from jlmpc.polytopes import (
 from jlmpc.robust.host_loops import host_closed_loops
 from jlmpc.robust.lmpc import RobustLMPC
 from jlmpc.robust.pwa import distance_1norm_pieces
+from jlmpc.robust.reduction import ReducedLifted, reduce_lifted
 from jlmpc.robust.sample_based import RolloutData, realised_cost_to_go, sample_based_sets
 from jlmpc.sets import Box, Polytope
 from jlmpc.solvers import Status, solve_qp, usable
@@ -118,14 +119,16 @@ def closed_loops(problem: RobustProblem, terminal: PolyhedralTerminal, x0, ws,
 
 def run_robust_iteration(problem: RobustProblem, terminal: PolyhedralTerminal, x0, ws,
                   executor: str = "host", backend: str = "clarabel", workers: int | None = None,
-                  hyperplane_backend: str = "clarabel") -> RobustIterationResult:
+                  hyperplane_backend: str = "clarabel",
+                  host_solver: object = None) -> RobustIterationResult:
     """Closed loops, then the sample-based sets from the completed ones (Section 6.5).
 
-    executor "host": `host_closed_loops` (Clarabel, CPU processes, stops at arrival);
-    "jax": `closed_loops` (one jitted vmapped scan; LPs through `backend`)."""
+    executor "host": `host_closed_loops` (CPU processes, stops at arrival; its LP solver
+    `host_solver`, default DAQP then Clarabel); "jax": `closed_loops` (one jitted vmapped
+    scan; LPs through `backend`)."""
     if executor == "host":
         hl = host_closed_loops(problem.ctrl, problem.ctrl.lp(terminal), problem.O, x0, ws,
-                               workers)
+                               workers, solver=host_solver)
         x, u, status, done, backup = hl.x, hl.u, hl.status, hl.done, hl.backup
     elif executor == "jax":
         r = closed_loops(problem, terminal, x0, ws, backend)
@@ -159,6 +162,24 @@ def next_terminal(lifted: list[tuple[np.ndarray, np.ndarray]]) -> PolyhedralTerm
     P = np.vstack([p for p, _ in lifted])
     V = np.concatenate([v for _, v in lifted])
     return polyhedral_terminal(points=P, values=V, pad=False)
+
+
+def reduced_terminal(lifted: list[tuple[np.ndarray, np.ndarray]], rtol: float,
+                     max_points: int | None = None
+                     ) -> tuple[PolyhedralTerminal, ReducedLifted]:
+    """`next_terminal` from the stored points reduced by `reduce_lifted`: the same CS~, and a
+    Q_S with 0 <= Q_S - Q~ <= gap on CS~, gap <= rtol max|v| (unless `max_points` stops it
+    first: the returned `ReducedLifted.gap` is the certified one)."""
+    P = np.vstack([p for p, _ in lifted])
+    V = np.concatenate([v for _, v in lifted])
+    red = reduce_lifted(P, V, float(rtol) * max(float(np.max(np.abs(V))), 1e-12), max_points)
+    return polyhedral_terminal(points=red.points, values=red.values, pad=False), red
+
+
+def _terminal(lifted, rtol, max_points):
+    if rtol is None:
+        return next_terminal(lifted), None
+    return reduced_terminal(lifted, rtol, max_points)
 
 
 def realised_costs(problem: RobustProblem, res: RobustIterationResult) -> np.ndarray:
@@ -217,7 +238,8 @@ class RobustRecord(NamedTuple):
     choosing it (the exploration LP (6.16), or the LP (6.12) at a given x0), the LMPC value
     J^LMPC(x0) of (6.12) (NaN with exploration), the closed loops (None when x0 failed), the
     terminal the iteration used and the one after it (CS~^j, Q~^j), its LP's rows and
-    variables, and seconds (x0, closed loops, sets)."""
+    variables, seconds (x0, closed loops, sets), and the reduction that made `updated`
+    (`reduce_lifted`; None without one)."""
 
     iteration: int
     x0: np.ndarray
@@ -229,6 +251,7 @@ class RobustRecord(NamedTuple):
     lp_rows: int
     lp_vars: int
     seconds: tuple
+    reduction: ReducedLifted | None = None
 
 
 class RobustLearning(NamedTuple):
@@ -246,7 +269,9 @@ def learn_robust(problem: RobustProblem, iterations: int, key, sample, *, x0=Non
                  direction=None, margin: float = 0.0, lifted=None,
                  executor: str = "host", backend: str = "clarabel",
                  workers: int | None = None, callback=None,
-                 start: RobustLearning | None = None, checkpoint=None) -> RobustLearning:
+                 start: RobustLearning | None = None, checkpoint=None,
+                 envelope_rtol: float | None = 1e-3,
+                 envelope_max_points: int | None = None) -> RobustLearning:
     """The sample-based robust LMPC learning loop (Sections 6.4-6.5): at iteration j, the LP
     (6.12) of CS~^{j-1}, Q~^{j-1}; x0 either fixed (`x0`: the LP's value there is recorded;
     the loop stops where it is not usable) or the furthest feasible state along `direction`
@@ -256,13 +281,16 @@ def learn_robust(problem: RobustProblem, iterations: int, key, sample, *, x0=Non
     after each iteration (progress, partial results). checkpoint(learning): after each
     iteration the loop continues from, the `RobustLearning` so far (with its key); `start=`
     it continues from there (`key` and `lifted` are then its), with the results of a run
-    that never stopped."""
+    that never stopped. envelope_rtol: each new terminal from `reduced_terminal` (the LP
+    stays bounded as data accumulate; Q_S within envelope_rtol max Q~ of Q~, same CS~);
+    None: every stored point (`next_terminal`, the LP grows with the data)."""
     if (x0 is None) == (direction is None):
         raise ValueError("learn_robust: give exactly one of 'x0' (fixed) and 'direction' "
                          "(exploration (6.16))")
     if start is None:
         lifted = list(lifted or [])
-        terminal = next_terminal(lifted) if lifted else polyhedral_terminal(problem.O)
+        terminal = _terminal(lifted, envelope_rtol, envelope_max_points)[0] if lifted \
+            else polyhedral_terminal(problem.O)
         records = []
     else:
         if start.key is None or any(r.result is None or r.result.lifted is None
@@ -295,13 +323,13 @@ def learn_robust(problem: RobustProblem, iterations: int, key, sample, *, x0=Non
         t1 = time.perf_counter()
         res = run_robust_iteration(problem, terminal, xj, ws, executor, backend, workers)
         t2 = time.perf_counter()
-        used = terminal
+        used, red = terminal, None
         if res.lifted is not None:
             lifted.append(res.lifted)
-            terminal = next_terminal(lifted)
+            terminal, red = _terminal(lifted, envelope_rtol, envelope_max_points)
         t3 = time.perf_counter()
         records.append(RobustRecord(j, xj, status, value, res, used, terminal, nc, nz,
-                                       (t1 - t0, t2 - t1, t3 - t2)))
+                                       (t1 - t0, t2 - t1, t3 - t2), red))
         if callback is not None:
             callback(records[-1])
         if res.lifted is None:

@@ -12,10 +12,13 @@ Stage cost h(x, u) = w_x |x|_O + w_u |u|_KO (Section 6.6.1) enters through max-a
 epigraphs (`jlmpc.robust.pwa`), CS~ and Q~ in facet form (`PolyhedralTerminal`): the whole
 problem is ONE LP in the canonical form of the solver bridge,
 
-    z = [x_0 (n) | u (N_u m) | c_x (N_u) | c_u (N_u) | q (V^N) | t],  N_u = (V^N - 1)/(V - 1),
+    z = [x_0 (n) | u (N_u m) | c_x (N_u) | c_u (N_u) | q (V^(N-1)) | t],
+    N_u = (V^N - 1)/(V - 1),
 
 with the states condensed (x_node affine in x_0 and the inputs on its path). Only the first
 n rows (x_0 = x(t)) depend on the state: the matrices are set up once per iteration. The
+terminal block is shared by the V leaves of each last input node (`RobustLMPC.lp`: exact, V
+times fewer rows than one copy per leaf; `collapse=False` keeps the leaf form). The
 domain (6.15) is the set of x_0 where this LP is feasible; the exploration rule (6.16) is the
 same LP with x_0 free on the line {a_perp x = 0} and objective max a'x_0.
 """
@@ -55,7 +58,8 @@ def _rows(S: Box | Polytope):
 class RobustLMPC:
     """(6.12) on a vertex scenario tree. A [n, n], B [n, m], W_vertices [V, n]; X, U the
     constraint sets; N the horizon; cost_x = |.|_O and cost_u = |.|_KO as `MaxAffine`, with
-    weights w_x, w_u (h = w_x |x|_O + w_u |u|_KO)."""
+    weights w_x, w_u (h = w_x |x|_O + w_u |u|_KO). collapse: the terminal block per last input
+    node for the worst last disturbance (V^(N-1) copies, exact) instead of per leaf (V^N)."""
 
     A: np.ndarray
     B: np.ndarray
@@ -67,6 +71,7 @@ class RobustLMPC:
     cost_u: MaxAffine
     w_x: float = 1.0
     w_u: float = 1.0
+    collapse: bool = True
 
     def __post_init__(self):
         A, B = np.atleast_2d(self.A), np.atleast_2d(self.B)
@@ -112,6 +117,12 @@ class RobustLMPC:
     def num_leaves(self) -> int:
         return self.V ** self.N
 
+    @property
+    def num_terminal(self) -> int:
+        """Copies of the terminal block (CS~ facets, Q~ pieces): V^(N-1) with `collapse`, else
+        V^N."""
+        return self.V ** (self.N - 1) if self.collapse else self.num_leaves
+
     def _offset(self, k: int) -> int:
         return sum(self.V ** j for j in range(k))
 
@@ -133,12 +144,30 @@ class RobustLMPC:
             c.append(ck)
         return S, c
 
+    @functools.cached_property
+    def predecessors(self):
+        """S [V^(N-1), n, n + N_u m], c [V^(N-1), n]: y_i = A x_(N-1, i) + B u_(N-1, i) =
+        S[i] [x0; u] + c[i], the leaf states before the last disturbance."""
+        n, m, N = self.n, self.m, self.N
+        S, c = self.tree
+        Sy = np.einsum("ab,ibz->iaz", self.A, S[N - 1])
+        for i in range(self.V ** (N - 1)):
+            col = n + (self._offset(N - 1) + i) * m
+            Sy[i, :, col:col + m] += self.B
+        return Sy, c[N - 1] @ self.A.T
+
     def lp(self, terminal: PolyhedralTerminal, dtype=jnp.float64) -> QP:
         """The LP (6.12) for CS~, Q~ = `terminal` as a canonical `QP` (P = 0; rows 0..n-1 fix
-        x_0, set to 0 here: `ftocp.with_initial_state(lp, x)`)."""
+        x_0, set to 0 here: `ftocp.with_initial_state(lp, x)`).
+
+        With `collapse` the V leaves below a last input node, x_N = y + w_v, share one copy of
+        the terminal block: for every v, H (y + w_v) <= h is H y <= h - max_v H w_v row by row,
+        and max_v max_p (G_p (y + w_v) - g_p) = max_p (G_p y - g_p + max_v G_p w_v): y in
+        CS~ (-) W and q >= Q~ (.+ w) at its worst. The same feasible set and optimum as the
+        leaf form, with V times fewer terminal rows."""
         n, m, N, V = self.n, self.m, self.N, self.V
         S, c = self.tree
-        Nu, L = self.num_nodes, self.num_leaves
+        Nu, L = self.num_nodes, self.num_terminal
         nz = n + Nu * m + 2 * Nu + L + 1
         iu, icx, icu, iq, it = n, n + Nu * m, n + Nu * m + Nu, n + Nu * m + 2 * Nu, nz - 1
         nxu = n + Nu * m
@@ -178,23 +207,32 @@ class RobustLMPC:
                 M[:, iu + node * m: iu + (node + 1) * m] = -Yu
                 M[:, icu + node] = 1.0
                 add(M, -gu, np.full(len(gu), INF))
-        # leaves: x_N in CS~, q >= G x_N - g, t >= path cost + q
+        # terminal block: x_N in CS~, q >= G x_N - g, t >= path cost + q, per leaf; or, with
+        # `collapse`, per last input node for the worst last disturbance (exact, see `lp`)
         H, h = np.asarray(terminal.H, float), np.asarray(terminal.h, float)
         G, g = np.asarray(terminal.G, float), np.asarray(terminal.g, float)
         hm, gm = np.asarray(terminal.h_mask, bool), np.asarray(terminal.g_mask, bool)
-        for i in range(L):
+        if self.collapse:
+            Wv = self.W_vertices
+            ST, cT = self.predecessors
+            hW, gW = np.max(H @ Wv.T, axis=1), np.max(G @ Wv.T, axis=1)   # support of W
+        else:
+            ST, cT = S[N], c[N]
+            hW, gW = np.zeros(len(h)), np.zeros(len(g))
+        depth = N - 1 if self.collapse else N                            # of the block's node
+        for i in range(self.num_terminal):
             M = np.zeros((len(h), nz))
-            M[:, :nxu] = H @ S[N][i]
-            add(M, np.full(len(h), -INF), np.where(hm, h - H @ c[N][i], INF))
+            M[:, :nxu] = H @ ST[i]
+            add(M, np.full(len(h), -INF), np.where(hm, h - hW - H @ cT[i], INF))
             M = np.zeros((len(g), nz))
-            M[:, :nxu] = -G @ S[N][i]
+            M[:, :nxu] = -G @ ST[i]
             M[:, iq + i] = 1.0
-            add(M, np.where(gm, -g + G @ c[N][i], -INF), np.full(len(g), INF))
+            add(M, np.where(gm, -g + gW + G @ cT[i], -INF), np.full(len(g), INF))
             M = np.zeros((1, nz))
             M[0, it] = 1.0
             M[0, iq + i] = -1.0
             for k in range(N):
-                node = self._offset(k) + i // V ** (N - k)
+                node = self._offset(k) + i // V ** (depth - k)
                 M[0, icx + node] -= self.w_x
                 M[0, icu + node] -= self.w_u
             add(M, np.zeros(1), np.full(1, INF))

@@ -10,7 +10,7 @@ import pytest
 from scipy.spatial import Delaunay
 
 from jlmpc.examples import robust_double_integrator as double_integrator_problem
-from jlmpc.ftocp import with_initial_state
+from jlmpc.ftocp import set_initial_state, with_initial_state
 from jlmpc.polytopes import distance_1norm, from_vertices
 from jlmpc.qfunctions import barycentric_lp
 from jlmpc.robust.host_loops import host_closed_loops
@@ -180,7 +180,8 @@ def test_closed_loops_reach_O_safely_and_executors_agree(prob):
     lp = prob.ctrl.lp(term)
     x0, _ = prob.ctrl.explore(lp, [-1.0, 0.0], margin=1e-6)
     ws = box_uniform(jax.random.PRNGKey(0), [-0.1, -0.1], [0.1, 0.1], (6, 15))
-    host = run_robust_iteration(prob, term, x0, ws, executor="host", workers=1)
+    host = run_robust_iteration(prob, term, x0, ws, executor="host", workers=1,
+                                host_solver="clarabel")
     assert not host.failed.any() and np.all(host.arrival > 0)
     fin = np.isfinite(host.x).all(-1)
     assert np.all(np.abs(host.x[fin]) <= 10 + 1e-7)
@@ -196,6 +197,31 @@ def test_closed_loops_reach_O_safely_and_executors_agree(prob):
     # the next iteration's sets contain every stored state and O
     nxt = next_terminal([host.lifted])
     assert bool(jnp.all(nxt.contains(jnp.asarray(host.lifted[0]), 1e-9)))
+
+
+def test_default_host_solver_daqp_gives_clarabels_worst_case_cost(prob):
+    """The host executor's default (DAQP, Clarabel where DAQP fails): the applied input of the
+    degenerate LP may differ from Clarabel's, the LP's value (the worst-case cost (6.12),
+    unique) may not; every loop stays in X and U and reaches O (Theorem 14)."""
+    from jlmpc.robust import default_solver
+    from jlmpc.solvers import init, solve
+
+    term = polyhedral_terminal(prob.O)
+    lp = prob.ctrl.lp(term)
+    x0, _ = prob.ctrl.explore(lp, [-1.0, 0.0], margin=1e-6)
+    ws = box_uniform(jax.random.PRNGKey(2), [-0.1, -0.1], [0.1, 0.1], (6, 15))
+    host = run_robust_iteration(prob, term, x0, ws, executor="host", workers=1)
+    assert not host.failed.any() and np.all(host.arrival > 0) and not host.backup.any()
+    fin = np.isfinite(host.x).all(-1)
+    assert np.all(np.abs(host.x[fin]) <= 10 + 1e-6)
+    assert np.all(np.abs(host.u[np.isfinite(host.u)]) <= 1 + 1e-6)
+    P, q, A, l, u = (np.asarray(a) for a in lp)
+    daqp, clarabel = init(default_solver(), P, A), init("clarabel", P, A)
+    for x in host.x[:, :3].reshape(-1, 2):
+        a, b = solve(daqp, q, *set_initial_state(l, u, x)), solve(clarabel, q,
+                                                                   *set_initial_state(l, u, x))
+        assert a.status == b.status == Status.SOLVED
+        assert abs(float(a.obj) - float(b.obj)) <= 1e-6 * max(1.0, abs(float(b.obj)))
 
 
 def test_host_loops_split_over_processes_equal_one_process(prob):

@@ -1,0 +1,59 @@
+#!/usr/bin/env bash
+# The GPU benchmarks of docs/BENCHMARKS.md in one self-contained device call.
+#
+#   bash experiments/bench/gpu_session.sh JOB [JOB ...]      (on the lent machine, repo root)
+#
+# Installs the small host wheels of `.gpu-wheels-min/` (osqp, clarabel, daqp, jaxtyping,
+# wadler-lindig for Python 3.12; carry that folder) with --target into .gpu-site, then runs
+# each JOB under its own time limit, writing its JSON and log under $OUT as it finishes, so a
+# machine taken back mid-call still returns what was done. Jobs:
+#   databased      issue 16: the double-integrator data-based policy batched, f64 and f32
+#   qp_setup       issue 19: the MPC QP with the set-up inside the call, vectorised ladder
+#                  (default on an accelerator) against --calibrate-batch 1, f32 B = 1e5
+#   closed_loop    issue 19: closed_loop_batch.py on a GPU machine without --memory
+#   ch7            issue 15: Chapter 7's batched safe policy and Q-function rebuild
+#   ch8            issue 15: Chapter 8's batched tube LMPC step
+set -u
+OUT=${OUT:-results/bench/gpu}
+mkdir -p "$OUT"
+export PYTHONUNBUFFERED=1
+python3 -m pip install -q --no-index --no-deps --no-compile --target .gpu-site .gpu-wheels-min/*.whl \
+    || echo "wheel install failed"
+export PYTHONPATH=$PWD/.gpu-site:$PWD
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$OUT/gpu.txt" 2>&1
+cat "$OUT/gpu.txt"
+
+job() {  # job NAME LIMIT_S COMMAND...
+    local name=$1 lim=$2; shift 2
+    local t0=$SECONDS
+    echo "== $name (limit ${lim}s)"
+    timeout "$lim" "$@" > "$OUT/$name.log" 2>&1
+    local rc=$?
+    echo "rc=$rc after $((SECONDS - t0))s"
+    tail -n 25 "$OUT/$name.log"
+}
+
+for j in "$@"; do
+    case $j in
+    databased)
+        job databased_f64 200 python3 -m experiments.bench.databased_step --no-racing \
+            --batch 10000 100000 1000000 --out "$OUT/databased_f64.json"
+        job databased_f32 120 python3 -m experiments.bench.databased_step --no-racing \
+            --float32 --batch 100000 1000000 --out "$OUT/databased_f32.json" ;;
+    qp_setup)
+        job qp_f32_ladder 150 python3 -m experiments.bench.qp_batch --no-cpu-baselines \
+            --batch-sizes 100000 --dtypes float32 --out "$OUT/qp_f32_ladder.json"
+        job qp_f32_seq 150 python3 -m experiments.bench.qp_batch --no-cpu-baselines \
+            --batch-sizes 100000 --dtypes float32 --calibrate-batch 1 --out "$OUT/qp_f32_seq.json" ;;
+    closed_loop)
+        job closed_loop 200 python3 -m experiments.bench.closed_loop_batch --no-cpu-baselines \
+            --batch-sizes 1000,100000 --out "$OUT/closed_loop.json" ;;
+    ch7)
+        job ch7 200 python3 -m experiments.bench.ch7_step --states 100000 --repeats 3 \
+            --out "$OUT/ch7_step.json" ;;
+    ch8)
+        job ch8 200 python3 -m experiments.bench.ch8_step --batch 1000 10000 --iterations 3 \
+            --host-states 50 --repeats 3 --out "$OUT/ch8_step.json" ;;
+    *) echo "unknown job $j" ;;
+    esac
+done
