@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from experiments._args import nonneg_int, positive_float, positive_int
+from experiments._args import nonneg_float, nonneg_int, positive_float, positive_int
 from jlmpc.examples import ROBUST_U_BOUND as U_BOUND
 from jlmpc.examples import ROBUST_W_BOUND as W_BOUND
 from jlmpc.examples import ROBUST_X_BOUND as X_BOUND
@@ -13,7 +13,7 @@ from jlmpc.examples import robust_double_integrator
 from jlmpc.robust.iteration import RobustProblem
 
 __all__ = ["U_BOUND", "W_BOUND", "X_BOUND", "add_common_arguments", "problem",
-           "plot_polygon", "terminal_value_grid"]
+           "plot_polygon", "reduction_entry", "terminal_value_grid"]
 N = 3  # the thesis' horizon for (6.26)
 
 
@@ -34,6 +34,10 @@ def add_common_arguments(parser, R: int, iterations: int | None = None):
                              "scan with the LPs through --backend")
     parser.add_argument("--backend", default="clarabel",
                         help="LP backend of the jax executor")
+    parser.add_argument("--envelope-rtol", type=nonneg_float, default=1e-3,
+                        help="the stored points of CS~/Q~ reduced until Q~ is within this "
+                             "fraction of its maximum (0: the exact Q~); bounds the LP "
+                             "(jlmpc/robust/reduction.py)")
     parser.add_argument("--quick", action="store_true",
                         help="a small version (minutes on a 2-core machine)")
 
@@ -41,6 +45,16 @@ def add_common_arguments(parser, R: int, iterations: int | None = None):
 def problem(args, w_x: float = 1.0, w_u: float = 1.0) -> RobustProblem:
     """(6.26) with O the mRPI of the LQR gain for Q = I, R = 1, h = w_x |x|_O + w_u |u|_KO."""
     return robust_double_integrator(args.N, w_x, w_u, args.mrpi_epsilon)
+
+
+def reduction_entry(record) -> dict:
+    """The terminal reduction of one `RobustRecord` for results.json: the certified gap
+    max(Q_S - Q~) on CS~, the points kept, the lower-hull points they were chosen from."""
+    red = record.reduction
+    if red is None:
+        return {}
+    return {"envelope_gap": red.gap, "lifted_kept": int(len(red.kept)),
+            "lower_hull_points": red.candidates}
 
 
 def plot_polygon(ax, V, **kw):

@@ -9,10 +9,11 @@ import jax
 import numpy as np
 
 from experiments import _progress, _robust
-from experiments._args import nonneg_float
+from experiments._args import nonneg_float, nonneg_int
 from experiments._checkpoint import Checkpoint
 from experiments._compare import Close, Equal, row
 from experiments._output import integer_ticks, save_figure
+from jlmpc.robust.host_loops import host_closed_loops
 from jlmpc.robust.iteration import learn_robust, realised_costs
 from jlmpc.solvers import Status
 from rollouts.disturbances import box_uniform
@@ -28,6 +29,9 @@ def add_arguments(parser):
     _robust.add_common_arguments(parser, R=1000, iterations=10)
     parser.add_argument("--explore-margin", type=nonneg_float, default=1e-6,
                         help="back-off of x0 from the boundary of the domain (6.15)")
+    parser.add_argument("--mc-loops", type=nonneg_int, default=10000,
+                        help="fresh closed loops at the last iteration (its x0 and LP) for "
+                             "the Monte Carlo check of Theorem 14 (0: none)")
 
 
 def _entry(prob, r, lifted) -> dict:
@@ -56,7 +60,8 @@ def _entry(prob, r, lifted) -> dict:
         "realised_cost": {"max": float(np.nanmax(J)) if completed.any() else None,
                           "mean": float(np.nanmean(J)) if completed.any() else None},
         "steps": int(np.isfinite(u).all(-1).sum()),
-        "lp_rows": r.lp_rows, "lp_vars": r.lp_vars,
+        "lp_rows": r.lp_rows, "lp_vars": r.lp_vars, **_robust.reduction_entry(r),
+        "stored_points": int(sum(len(v) for _, v in lifted)),
         # the leftmost stored state: from (p, 0), N = 3 steps with |u| <= 1 reach at most
         # p + 3 (nominal), so the next x0 cannot lie left of this minus 3 (plus noise)
         "stored_min_position": float(min(np.min(pts[:, 0]) for pts, _ in lifted))
@@ -89,17 +94,64 @@ def _learn(prob, args, start, save):
                             direction=THESIS["direction"], margin=args.explore_margin,
                             executor=args.executor, backend=args.backend,
                             workers=args.workers, callback=record, start=start,
-                            checkpoint=save)
+                            checkpoint=save, envelope_rtol=args.envelope_rtol)
+
+
+MC_CHUNK = 1000
+
+
+def _monte_carlo(prob, args, record, start, save) -> dict:
+    """Theorem 14 as a Monte Carlo figure: `--mc-loops` fresh closed loops from the last
+    iteration's x0 with its LP (CS~^{j-1}, Q~^{j-1}), in chunks of MC_CHUNK (each one a
+    checkpoint), counting violations of X and U, arrivals in O and backup-tree steps."""
+    W = _robust.W_BOUND
+    total = args.mc_loops
+    acc = start or {"done": 0, "x_violations": 0, "u_violations": 0, "arrived": 0,
+                    "failed": 0, "backup_steps": 0, "steps": 0, "max_steps_to_O": 0,
+                    "not_solved": 0}
+    lp = prob.ctrl.lp(record.terminal)
+    key = jax.random.fold_in(jax.random.PRNGKey(args.seed), 10_000 + record.iteration)
+    with _progress.bar(args, total, "ch6-exploration: Monte Carlo loops", initial=acc["done"],
+                       unit="loop") as bar:
+        while acc["done"] < total:
+            R = min(MC_CHUNK, total - acc["done"])
+            ws = box_uniform(jax.random.fold_in(key, acc["done"]), [-W] * 2, [W] * 2,
+                             (R, args.T))
+            hl = host_closed_loops(prob.ctrl, lp, prob.O, record.x0, ws, args.workers)
+            arrival = np.where(hl.done.any(1), np.argmax(hl.done, 1), -1)
+            fin = np.isfinite(hl.x).all(-1)
+            uf = np.isfinite(hl.u).all(-1)
+            acc = {**acc, "done": acc["done"] + R,
+                   "x_violations": acc["x_violations"] + int(
+                       np.sum(np.any(np.abs(hl.x[fin]) > _robust.X_BOUND + 1e-7, axis=-1))),
+                   "u_violations": acc["u_violations"] + int(
+                       np.sum(np.any(np.abs(hl.u[uf]) > _robust.U_BOUND + 1e-7, axis=-1))),
+                   "arrived": acc["arrived"] + int(np.sum(arrival >= 0)),
+                   "failed": acc["failed"] + int(np.sum(arrival < 0)),
+                   "backup_steps": acc["backup_steps"] + int(hl.backup.sum()),
+                   "steps": acc["steps"] + int(uf.sum()),
+                   "not_solved": acc["not_solved"] + int(np.sum(
+                       (hl.status != int(Status.SOLVED)) & (hl.status != int(Status.NOT_RUN)))),
+                   "max_steps_to_O": max(acc["max_steps_to_O"], int(arrival.max()))}
+            save(acc)
+            bar.update(R)
+    return acc
 
 
 def run(args) -> dict:
     ckpt = Checkpoint.open(args, "ch6-exploration")
     if args.quick:
         args.R, args.iterations = min(args.R, 100), min(args.iterations, 3)
+        args.mc_loops = min(args.mc_loops, 200)
     prob = _robust.problem(args)
     _progress.note(args, f"ch6-exploration: {args.iterations} iterations of {args.R} closed "
                          "loops each")
     out = ckpt.stage("learning", lambda start, save: _learn(prob, args, start, save))
+    last = next((r for r in reversed(out.iterations) if r.result is not None), None)
+    mc = None
+    if args.mc_loops and last is not None:
+        mc = ckpt.stage("montecarlo", lambda start, save: _monte_carlo(prob, args, last,
+                                                                         start, save))
     its, lifted = [], []
     for r in out.iterations:
         if r.result is not None and r.result.lifted is not None:
@@ -127,10 +179,20 @@ def run(args) -> dict:
     rows.append(row("steps on the shifted-tree backup (LP not SOLVED)",
                     sum(it.get("backup_steps", 0) for it in its),
                     note=f"of {sum(it.get('steps', 0) for it in its)} steps"))
+    if mc is not None:
+        mc = {**mc, "iteration": last.iteration, "x0": last.x0}
+        rows.append(row(f"Monte Carlo at iteration {last.iteration}: violations of X / U in "
+                        f"{mc['done']} fresh loops", (mc["x_violations"], mc["u_violations"]),
+                        (0, 0), Equal(), "Theorem 14 (robust constraint satisfaction)"))
+        rows.append(row("Monte Carlo: loops that reached O", mc["arrived"], mc["done"], Equal(),
+                        f"{mc['backup_steps']} backup-tree steps, {mc['not_solved']} LPs not "
+                        f"SOLVED of {mc['steps']} steps; at most {mc['max_steps_to_O']} steps"))
     plot(its, args.out)
     clean = [{k: v for k, v in it.items() if not k.startswith("_")} for it in its]
-    return {"x0": x0s, "iterations": clean, "thesis": THESIS, "comparison": rows,
-            "config": {"R": args.R, "iterations": args.iterations}}
+    return {"x0": x0s, "iterations": clean, "monte_carlo": mc, "thesis": THESIS,
+            "comparison": rows,
+            "config": {"R": args.R, "iterations": args.iterations,
+                       "envelope_rtol": args.envelope_rtol, "mc_loops": args.mc_loops}}
 
 
 def plot(its, out):

@@ -54,7 +54,7 @@ def _entry(prob, r) -> dict:
             "worst_case_cost": float(np.nanmax(J)) if ok.any() else None,
             "mean_cost": float(np.nanmean(J)) if ok.any() else None,
             "steps_to_O_max": int(res.arrival[ok].max()) if ok.any() else None,
-            "lp_rows": r.lp_rows, "lp_vars": r.lp_vars,
+            "lp_rows": r.lp_rows, "lp_vars": r.lp_vars, **_robust.reduction_entry(r),
             "time_closed_loops_s": r.seconds[1], "_J": J}
 
 
@@ -76,7 +76,7 @@ def _learn(prob, args, x0, key, lifted0, start, save):
                             lambda k: box_uniform(k, *box_, (args.R, args.T)), x0=x0,
                             lifted=[lifted0], executor=args.executor, backend=args.backend,
                             workers=args.workers, callback=record, start=start,
-                            checkpoint=save)
+                            checkpoint=save, envelope_rtol=args.envelope_rtol)
 
 
 def run(args) -> dict:
