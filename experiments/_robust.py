@@ -10,7 +10,7 @@ from jlmpc.examples import ROBUST_U_BOUND as U_BOUND
 from jlmpc.examples import ROBUST_W_BOUND as W_BOUND
 from jlmpc.examples import ROBUST_X_BOUND as X_BOUND
 from jlmpc.examples import robust_double_integrator
-from jlmpc.robust.iteration import RobustProblem
+from jlmpc.robust.iteration import EXECUTORS, RobustProblem
 
 __all__ = ["U_BOUND", "W_BOUND", "X_BOUND", "add_common_arguments", "problem",
            "plot_polygon", "reduction_entry", "terminal_value_grid"]
@@ -29,11 +29,15 @@ def add_common_arguments(parser, R: int, iterations: int | None = None):
                         help="outer approximation error of the mRPI set O (Rakovic et al.)")
     parser.add_argument("--workers", type=positive_int, default=None,
                         help="CPU processes for the closed loops (default: all)")
-    parser.add_argument("--executor", choices=["host", "jax"], default="host",
-                        help="host: Clarabel per LP in CPU processes; jax: one jitted vmapped "
-                             "scan with the LPs through --backend")
+    parser.add_argument("--executor", choices=list(EXECUTORS), default="auto",
+                        help="host: one LP at a time (DAQP, then Clarabel) in CPU processes; "
+                             "jax: one batched interior-point solve per step over the "
+                             "unfinished loops (the host re-solves what it does not solve); "
+                             "auto (default): jax where JAX has an accelerator, else host; "
+                             "jax-scan: a jitted vmapped scan of --T steps, LPs through "
+                             "--backend")
     parser.add_argument("--backend", default="clarabel",
-                        help="LP backend of the jax executor")
+                        help="LP backend of the jax-scan executor")
     parser.add_argument("--envelope-rtol", type=nonneg_float, default=1e-3,
                         help="the stored points of CS~/Q~ reduced until Q~ is within this "
                              "fraction of its maximum (0: the exact Q~); bounds the LP "

@@ -52,6 +52,7 @@ PUBLIC = {
         "closed_loop_costs", "finite_differences", "loop_cost", "loop_model", "sensitivity",
         # issue 14: the bounded LP (jlmpc/robust/reduction.py) and the host executor's solver
         "ReducedLifted", "default_solver", "reduce_lifted", "reduced_terminal",
+        "BatchedStats", "EXECUTORS", "batched_closed_loops", "resolve_executor",
     },
     "jlmpc.timevarying": {
         "Assumption4Result", "Assumption6Result", "Goal", "LearnResult", "MinTimeProblem", "Plan",

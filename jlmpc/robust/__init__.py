@@ -15,10 +15,13 @@ The terminal blocks (CS~, Q~ in facet form) are in `jlmpc.terminals`; the exampl
 `jlmpc.examples`.
 """
 
+from jlmpc.robust.batched_loops import BatchedStats as BatchedStats
+from jlmpc.robust.batched_loops import batched_closed_loops as batched_closed_loops
 from jlmpc.robust.host_loops import HostLoops as HostLoops
 from jlmpc.robust.host_loops import default_solver as default_solver
 from jlmpc.robust.host_loops import disturbance_weights as disturbance_weights
 from jlmpc.robust.host_loops import host_closed_loops as host_closed_loops
+from jlmpc.robust.iteration import EXECUTORS as EXECUTORS
 from jlmpc.robust.iteration import RobustIterationResult as RobustIterationResult
 from jlmpc.robust.iteration import RobustLearning as RobustLearning
 from jlmpc.robust.iteration import RobustProblem as RobustProblem
@@ -30,6 +33,7 @@ from jlmpc.robust.iteration import linear_iteration as linear_iteration
 from jlmpc.robust.iteration import next_terminal as next_terminal
 from jlmpc.robust.iteration import realised_costs as realised_costs
 from jlmpc.robust.iteration import reduced_terminal as reduced_terminal
+from jlmpc.robust.iteration import resolve_executor as resolve_executor
 from jlmpc.robust.iteration import robust_linear_gain as robust_linear_gain
 from jlmpc.robust.iteration import robust_problem as robust_problem
 from jlmpc.robust.iteration import run_robust_iteration as run_robust_iteration
@@ -56,6 +60,7 @@ from jlmpc.robust.sensitivity import loop_model as loop_model
 from jlmpc.robust.sensitivity import sensitivity as sensitivity
 
 __all__ = [
+    "BatchedStats", "EXECUTORS", "batched_closed_loops", "resolve_executor",
     "BoundLP", "FiniteDifferences", "HostLoops", "Hyperplanes", "LoopInfo", "LoopModel",
     "ReducedLifted", "RobustInfo", "RobustIterationResult", "RobustLMPC", "RobustLearning",
     "RobustProblem", "RobustRecord", "RolloutData", "Sensitivity", "closed_loop_costs",

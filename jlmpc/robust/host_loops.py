@@ -27,7 +27,8 @@ class HostLoops(NamedTuple):
     [R, T] (`Status.NOT_RUN` after arrival or failure), done [R, T+1] (x_t in O at or before
     t), obj [R, T] (LP optimum: the worst-case cost (6.12) from x_t), backup [R, T] (the
     input came from the shifted tree of the last solved LP because this step's LP was not
-    SOLVED; its status is kept in `status`)."""
+    SOLVED; its status is kept in `status`); fallback [R, T] (batched engine only: the step's
+    LP was solved again on the host; None here)."""
 
     x: np.ndarray
     u: np.ndarray
@@ -35,6 +36,7 @@ class HostLoops(NamedTuple):
     done: np.ndarray
     obj: np.ndarray
     backup: np.ndarray
+    fallback: np.ndarray | None = None
 
 
 def disturbance_weights(Wv, w):

@@ -26,6 +26,7 @@ from jlmpc.polytopes import (
     robust_reachable_vertices,
     vertices,
 )
+from jlmpc.robust.batched_loops import BatchedStats, batched_closed_loops
 from jlmpc.robust.host_loops import host_closed_loops
 from jlmpc.robust.lmpc import RobustLMPC
 from jlmpc.robust.pwa import distance_1norm_pieces
@@ -80,7 +81,8 @@ class RobustIterationResult(NamedTuple):
     x_t in O, -1 if never); failed [R] (a step before arrival with no input: its LP not
     SOLVED and no backup); backup [R, T] (input from the shifted tree, see host_loops);
     data: the valid part (6.17); lifted: (points, values) of (6.19)/(6.24) from this
-    iteration (None if no closed loop completed)."""
+    iteration (None if no closed loop completed); engine: the batched engine's counts
+    (executor "jax"; else None)."""
 
     x: np.ndarray
     u: np.ndarray
@@ -90,6 +92,7 @@ class RobustIterationResult(NamedTuple):
     backup: np.ndarray
     data: RolloutData
     lifted: tuple | None
+    engine: BatchedStats | None = None
 
 
 def closed_loop_runner(problem: RobustProblem, backend: str = "clarabel"):
@@ -117,27 +120,46 @@ def closed_loops(problem: RobustProblem, terminal: PolyhedralTerminal, x0, ws,
     return closed_loop_runner(problem, backend)(problem.ctrl.lp(terminal), x0s, ws)
 
 
+EXECUTORS = ("auto", "host", "jax", "jax-scan")
+
+
+def resolve_executor(executor: str) -> str:
+    """"auto": "jax" (the batched engine) where JAX's default device is an accelerator, else
+    "host" (CPU processes); the others as given."""
+    if executor not in EXECUTORS:
+        raise ValueError(f"argument 'executor' must be one of {EXECUTORS}, got {executor!r}")
+    if executor == "auto":
+        return "host" if jax.default_backend() == "cpu" else "jax"
+    return executor
+
+
 def run_robust_iteration(problem: RobustProblem, terminal: PolyhedralTerminal, x0, ws,
-                  executor: str = "host", backend: str = "clarabel", workers: int | None = None,
-                  hyperplane_backend: str = "clarabel",
-                  host_solver: object = None) -> RobustIterationResult:
+                         executor: str = "auto", backend: str = "clarabel",
+                         workers: int | None = None, hyperplane_backend: str = "clarabel",
+                         host_solver: object = None) -> RobustIterationResult:
     """Closed loops, then the sample-based sets from the completed ones (Section 6.5).
 
-    executor "host": `host_closed_loops` (CPU processes, stops at arrival; its LP solver
-    `host_solver`, default DAQP then Clarabel); "jax": `closed_loops` (one jitted vmapped
-    scan; LPs through `backend`)."""
-    if executor == "host":
-        hl = host_closed_loops(problem.ctrl, problem.ctrl.lp(terminal), problem.O, x0, ws,
-                               workers, solver=host_solver)
+    executor (`resolve_executor`) "host": `host_closed_loops` (CPU processes, stops at
+    arrival; its LP solver `host_solver`, default DAQP then Clarabel); "jax":
+    `batched_closed_loops` (one batched interior-point solve per step over the unfinished
+    loops, the host re-solving what it does not solve); "jax-scan": `closed_loops` (one
+    jitted vmapped scan of fixed length, LPs through `backend`)."""
+    executor = resolve_executor(executor)
+    stats = None
+    if executor in ("host", "jax"):
+        lp = problem.ctrl.lp(terminal)
+        if executor == "host":
+            hl = host_closed_loops(problem.ctrl, lp, problem.O, x0, ws, workers,
+                                   solver=host_solver)
+        else:
+            hl, stats = batched_closed_loops(problem.ctrl, lp, problem.O, x0, ws,
+                                             fallback=host_solver)
         x, u, status, done, backup = hl.x, hl.u, hl.status, hl.done, hl.backup
-    elif executor == "jax":
+    else:
         r = closed_loops(problem, terminal, x0, ws, backend)
         x, u = np.asarray(r.x), np.asarray(r.u)
         status, done = np.asarray(r.info.status), np.asarray(r.done)
         backup = np.zeros(status.shape, bool)
-    else:
-        raise ValueError(f"run_robust_iteration: argument 'executor' must be 'host' or 'jax', got "
-                         f"{executor!r}")
     R, T1 = done.shape
     arrival = np.where(done.any(axis=1), np.argmax(done, axis=1), -1)
     t = np.arange(T1 - 1)[None, :]
@@ -153,7 +175,7 @@ def run_robust_iteration(problem: RobustProblem, terminal: PolyhedralTerminal, x
         pts, vals, _ = sample_based_sets(problem.stage_cost, data, problem.O_vertices,
                                          hyperplane_backend)
         lifted = (pts, vals)
-    return RobustIterationResult(x, u, status, arrival, failed, backup, data, lifted)
+    return RobustIterationResult(x, u, status, arrival, failed, backup, data, lifted, stats)
 
 
 def next_terminal(lifted: list[tuple[np.ndarray, np.ndarray]]) -> PolyhedralTerminal:
@@ -267,7 +289,7 @@ class RobustLearning(NamedTuple):
 
 def learn_robust(problem: RobustProblem, iterations: int, key, sample, *, x0=None,
                  direction=None, margin: float = 0.0, lifted=None,
-                 executor: str = "host", backend: str = "clarabel",
+                 executor: str = "auto", backend: str = "clarabel",
                  workers: int | None = None, callback=None,
                  start: RobustLearning | None = None, checkpoint=None,
                  envelope_rtol: float | None = 1e-3,

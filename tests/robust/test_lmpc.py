@@ -185,7 +185,7 @@ def test_closed_loops_reach_O_safely_and_executors_agree(prob):
     assert not host.failed.any() and np.all(host.arrival > 0)
     fin = np.isfinite(host.x).all(-1)
     assert np.all(np.abs(host.x[fin]) <= 10 + 1e-7)
-    jx = run_robust_iteration(prob, term, x0, ws, executor="jax", backend="clarabel")
+    jx = run_robust_iteration(prob, term, x0, ws, executor="jax-scan", backend="clarabel")
     assert np.array_equal(jx.arrival, host.arrival)
     # (6.12) fixes only the worst-case path: the LP is degenerate and the applied input is
     # not unique, so two Clarabel runs (fresh set-up vs data updates) agree to ~1e-7, not 1e-10
@@ -197,6 +197,55 @@ def test_closed_loops_reach_O_safely_and_executors_agree(prob):
     # the next iteration's sets contain every stored state and O
     nxt = next_terminal([host.lifted])
     assert bool(jnp.all(nxt.contains(jnp.asarray(host.lifted[0]), 1e-9)))
+
+
+def test_batched_engine_equals_the_host_executor(prob):
+    """Issue 14: executor "jax" (one batched interior-point solve per step over the unfinished
+    loops) gives the host executor's statuses and arrival steps, and the same LP values
+    wherever the two are at the same state. The applied input of the degenerate LP (only
+    the worst path is pinned down) is not unique: the interior point returns a central
+    optimal input, Clarabel another, so the states may part (by ~1e-4 here) after a step."""
+    term = polyhedral_terminal(prob.O)
+    x0, _ = prob.ctrl.explore(prob.ctrl.lp(term), [-1.0, 0.0], margin=1e-6)
+    ws = box_uniform(jax.random.PRNGKey(4), [-0.1, -0.1], [0.1, 0.1], (8, 15))
+    host = host_closed_loops(prob.ctrl, prob.ctrl.lp(term), prob.O, x0, ws, workers=1,
+                             solver="clarabel")
+    jx = run_robust_iteration(prob, term, x0, ws, executor="jax", host_solver="clarabel")
+    harr = np.where(host.done.any(1), np.argmax(host.done, 1), -1)
+    np.testing.assert_array_equal(jx.arrival, harr)
+    np.testing.assert_array_equal(jx.status, host.status)
+    assert not jx.failed.any() and jx.engine.fallbacks == 0
+    assert jx.engine.lps == int(np.sum(host.status != int(Status.NOT_RUN)))
+    assert jx.engine.batched_solves == int(harr.max())          # compaction at arrival
+    same = np.all(np.abs(jx.x[:, :-1] - host.x[:, :-1]) <= 1e-9, axis=-1) & np.isfinite(
+        host.obj)
+    assert same[:, 0].all() and same.sum() > 8
+    # the LP values at equal states (the worst-case cost (6.12) is unique), from the
+    # engine's own record
+    from jlmpc.robust.batched_loops import batched_closed_loops
+    out, _ = batched_closed_loops(prob.ctrl, prob.ctrl.lp(term), prob.O, x0, ws,
+                                  fallback="clarabel")
+    np.testing.assert_array_equal(out.status, host.status)
+    np.testing.assert_allclose(out.obj[same], host.obj[same], rtol=1e-6, atol=1e-8)
+
+
+def test_batched_engine_sends_what_the_device_does_not_solve_to_the_host(prob):
+    """With an iteration cap the interior point cannot meet, every LP ends MAX_ITER on the
+    device, is counted and solved on the host, and the loops equal the host executor's."""
+    from jlmpc.robust.batched_loops import batched_closed_loops
+    from jlmpc.solvers import IPMSettings
+
+    lp = prob.ctrl.lp(polyhedral_terminal(prob.O))
+    ws = box_uniform(jax.random.PRNGKey(5), [-0.1, -0.1], [0.1, 0.1], (5, 12))
+    x0 = np.array([-0.9, 0.2])
+    host = host_closed_loops(prob.ctrl, lp, prob.O, x0, ws, workers=1, solver="clarabel")
+    out, stats = batched_closed_loops(prob.ctrl, lp, prob.O, x0, ws, fallback="clarabel",
+                                      settings=IPMSettings(max_iter=2))
+    assert stats.fallbacks == stats.lps == int(out.fallback.sum()) > 0
+    assert set(stats.device_failures) <= {"MAX_ITER", "SOLVED_INACCURATE"}
+    np.testing.assert_array_equal(out.status, host.status)
+    np.testing.assert_array_equal(out.done, host.done)
+    np.testing.assert_allclose(np.nan_to_num(out.x), np.nan_to_num(host.x), atol=1e-12)
 
 
 def test_default_host_solver_daqp_gives_clarabels_worst_case_cost(prob):
