@@ -27,6 +27,7 @@ from jlmpc.robust.iteration import (
     robust_linear_gain,
 )
 from rollouts.disturbances import box_uniform
+from rollouts.monte_carlo import bootstrap_interval, exceedance_bound, summary
 
 DESCRIPTION = "Sec. 6.6.4: worst-case realised cost (6.27) over iterations from one x0 (Fig. 6.7)"
 
@@ -52,10 +53,24 @@ def _entry(prob, r) -> dict:
             "completed": int(ok.sum()), "failed": int(res.failed.sum()),
             "backup_steps": int(res.backup.sum()),
             "worst_case_cost": float(np.nanmax(J)) if ok.any() else None,
+            **_intervals(J),
             "mean_cost": float(np.nanmean(J)) if ok.any() else None,
             "steps_to_O_max": int(res.arrival[ok].max()) if ok.any() else None,
             "lp_rows": r.lp_rows, "lp_vars": r.lp_vars, **_robust.reduction_entry(r),
             "time_closed_loops_s": r.seconds[1], "_J": J}
+
+
+def _intervals(J) -> dict:
+    """(6.27)'s 95% bootstrap interval, the distribution-free exceedance bound of the sampled
+    worst case, and the mean's t-interval (rollouts.monte_carlo)."""
+    J = np.asarray(J, float)
+    J = J[np.isfinite(J)]
+    if J.size < 2:
+        return {}
+    m = summary(J)
+    return {"worst_case_ci95": list(bootstrap_interval(J)),
+            "worst_case_exceedance_p95": exceedance_bound(J.size),
+            "mean_cost_ci95": [m.low, m.high]}
 
 
 def _learn(prob, args, x0, key, lifted0, start, save):
@@ -101,6 +116,10 @@ def run(args) -> dict:
     mean = [float(J0.mean())] + [it["mean_cost"] for it in its
                                  if it.get("mean_cost") is not None]
     bounds = [it["lmpc_bound"] for it in its if "lmpc_bound" in it]
+    # Theorem 15: J^LMPC(x0) of iteration j bounds every realised cost of iteration j (exact
+    # for the true Q^{j-1}; Q~ is a sampled under-estimate, so this can fail)
+    above = [it["iteration"] for it in its if it.get("worst_case_cost") is not None
+             and it["worst_case_cost"] > it["lmpc_bound"] * (1 + 1e-9)]
     bound_up = [int(j) + 2 for j in np.nonzero(np.diff(bounds) > 1e-9 * np.abs(bounds[:-1]))[0]]
     w = np.array(worst)
     increases = [int(j) for j in np.nonzero(np.diff(w) > 1e-9 * w[:-1])[0] + 1]
@@ -117,6 +136,9 @@ def run(args) -> dict:
         row("iterations where the LMPC value J^LMPC(x0) of (6.12) increased",
             bound_up or "none", "none", Equal(),
             "Theorem 15's bound: " + " -> ".join(f"{b:.3f}" for b in bounds)),
+        row("iterations where (6.27) exceeded that iteration's J^LMPC(x0)", above or "none",
+            "none", Equal(), "Theorem 15: the LMPC value bounds the realised cost; our Q~ "
+            "is sampled (an under-estimate of Q), so this is a check, not a guarantee"),
         row("relative change of (6.27) at the last iteration", last_change,
             THESIS["converged_within"], AtMost(),
             "" if last_change is not None and last_change <= THESIS["converged_within"]
@@ -129,6 +151,8 @@ def run(args) -> dict:
     return {"x0": x0, "iteration0_gain": K, "iteration0_lqr_r": r_lqr,
             "worst_case_cost": worst, "mean_cost": mean, "non_increasing": not increases,
             "lmpc_value": bounds, "lmpc_value_non_increasing": not bound_up,
+            "worst_case_above_lmpc_value": above,
+            "iteration0_worst_case_ci95": _intervals(J0).get("worst_case_ci95"),
             "iterations": [{k: v for k, v in it.items() if not k.startswith("_")}
                            for it in its],
             "thesis": THESIS, "comparison": rows}
@@ -146,6 +170,16 @@ def plot(J0, its, worst, out):
             shown.append(J)
             ax.plot(np.full(len(J), it["iteration"]), J, ".", color="tab:gray", ms=2)
     ax.plot(range(len(worst)), worst, "o-", color="tab:red", label="worst-case realised (6.27)")
+    ci = [(it["iteration"], it["worst_case_cost"], *it["worst_case_ci95"]) for it in its
+          if "worst_case_ci95" in it]
+    if ci:
+        j, w, lo, hi = (np.array(c) for c in zip(*ci))
+        ax.errorbar(j, w, yerr=[w - lo, hi - w], fmt="none", color="tab:red", capsize=3,
+                    label="(6.27) 95% bootstrap interval")
+    bound = [(it["iteration"], it["lmpc_bound"]) for it in its if "lmpc_bound" in it]
+    if bound:
+        ax.plot(*zip(*bound), "s--", color="tab:blue", ms=4,
+                label=r"$J^{\mathrm{LMPC}}(x_0)$ (Theorem 15's bound)")
     ax.set(xlabel="iteration $j$", ylabel="realised cost (6.21)",
            title="Fig. 6.7 analogue: realised cost per iteration")
     v = np.concatenate(shown)

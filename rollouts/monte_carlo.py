@@ -58,3 +58,28 @@ def summary(values, confidence: float = 0.95) -> Summary:
 
     half = float(stats.t.ppf(0.5 + confidence / 2, max(1, v.size - 1)) * s / np.sqrt(v.size))
     return Summary(m, s, m - half, m + half, float(v.min()), float(v.max()), int(v.size))
+
+
+def bootstrap_interval(values, statistic=np.max, confidence: float = 0.95, reps: int = 2000,
+                       seed: int = 0) -> tuple[float, float]:
+    """The percentile bootstrap interval of `statistic` over the finite `values` (resampled
+    with replacement `reps` times). For the sample max (e.g. the worst-case realised cost
+    (6.27)) the upper end is the sample max itself: the interval says how much lower a
+    resample's worst case can come out, not how far the true worst case lies above."""
+    v = np.asarray(values, dtype=float).ravel()
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        raise ValueError("bootstrap_interval: argument 'values' has no finite entry")
+    rng = np.random.default_rng(seed)
+    stats_ = statistic(v[rng.integers(0, v.size, (reps, v.size))], axis=1)
+    a = (1 - confidence) / 2
+    return float(np.quantile(stats_, a)), float(np.quantile(stats_, 1 - a))
+
+
+def exceedance_bound(samples: int, confidence: float = 0.95) -> float:
+    """p such that, with probability `confidence`, a fresh sample exceeds the max of
+    `samples` i.i.d. ones with probability at most p: 1 - (1 - confidence)^(1/samples)
+    (distribution-free; 0.3% for 1000 samples at 95%)."""
+    if samples < 1:
+        raise ValueError(f"exceedance_bound: argument 'samples' must be >= 1, got {samples}")
+    return float(1.0 - (1.0 - confidence) ** (1.0 / samples))

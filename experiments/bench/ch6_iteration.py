@@ -1,26 +1,32 @@
-"""One ch6-exploration learning iteration: R closed loops of the robust LMPC (6.12) plus the
-rebuild of CS~ (6.19) and Q~ (6.24), on the double integrator (6.26).
+"""One ch6-exploration learning iteration at a given iteration's data: R closed loops of the
+robust LMPC (6.12) and the rebuild of CS~ (6.19) / Q~ (6.24), on the double integrator (6.26).
 
-Measured, in one process:
-- `host`: the closed loops with Clarabel, split over `--workers` CPU processes (the
-  toolkit's default executor), then the set rebuild;
-- `sets`: the rebuild alone for R roll-outs (hyperplane fits (6.22) as one batched call,
-  qhull for the facets and the lower envelope), after compilation (second call timed);
-- `baseline_osqp`: the way a direct implementation would run it: one closed loop at a time,
-  one OSQP solve per step (persistent solver, default settings + polishing), on
-  `--baseline-loops` loops, reported per loop and extrapolated to R (stated as such); with
-  the OSQP statuses, since OSQP on this degenerate LP may only reach SOLVED_INACCURATE;
-- `baseline_clarabel_serial`: the same loops one at a time with Clarabel in one process.
+The data before the measured iteration (the lifted points of iterations 1..j-1) come from
+`--data FILE.npz` (written by `--save-data`), from a ch6-exploration run's checkpoint
+(`--from-checkpoint results/ch6-exploration`), or are made here by running the iterations.
+Measured in one process, on the same LP, x0 and disturbances:
 
-Iterations before the measured one are run (R roll-outs each) to reach its CS~ and Q~
-(`--iteration`, default 1: CS~^0 = O).
+- `jax`: the batched engine (`batched_closed_loops`: one interior-point solve per step over
+  the unfinished loops; the host re-solves what the device does not), first call (with
+  compilation) and warm;
+- `host`: `host_closed_loops` over `--host-workers` CPU processes (DAQP, then Clarabel);
+- `osqp_serial` / `daqp_serial`: one closed loop at a time, one solve per step (persistent
+  solver), on `--baseline-loops` loops, per loop and extrapolated to R (stated as such);
+- `rebuild`: CS~/Q~ from all stored points plus this iteration's (hyperplane fits (6.22),
+  qhull, the reduction of jlmpc/robust/reduction.py).
 
-    PYTHONPATH=. python experiments/bench/ch6_iteration.py --out results/bench/ch6_iteration.json
+Ratios: host / jax (warm), OSQP extrapolated / jax, and the same for the whole iteration
+(closed loops + rebuild).
+
+    python -m experiments.bench.ch6_iteration --from-checkpoint results/ch6-exploration \\
+        --iteration 10 --save-data .gpu-data/ch6_lifted.npz --out results/bench/ch6_it10.json
+    python -m experiments.bench.ch6_iteration --data .gpu-data/ch6_lifted.npz --iteration 10
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
@@ -32,11 +38,14 @@ jax.config.update("jax_enable_x64", True)
 from experiments import _robust  # noqa: E402
 from experiments._output import write_json  # noqa: E402
 from experiments.bench._machine import machine  # noqa: E402
+from jlmpc.robust.batched_loops import batched_closed_loops  # noqa: E402
 from jlmpc.robust.host_loops import host_closed_loops  # noqa: E402
-from jlmpc.robust.iteration import next_terminal, run_robust_iteration  # noqa: E402
-from jlmpc.robust.sample_based import sample_based_sets  # noqa: E402
-from jlmpc.solvers import Status, init, solve  # noqa: E402
-from jlmpc.terminals import polyhedral_terminal  # noqa: E402
+from jlmpc.robust.iteration import (  # noqa: E402
+    learn_robust,
+    reduced_terminal,
+)
+from jlmpc.robust.sample_based import RolloutData, sample_based_sets  # noqa: E402
+from jlmpc.solvers import DAQP, DAQPSettings, Status, init, solve  # noqa: E402
 from rollouts.disturbances import box_uniform  # noqa: E402
 
 
@@ -65,111 +74,148 @@ def serial_loops(backend, ctrl, lp, O, x0, ws):
     return time.perf_counter() - t0, seen
 
 
+def load_lifted(args, prob, box):
+    """The lifted points of iterations 1..iteration-1 (see the module doc)."""
+    j = args.iteration - 1
+    if args.data is not None:
+        with np.load(args.data) as z:
+            k = len([f for f in z.files if f.startswith("p")])
+            lifted = [(z[f"p{i}"], z[f"v{i}"]) for i in range(k)]
+    elif args.from_checkpoint is not None:
+        from experiments._checkpoint import load_stage
+
+        got = load_stage(Path(args.from_checkpoint) / "checkpoint", "learning")
+        if got is None:
+            raise SystemExit(f"ch6_iteration: no learning stage in {args.from_checkpoint}")
+        lifted = [(np.asarray(p), np.asarray(v)) for p, v in got[0].lifted]
+    else:
+        out = learn_robust(prob, j, jax.random.PRNGKey(args.seed),
+                           lambda k: box_uniform(k, *box, (args.R, args.T)),
+                           direction=[-1.0, 0.0], margin=1e-6, workers=args.host_workers,
+                           envelope_rtol=args.envelope_rtol)
+        lifted = list(out.lifted)
+    if len(lifted) < j:
+        raise SystemExit(f"ch6_iteration: {len(lifted)} stored iterations, {j} needed for "
+                         f"--iteration {args.iteration}")
+    return lifted[:j]
+
+
+def _timed(fn):
+    t0 = time.perf_counter()
+    out = fn()
+    return out, time.perf_counter() - t0
+
+
+def _arrival(done):
+    return np.where(done.any(1), np.argmax(done, 1), -1)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     _robust.add_common_arguments(p, R=1000)
-    p.add_argument("--iteration", type=int, default=1)
+    p.add_argument("--iteration", type=int, default=1, help="the measured iteration j")
+    p.add_argument("--data", type=Path, default=None)
+    p.add_argument("--from-checkpoint", type=Path, default=None)
+    p.add_argument("--save-data", type=Path, default=None)
+    p.add_argument("--host-workers", type=int, default=os.cpu_count())
     p.add_argument("--baseline-loops", type=int, default=20)
-    p.add_argument("--jax-backend", default=None,
-                   help="also time the jitted vmapped closed loops (executor 'jax') with this "
-                        "LP backend, e.g. jax-ipm (first call incl. compilation, then warm)")
     p.add_argument("--skip-baselines", action="store_true")
+    p.add_argument("--no-host", action="store_true", help="skip the host executor")
+    p.add_argument("--no-jax", action="store_true", help="skip the batched engine")
     p.add_argument("--out", type=Path, default=Path("results/bench/ch6_iteration.json"))
     args = p.parse_args(argv)
     prob = _robust.problem(args)
-    a = [-1.0, 0.0]
-    terminal = polyhedral_terminal(prob.O)
-    key = jax.random.PRNGKey(args.seed)
     box = ([-_robust.W_BOUND] * 2, [_robust.W_BOUND] * 2)
-    lifted = []
-    for _ in range(1, args.iteration):
-        x0, _ = prob.ctrl.explore(prob.ctrl.lp(terminal), a, 1e-6)
-        key, k = jax.random.split(key)
-        res = run_robust_iteration(prob, terminal, x0, box_uniform(k, *box, (args.R, args.T)),
-                            workers=args.workers)
-        lifted.append(res.lifted)
-        terminal = next_terminal(lifted)
+    lifted = load_lifted(args, prob, box) if args.iteration > 1 else []
+    if args.save_data is not None:
+        args.save_data.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(args.save_data, **{f"{c}{i}": a for i, pv in enumerate(lifted)
+                                               for c, a in zip("pv", pv)})
+    from jlmpc.terminals import polyhedral_terminal
+
+    terminal, red = reduced_terminal(lifted, args.envelope_rtol) if lifted else (
+        polyhedral_terminal(prob.O), None)
     lp = prob.ctrl.lp(terminal)
-    x0, _ = prob.ctrl.explore(lp, a, 1e-6)
-    key, k = jax.random.split(key)
-    ws = box_uniform(k, *box, (args.R, args.T))
+    x0, _ = prob.ctrl.explore(lp, [-1.0, 0.0], 1e-6)
+    key = jax.random.fold_in(jax.random.PRNGKey(args.seed), 1000 + args.iteration)
+    ws = np.asarray(box_uniform(key, *box, (args.R, args.T)))
+    out = {"benchmark": "ch6_iteration", "machine": machine(),
+           "config": {"R": args.R, "iteration": args.iteration, "N": args.N,
+                      "host_workers": args.host_workers, "envelope_rtol": args.envelope_rtol,
+                      "lp_rows": int(lp.A.shape[0]), "lp_variables": int(lp.A.shape[1]),
+                      "stored_points": int(sum(len(v) for _, v in lifted)),
+                      "envelope_gap": None if red is None else red.gap},
+           "x0": x0}
+    ref = None
+    if not args.no_jax:
+        (jl, js), first = _timed(lambda: batched_closed_loops(prob.ctrl, lp, prob.O, x0, ws))
+        (jl, js), warm = _timed(lambda: batched_closed_loops(prob.ctrl, lp, prob.O, x0, ws))
+        ref = jl
+        out["jax"] = {"first_call_s": first, "warm_s": warm, "lps": js.lps,
+                      "batched_solves": js.batched_solves, "solve_s": js.solve_seconds,
+                      "fallbacks": js.fallbacks, "device_failures": js.device_failures,
+                      "max_ipm_iterations": js.max_iterations,
+                      "statuses": _counts(jl.status), "backup_steps": int(jl.backup.sum()),
+                      "arrived": int(np.sum(_arrival(jl.done) >= 0))}
+        print(f"jax: first {first:.2f} s, warm {warm:.2f} s, {js.lps} LPs in "
+              f"{js.batched_solves} batched solves, {js.fallbacks} host fallbacks", flush=True)
+    if not args.no_host:
+        hl, ht = _timed(lambda: host_closed_loops(prob.ctrl, lp, prob.O, x0, ws,
+                                                  args.host_workers))
+        out["host"] = {"closed_loops_s": ht, "statuses": _counts(hl.status),
+                       "backup_steps": int(hl.backup.sum()),
+                       "arrived": int(np.sum(_arrival(hl.done) >= 0))}
+        print(f"host ({args.host_workers} processes): {ht:.2f} s", flush=True)
+        if ref is not None:
+            a, b = _arrival(ref.done), _arrival(hl.done)
+            out["agreement"] = {"same_arrival": int(np.sum(a == b)), "loops": args.R,
+                                "first_lp_value_max_rel_diff": float(np.nanmax(
+                                    np.abs(ref.obj[:, 0] - hl.obj[:, 0])
+                                    / np.maximum(1.0, np.abs(hl.obj[:, 0]))))}
+            out["speedup_jax_vs_host"] = ht / out["jax"]["warm_s"]
+        ref = ref if ref is not None else hl
+    # the rebuild of CS~/Q~ with this iteration's loops (what closes the iteration)
+    arr = _arrival(ref.done)
+    ok = arr >= 0
+    valid = (np.arange(ref.done.shape[1])[None] <= arr[:, None]) & ok[:, None]
+    data = RolloutData(np.where(valid[..., None], ref.x, 0.0),
+                       np.where(np.isfinite(ref.u), ref.u, 0.0), valid)
 
-    t0 = time.perf_counter()
-    hl = host_closed_loops(prob.ctrl, lp, prob.O, x0, ws, args.workers)
-    t1 = time.perf_counter()
-    res = run_robust_iteration(prob, terminal, x0, ws, workers=args.workers)   # loops + sets
-    t2 = time.perf_counter()
-    steps = int(np.isfinite(hl.u).all(-1).sum())
-    # the set rebuild alone (compiled by the call above)
-    t3 = time.perf_counter()
-    pts, vals, _ = sample_based_sets(prob.stage_cost, res.data, prob.O_vertices)
-    new_terminal = next_terminal([*lifted, (pts, vals)])
-    t4 = time.perf_counter()
-    nb = min(args.baseline_loops, args.R)
-    if args.skip_baselines:
-        osqp_s = clar_s = float("nan")
-        osqp_status = clar_status = {}
-    else:
-        osqp_s, osqp_status = serial_loops("osqp", prob.ctrl, lp, prob.O, x0, ws[:nb])
-        clar_s, clar_status = serial_loops("clarabel", prob.ctrl, lp, prob.O, x0, ws[:nb])
-    jax_part = {}
-    if args.jax_backend:
-        import jax.numpy as jnp
+    def rebuild():
+        pts, vals, _ = sample_based_sets(prob.stage_cost, data, prob.O_vertices)
+        return reduced_terminal([*lifted, (pts, vals)], args.envelope_rtol)
 
-        from jlmpc.robust.iteration import closed_loop_runner
-
-        runner = closed_loop_runner(prob, args.jax_backend)
-        x0s = jnp.broadcast_to(jnp.asarray(x0), (args.R, 2))
-        t5 = time.perf_counter()
-        r = runner(lp, x0s, ws)
-        jax.block_until_ready(r.x)
-        t6 = time.perf_counter()
-        r = runner(lp, x0s, ws)
-        jax.block_until_ready(r.x)
-        t7 = time.perf_counter()
-        jres = run_robust_iteration(prob, terminal, x0, ws, "jax", args.jax_backend)
-        t8 = time.perf_counter()
-        both = (jres.arrival >= 0) & (res.arrival >= 0)
-        same = both & (jres.arrival == res.arrival)
-        dx = max((float(np.nanmax(np.abs(jres.x[i, :a + 1] - res.x[i, :a + 1])))
-                  for i, a in enumerate(res.arrival) if same[i]), default=float("nan"))
-        jax_part = {"jax_backend": args.jax_backend,
-                    "jax_closed_loops_first_call_s": t6 - t5,
-                    "jax_closed_loops_warm_s": t7 - t6,
-                    "jax_iteration_s": t8 - t7,
-                    "jax_steps_solved": int(np.sum(np.asarray(r.info.status) == 0)),
-                    "jax_lp_statuses": {Status(int(k)).name: int(c) for k, c in zip(
-                        *np.unique(np.asarray(r.info.status), return_counts=True))},
-                    "jax_completed": int(((jres.arrival >= 0) & ~jres.failed).sum()),
-                    "jax_same_arrival_as_host": int(same.sum()),
-                    "jax_max_state_difference_vs_host": dx}
-    out = {
-        "benchmark": "ch6_iteration",
-        "machine": machine(),
-        "config": {"R": args.R, "iteration": args.iteration, "N": args.N,
-                   "workers": args.workers, "mrpi_epsilon": args.mrpi_epsilon,
-                   "lp_rows": int(lp.A.shape[0]), "lp_variables": int(lp.A.shape[1])},
-        "x0": x0,
-        "closed_loop_steps": steps,
-        "host_closed_loops_s": t1 - t0,
-        "host_iteration_s": t2 - t1,
-        "sets_rebuild_s": t4 - t3,
-        "cs_facets": int(np.asarray(new_terminal.h_mask).sum()),
-        "q_pieces": int(np.asarray(new_terminal.g_mask).sum()),
-        "stored_points": int(len(pts)),
-        "baseline_loops": nb,
-        "baseline_osqp_per_loop_s": osqp_s / nb,
-        "baseline_osqp_extrapolated_R_s": osqp_s / nb * args.R,
-        "baseline_osqp_statuses": osqp_status,
-        "baseline_clarabel_serial_per_loop_s": clar_s / nb,
-        "baseline_clarabel_serial_extrapolated_R_s": clar_s / nb * args.R,
-        **jax_part,
-    }
-    out["speedup_vs_osqp_serial"] = out["baseline_osqp_extrapolated_R_s"] / out["host_iteration_s"]
+    rebuild()                                               # compiles the hyperplane fit
+    (new_terminal, _), rt = _timed(rebuild)
+    out["rebuild_s"] = rt
+    out["cs_facets"] = int(np.asarray(new_terminal.h_mask).sum())
+    out["q_pieces"] = int(np.asarray(new_terminal.g_mask).sum())
+    if "jax" in out:
+        out["jax"]["iteration_s"] = out["jax"]["warm_s"] + rt
+    if "host" in out:
+        out["host"]["iteration_s"] = out["host"]["closed_loops_s"] + rt
+    if not args.skip_baselines:
+        nb = min(args.baseline_loops, args.R)
+        for name, backend in (("osqp_serial", "osqp"),
+                              ("daqp_serial", DAQP(DAQPSettings(iter_limit=2000)))):
+            s, seen = serial_loops(backend, prob.ctrl, lp, prob.O, x0, ws[:nb])
+            out[name] = {"loops": nb, "per_loop_s": s / nb,
+                         "extrapolated_R_s": s / nb * args.R, "statuses": seen}
+        base = out["osqp_serial"]["extrapolated_R_s"]
+        for eng in ("jax", "host"):
+            if eng in out:
+                key_ = "warm_s" if eng == "jax" else "closed_loops_s"
+                out[f"speedup_{eng}_vs_osqp_serial"] = base / out[eng][key_]
     write_json(args.out, out)
     for k_, v in out.items():
         if k_ != "machine":
             print(f"{k_}: {v}")
+
+
+def _counts(status):
+    s = np.asarray(status)
+    s = s[s != int(Status.NOT_RUN)]
+    return {Status(int(k)).name: int(c) for k, c in zip(*np.unique(s, return_counts=True))}
 
 
 if __name__ == "__main__":
