@@ -13,8 +13,9 @@ from experiments._args import nonneg_float, nonneg_int
 from experiments._checkpoint import Checkpoint
 from experiments._compare import Close, Equal, row
 from experiments._output import integer_ticks, save_figure
+from jlmpc.robust.batched_loops import batched_closed_loops
 from jlmpc.robust.host_loops import host_closed_loops
-from jlmpc.robust.iteration import learn_robust, realised_costs
+from jlmpc.robust.iteration import learn_robust, realised_costs, resolve_executor
 from jlmpc.solvers import Status
 from rollouts.disturbances import box_uniform
 from rollouts.monte_carlo import proportion
@@ -117,7 +118,10 @@ def _monte_carlo(prob, args, record, start, save) -> dict:
             R = min(MC_CHUNK, total - acc["done"])
             ws = box_uniform(jax.random.fold_in(key, acc["done"]), [-W] * 2, [W] * 2,
                              (R, args.T))
-            hl = host_closed_loops(prob.ctrl, lp, prob.O, record.x0, ws, args.workers)
+            if resolve_executor(args.executor) == "jax":
+                hl, _ = batched_closed_loops(prob.ctrl, lp, prob.O, record.x0, ws)
+            else:
+                hl = host_closed_loops(prob.ctrl, lp, prob.O, record.x0, ws, args.workers)
             arrival = np.where(hl.done.any(1), np.argmax(hl.done, 1), -1)
             fin = np.isfinite(hl.x).all(-1)
             uf = np.isfinite(hl.u).all(-1)

@@ -13,6 +13,9 @@
 #   closed_loop    issue 19: closed_loop_batch.py on a GPU machine without --memory
 #   ch7            issue 15: Chapter 7's batched safe policy and Q-function rebuild
 #   ch8            issue 15: Chapter 8's batched tube LMPC step
+#   ch6            issue 14: one iteration at iteration 10's data (carry .gpu-data: written by
+#                  experiments/bench/ch6_iteration.py --save-data), jax vs 16 host processes
+#                  vs serial OSQP; then the whole `jlmpc run ch6-exploration` (executor auto)
 set -u
 OUT=${OUT:-results/bench/gpu}
 mkdir -p "$OUT"
@@ -54,6 +57,11 @@ for j in "$@"; do
     ch8)
         job ch8 200 python3 -m experiments.bench.ch8_step --batch 1000 10000 --iterations 3 \
             --host-states 50 --repeats 3 --out "$OUT/ch8_step.json" ;;
+    ch6)
+        job ch6_it10 240 python3 -m experiments.bench.ch6_iteration --data .gpu-data/ch6_lifted.npz \
+            --iteration 10 --host-workers 16 --baseline-loops 10 --out "$OUT/ch6_it10.json"
+        job ch6_full 300 python3 -m experiments.cli run ch6-exploration --quiet \
+            --out "$OUT/ch6-exploration" ;;
     *) echo "unknown job $j" ;;
     esac
 done
