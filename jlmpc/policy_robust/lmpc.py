@@ -11,8 +11,12 @@ keep the LP small:
   constraints of levels p..N reduce to x_p(w) in CS^{j-1} for the l^p level-p states (facets of
   conv X^{j-1});
 * the safe pairs {(x, U lambda) : lambda in Lambda(x)} of (7.20) are conv{(X_i, U_i)}, so the
-  nominal steps k >= p are (x_k, u_k) in that polytope (its facets), and Q^{j-1}(x_N) is the
-  max of the planes of its lower facets (`vertex_set`), each with one epigraph variable.
+  nominal steps k >= p are (x_k, u_k) in that polytope (its facets);
+* Q^{j-1}(x_N) with x_N in CS^{j-1} is (7.17) split exactly (`vertex_set.QSplit`): the planes
+  of the lower facets of most columns, each a row with one epigraph variable, and one
+  multiplier for each of the few columns that would make nearly vertical facets (nearly
+  duplicated columns with different J; as plain planes, rows with |a| up to 7e6 on CS^11 of
+  Section 7.5.2, where Clarabel and the interior point failed: `build_problem`'s `terminal`).
 
 States are condensed (affine in x_t and the variables), so an LP is `l <= A z <= u` with only
 the bounds depending on x_t: l = lo - Ax x_t - c. Algorithm 1 pads the N + 1 LPs to one shape
@@ -28,26 +32,41 @@ import jax.numpy as jnp
 import numpy as np
 
 from jlmpc.policy_robust.qfunction import safe_policy
-from jlmpc.policy_robust.vertex_set import HForm, VertexSafeSet, hull_hform, padded, q_pieces
+from jlmpc.policy_robust.vertex_set import (
+    HForm,
+    QSplit,
+    VertexSafeSet,
+    hull_hform,
+    padded,
+    q_pieces,
+    q_split,
+)
 from jlmpc.solvers import INF, IPM, Status, solve_qp, usable
 
 
 class SafeSetForms(NamedTuple):
     """Facet forms of the data of iteration j - 1 used by (7.23): CS (conv X), the safe pairs
-    (conv (X, U)), Q^{j-1} pieces (G x - g), and the vertex set itself."""
+    (conv (X, U)), Q^{j-1} pieces (G x - g: the max of the lower facets' planes, nearly
+    vertical ones dropped; `terminal="planes"` only), the vertex set itself, and Q^{j-1} split
+    exactly into bounded-slope planes and a few columns with multipliers (`QSplit`, the
+    default terminal cost)."""
 
     cs: HForm
     graph: HForm
     qG: np.ndarray
     qg: np.ndarray
     data: VertexSafeSet
+    q: QSplit | None = None
 
 
 def safe_set_forms(data: VertexSafeSet) -> SafeSetForms:
     X, U = np.asarray(data.X), np.asarray(data.U)
     q = q_pieces(data)
     return SafeSetForms(hull_hform(X), hull_hform(np.column_stack([X, U])),
-                        np.asarray(q.G), np.asarray(q.g), data)
+                        np.asarray(q.G), np.asarray(q.g), data, q_split(data))
+
+
+TERMINALS = ("split", "planes", "barycentric")
 
 
 class LMPCProblem(NamedTuple):
@@ -89,12 +108,35 @@ class _Rows:
             self.add(E @ expr, e, e)
 
 
-def build_problem(problem, forms: SafeSetForms, p: int) -> LMPCProblem:
-    """The LP of (7.23) for N_t = p (see the module docstring)."""
+def _terminal_split(forms: SafeSetForms, terminal: str) -> QSplit | None:
+    """The split of Q^{j-1} the terminal rows use (None: the plain planes)."""
+    if terminal == "planes":
+        return None
+    if terminal == "barycentric":                   # every column a multiplier: (7.17) itself
+        n = np.shape(forms.data.X)[1]
+        return QSplit(np.zeros((0, n)), np.zeros(0),
+                      HForm(np.zeros((0, n)), np.zeros(0), np.zeros((0, n)), np.zeros(0)),
+                      np.asarray(forms.data.X, float), np.asarray(forms.data.J, float),
+                      np.zeros(0, int))
+    return forms.q if forms.q is not None else q_split(forms.data)
+
+
+def build_problem(problem, forms: SafeSetForms, p: int, terminal: str = "split") -> LMPCProblem:
+    """The LP of (7.23) for N_t = p (see the module docstring). `terminal` is the form of
+    Q^{j-1}(x_N) and of x_N in CS^{j-1}: "split" (default; exact: `QSplit`, bounded-slope
+    planes of most columns plus multipliers for the few columns that make nearly vertical
+    facets), "barycentric" (exact: (7.17) with one multiplier per column, K more variables:
+    the reference), "planes" (the max of the lower facets' planes with x_N in CS^{j-1}: exact
+    up to the dropped nearly vertical facets, but rows with slopes up to 1e7 on the larger safe
+    sets, where Clarabel and the interior point fail: docs/POLICY_ROBUST.md)."""
     n, m, N, Wv = problem.n, problem.m, problem.N, problem.W_vertices
     A, B = problem.A, problem.B
     if not 0 <= p <= N:
         raise ValueError(f"build_problem: argument 'p' must be in 0..{N}, got {p}")
+    if terminal not in TERMINALS:
+        raise ValueError(f"build_problem: argument 'terminal' must be one of {TERMINALS}, "
+                         f"got {terminal!r}")
+    split = _terminal_split(forms, terminal)
     # variable layout
     nz = 0
     g = []
@@ -113,6 +155,9 @@ def build_problem(problem, forms: SafeSetForms, p: int) -> LMPCProblem:
     tx, tu = np.arange(nz, nz + N), np.arange(nz + N, nz + 2 * N)
     tQ = nz + 2 * N
     nz += 2 * N + 1
+    r2 = 0 if split is None else len(split.J2)
+    mu = np.arange(nz, nz + r2)                     # multipliers of the columns in S2
+    nz += r2
     D = nz + n + 1                                  # [z; x; 1]
     xcols, one = np.arange(nz, nz + n), nz + n
 
@@ -159,8 +204,9 @@ def build_problem(problem, forms: SafeSetForms, p: int) -> LMPCProblem:
             rows.eq(forms.graph.E, pair, forms.graph.e)
         us.append(u)
         xs.append(A @ xs[k] + B @ u)
-    rows.le(forms.cs.H, xs[N], forms.cs.h)
-    rows.eq(forms.cs.E, xs[N], forms.cs.e)
+    if split is None:
+        rows.le(forms.cs.H, xs[N], forms.cs.h)
+        rows.eq(forms.cs.E, xs[N], forms.cs.e)
     Gx, gx = np.asarray(problem.cost_x.G), np.asarray(problem.cost_x.g)
     Gu, gu = np.asarray(problem.cost_u.G), np.asarray(problem.cost_u.g)
     for k in range(N):
@@ -170,15 +216,54 @@ def build_problem(problem, forms: SafeSetForms, p: int) -> LMPCProblem:
         R = problem.w_u * (Gu @ us[k])
         R[:, tu[k]] -= 1.0
         rows.add(R, -INF, problem.w_u * gu)
-    R = forms.qG @ xs[N]
-    R[:, tQ] -= 1.0
-    rows.add(R, -INF, forms.qg)
+    if split is None:
+        R = forms.qG @ xs[N]
+        R[:, tQ] -= 1.0
+        rows.add(R, -INF, forms.qg)
+    else:
+        _split_rows(rows, split, xs[N], mu, tQ, one)
     Rm = np.vstack(rows.rows)
     q = np.zeros(nz)
     q[tx] = q[tu] = 1.0
     q[tQ] = 1.0
+    if r2:
+        q[mu] = split.J2
     return LMPCProblem(p, q, Rm[:, :nz], Rm[:, xcols], Rm[:, one], np.concatenate(rows.lo),
                        np.concatenate(rows.hi), g, M, ub)
+
+
+def _split_rows(rows: _Rows, split: QSplit, xN, mu, tQ, one) -> None:
+    """t_Q >= theta Q1(y) and x_N = theta y + X2' mu (`QSplit`) in the perspective variable
+    Y = theta y = x_N - X2' mu, theta = 1 - 1'mu: G Y - g theta <= t_Q, H Y <= h theta,
+    E Y = e theta, mu >= 0, theta >= 0 (so x_N is in conv(S1 u S2) = CS^{j-1}). The cost adds
+    J2' mu. Without S1 (the barycentric form): Y = 0, theta = 0, t_Q = 0."""
+    n, D = xN.shape
+    Y = xN.copy()
+    Y[:, mu] -= split.X2.T
+    th = np.zeros((1, D))
+    th[0, one] = 1.0
+    th[0, mu] -= 1.0
+    if mu.size:
+        I = np.zeros((mu.size, D))
+        I[np.arange(mu.size), mu] = 1.0
+        rows.add(I, 0.0, INF)
+    if split.S1.size == 0:
+        rows.add(Y, 0.0, 0.0)
+        rows.add(th, 0.0, 0.0)
+        T = np.zeros((1, D))
+        T[0, tQ] = 1.0
+        rows.add(T, 0.0, 0.0)
+        return
+    if mu.size:
+        rows.add(th, 0.0, INF)
+    R = split.G @ Y - np.outer(split.g, th)
+    R[:, tQ] -= 1.0
+    rows.add(R, -INF, 0.0)
+    hull = split.hull
+    if hull.H.shape[0]:
+        rows.add(hull.H @ Y - np.outer(hull.h, th), -INF, 0.0)
+    if hull.E.shape[0]:
+        rows.add(hull.E @ Y - np.outer(hull.e, th), 0.0, 0.0)
 
 
 class Algorithm1(NamedTuple):
@@ -198,8 +283,8 @@ class Algorithm1(NamedTuple):
         return self.lo - off, self.hi - off
 
 
-def algorithm1_problems(problem, forms: SafeSetForms) -> Algorithm1:
-    probs = tuple(build_problem(problem, forms, p) for p in range(problem.N + 1))
+def algorithm1_problems(problem, forms: SafeSetForms, terminal: str = "split") -> Algorithm1:
+    probs = tuple(build_problem(problem, forms, p, terminal) for p in range(problem.N + 1))
     nz = max(pr.q.size for pr in probs)
     nc = max(pr.A.shape[0] + nz - pr.q.size for pr in probs)
     nc = -(-nc // 512) * 512                          # rows in steps of 512: fewer compilations

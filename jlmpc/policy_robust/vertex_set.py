@@ -7,7 +7,9 @@ U^j (their inputs) and J^j (their costs-to-go, (7.15)-(7.16)), stored as rows.
 (u = K x is this repository's sign convention, `jlmpc.polytopes.lqr_gain`; the thesis writes
 u = -K x.) Host-side facet forms for the LMPC (7.23): the hull of X^j, the graph
 conv{(X_i, U_i)} = {(x, U lambda) : lambda in Lambda(x)} (the set of safe pairs of (7.20)), and
-Q^j of (7.17) as the max of the planes of the lower facets of the lifted points (X_i, J_i).
+Q^j of (7.17) as the max of the planes of the lower facets of the lifted points (X_i, J_i)
+(`q_pieces`), and the exact split of (7.17) that the LMPC's LP uses (`q_split`: those planes
+for most columns, multipliers for the few that make nearly vertical facets).
 `prune` keeps the vertices of the lower hull of (X_i, J_i): it changes neither CS^j nor Q^j
 (tests/policy_robust/test_vertex_set.py).
 """
@@ -101,6 +103,99 @@ def q_pieces(cs: VertexSafeSet, tol: float = 1e-6) -> MaxAffine:
     they stand over collinear boundary points, whose envelope the adjacent facets already
     give, and their slopes (1e10 here) break the LP; equal to (7.17) to 1e-7 (tested)."""
     return lower_envelope(np.asarray(cs.X), np.asarray(cs.J), tol)
+
+
+class QSplit(NamedTuple):
+    """Q^j (7.17) split over two sets of columns, exactly: S1 in facet form (the planes of its
+    lower envelope, G x - g, and its hull), S2 = (X2, J2) as columns with multipliers:
+
+        Q^j(x) = min { theta Q1(y) + J2' mu : x = theta y + X2' mu, y in conv S1,
+                       theta + 1'mu = 1, theta, mu >= 0 },      Q1 = max_f (G_f y - g_f)
+
+    (split any lambda of (7.17) into its S1 and S2 parts; theta Q1(y) is the least S1 part
+    for a given theta y). In the perspective variable theta y the constraints are linear
+    (`lmpc.build_problem`). S2 holds the columns whose lifted points make S1's lower facets
+    nearly vertical (`q_split`), so every plane kept has a bounded slope; S1 = all columns,
+    S2 = none, is the plain max of planes; S1 = none is the barycentric LP itself."""
+
+    G: np.ndarray
+    g: np.ndarray
+    hull: HForm
+    X2: np.ndarray
+    J2: np.ndarray
+    S1: np.ndarray
+
+
+def _apex(P):
+    """The vertex of the simplex P [n+1, n] nearest the affine hull of the others (in P's
+    coordinates): for a sliver over nearly collinear points the middle one, for a nearly
+    duplicated pair one of the two."""
+    best, dist = 0, np.inf
+    for i in range(len(P)):
+        Q = np.delete(P, i, axis=0)
+        D = (Q[1:] - Q[0]).T                          # [n, n-1]
+        r = P[i] - Q[0]
+        if D.size:
+            c, *_ = np.linalg.lstsq(D, r, rcond=None)
+            r = r - D @ c
+        d = float(np.linalg.norm(r))
+        if d < dist:
+            best, dist = i, d
+    return best
+
+
+def q_split(cs: VertexSafeSet, tau: float = 1e-3, max_moves: int | None = None) -> QSplit:
+    """The split of Q^j (`QSplit`) in which S1's lower envelope has no nearly vertical facet.
+
+    The lifted points (X_i, J_i) are scaled to unit ranges (qhull's coordinates, as in
+    `jlmpc.terminals.lower_facets`); a lower facet whose unit normal has a last component in
+    (-tau, 0) is nearly vertical (a slope above 1/tau in those units): nearly duplicated
+    columns with different J (states reached by two predictions that agree to ~1e-10 with
+    costs-to-go that do not) and nearly collinear boundary columns give them, with slopes up to
+    1e7-1e13 in CS^11 of Section 7.5.2. While one exists, the vertex of the worst one nearest
+    the affine hull of its other vertices moves from S1 to S2 (one per round; qhull again).
+    Exact for any S1 / S2 (see `QSplit`): nothing is dropped or moved in value. Raises
+    ValueError if S1 would lose full dimension before the nearly vertical facets are gone."""
+    X, J = np.asarray(cs.X, float), np.asarray(cs.J, float)
+    K, n = X.shape
+    s1 = np.ones(K, bool)
+    max_moves = K if max_moves is None else max_moves
+    for _ in range(max_moves + 1):
+        P, v = X[s1], J[s1]
+        A1 = np.column_stack([P, np.ones(len(P))])
+        coef, *_ = np.linalg.lstsq(A1, v, rcond=None)
+        if np.max(np.abs(A1 @ coef - v)) <= 1e-9 * max(np.ptp(v), 1.0):
+            G, g = coef[None, :n], -coef[None, n]    # affine on S1: one plane
+            break
+        lifted = np.column_stack([P, v])
+        scale = np.maximum(np.ptp(lifted, axis=0), 1e-12)
+        try:
+            hull = ConvexHull(lifted / scale)
+        except QhullError as err:
+            raise ValueError(f"q_split: qhull failed on the lifted columns ({err})") from err
+        c = hull.equations[:, n]
+        steep = np.where((c < 0) & (c > -tau))[0]
+        if not steep.size:
+            lower = c <= -tau
+            eq = hull.equations[lower]
+            a, cc, d = eq[:, :n] / scale[:n], eq[:, n] / scale[n], eq[:, n + 1]
+            G, g = -a / cc[:, None], d / cc
+            break
+        f = steep[np.argmax(c[steep])]               # the nearest to vertical
+        simplex = hull.simplices[f]
+        i = simplex[_apex(P[simplex] / scale[:n])]
+        idx = np.nonzero(s1)[0]
+        s1[idx[i]] = False
+        if s1.sum() <= n or np.linalg.matrix_rank(X[s1] - X[s1].mean(0), 1e-9) < n:
+            raise ValueError("q_split: S1 lost full dimension before its lower facets had "
+                             "bounded slopes")
+    else:
+        raise ValueError(f"q_split: nearly vertical facets left after {max_moves} moves")
+    from jlmpc.terminals import MaxAffine
+
+    q = MaxAffine.unique(G, g)
+    return QSplit(np.asarray(q.G), np.asarray(q.g), hull_hform(X[s1]), X[~s1], J[~s1],
+                  np.nonzero(s1)[0])
 
 
 def padded(cs: VertexSafeSet, minimum: int = 64) -> VertexSafeSet:
