@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jlmpc.policy_robust.qfunction import safe_policy
+from jlmpc.policy_robust.qfunction import QFunctionFailed, clarabel_safe_policy, safe_policy
 from jlmpc.policy_robust.vertex_set import (
     HForm,
     QSplit,
@@ -442,7 +442,8 @@ def algorithm1_one_by_one(alg: Algorithm1, x, backend: str = "clarabel"):
 def predicted_tree(problem, pr: LMPCProblem, z, x, u0, prev: VertexSafeSet):
     """The predicted policy's scenario states and inputs, levels 0..N (7.12): the disturbance
     feedback (g, M) at the vertex sequences for k < p; the safe policy kappa^{j-1,*} (7.21)
-    past p (the applied u0 at the root). Returns per-level (states [l^k, n], inputs [l^k, m])."""
+    past p (the applied u0 at the root; the batched LP, Clarabel at the nodes where it stalls).
+    Returns per-level (states [l^k, n], inputs [l^k, m])."""
     n, N, Wv, l = problem.n, problem.N, problem.W_vertices, problem.l
     A, B = problem.A, problem.B
     z = np.asarray(z)
@@ -457,9 +458,13 @@ def predicted_tree(problem, pr: LMPCProblem, z, x, u0, prev: VertexSafeSet):
                           for seq in seqs])
         else:
             U, _, st = safe_policy(padded(prev), jnp.asarray(V))
-            U = np.asarray(U)
-            if np.any(np.asarray(st) != Status.SOLVED.value):
-                raise RuntimeError("predicted_tree: the safe policy's LP failed at a node")
+            U = np.array(U)
+            for i in np.nonzero(np.asarray(st) != Status.SOLVED.value)[0]:
+                try:                                   # the batched LP stalled: Clarabel
+                    U[i] = clarabel_safe_policy(prev, V[i])[0]
+                except QFunctionFailed as e:
+                    raise RuntimeError(f"predicted_tree: the safe policy's LP failed at the "
+                                       f"level-{k} node {V[i].tolist()} ({e})") from e
         inputs.append(U)
         nxt = (V @ A.T + U @ B.T)[:, None, :] + Wv[None]
         states.append(nxt.reshape(-1, n))

@@ -97,9 +97,12 @@ def barycentric(X: Float[Arr, "K n"], J: Float[Arr, " K"], xs: Float[Arr, "B n"]
 def safe_policy(cs: VertexSafeSet, xs: Float[Arr, "B n"], eps: float = 1e-9,
                 max_iter: int = 60):
     """kappa^{j,*}(x) = U^j lambda^*(x) (7.21) for a batch of states: (u [B, m], Q [B], status
-    [B]); u is NaN where the LP did not reach SOLVED."""
+    [B]); u is NaN where the LP did not reach SOLVED. lambda is rescaled to sum to 1 (the LP
+    meets 1'lambda = 1 to its tolerance, ~1e-9), so u is a convex combination of the stored
+    inputs: within U's bounds to rounding (unscaled, inputs at |u| = 1 came out 1 + 3e-9)."""
     sol = barycentric(cs.X, cs.J, xs, eps, max_iter)
-    return sol.x @ jnp.asarray(cs.U), sol.obj, sol.status
+    lam = sol.x / jnp.sum(sol.x, axis=-1, keepdims=True)
+    return lam @ jnp.asarray(cs.U), sol.obj, sol.status
 
 
 def cost_to_go(problem, trees: Trees, prev: VertexSafeSet, eps: float = 1e-9,
@@ -170,6 +173,21 @@ def cost_to_go_one_by_one(problem, trees: Trees, prev: VertexSafeSet):
 def clarabel_barycentric(X, J, x, accept_inaccurate: bool = False) -> float:
     """min J'lambda over Lambda(x) (7.17)/(7.15) by Clarabel (tight); raises if not SOLVED
     (or SOLVED_INACCURATE, where accepted: states on a hull's boundary to ~1e-8)."""
+    return clarabel_lambda(X, J, x, accept_inaccurate)[0]
+
+
+def clarabel_safe_policy(cs: VertexSafeSet, x, accept_inaccurate: bool = True):
+    """kappa^{j,*}(x) = U^j lambda^*(x) (7.21) at one state by Clarabel: (u [m], Q^j(x)). The
+    fallback where the batched LP ends MAX_ITER (degenerate LPs, e.g. over nearly duplicated
+    columns with different J, stall just above its 1e-9 tolerance); lambda is clipped at 0 and
+    rescaled to sum 1 (u in conv{U_i})."""
+    obj, lam = clarabel_lambda(cs.X, cs.J, x, accept_inaccurate)
+    lam = np.maximum(lam, 0.0)
+    return (lam / lam.sum()) @ np.asarray(cs.U, float), obj      # in conv{U_i}, as above
+
+
+def clarabel_lambda(X, J, x, accept_inaccurate: bool = False):
+    """`clarabel_barycentric` with the minimiser: (objective, lambda [K])."""
     X, J, x = np.asarray(X, float), np.asarray(J, float), np.asarray(x, float)
     K, n = X.shape
     Aeq = np.vstack([X.T, np.ones((1, K)), np.eye(K)])
@@ -179,4 +197,4 @@ def clarabel_barycentric(X, J, x, accept_inaccurate: bool = False) -> float:
     ok = (Status.SOLVED, Status.SOLVED_INACCURATE) if accept_inaccurate else (Status.SOLVED,)
     if res.status not in ok:
         raise QFunctionFailed(f"clarabel_barycentric: {Status(res.status).name}")
-    return float(res.obj)
+    return float(res.obj), np.asarray(res.x, float)

@@ -17,7 +17,7 @@ from jlmpc.policy_robust.lmpc import (
     solve_algorithm1,
 )
 from jlmpc.policy_robust.problem import section_7_5
-from jlmpc.policy_robust.qfunction import clarabel_barycentric
+from jlmpc.policy_robust.qfunction import clarabel_barycentric, clarabel_safe_policy
 from jlmpc.policy_robust.vertex_set import VertexSafeSet, q_pieces, q_split
 from jlmpc.solvers import Status
 
@@ -122,6 +122,21 @@ def test_lmpc_lp_split_equals_highs_on_the_barycentric_form(case):
             ref = _highs(pr.q, pr.A, *pr.bounds(x))
             assert st == Status.SOLVED
             np.testing.assert_allclose(o, ref, rtol=1e-8, atol=1e-8)
+
+
+def test_clarabel_safe_policy_is_an_optimal_input(case):
+    """The fallback of the predicted trees: Q^j(x) and u = U lambda* of an optimal lambda."""
+    _, cs = case
+    X, U, J = (np.asarray(a) for a in cs)
+    for x in STATES:
+        u, q = clarabel_safe_policy(cs, x)
+        np.testing.assert_allclose(q, clarabel_barycentric(X, J, x, True), rtol=1e-9)
+        # an optimal lambda attains u: the LP with U'lambda = u keeps the optimum
+        K = len(J)
+        r = linprog(J, A_eq=np.vstack([X.T, np.ones(K), U.T]),
+                    b_eq=np.concatenate([x, [1.0], u]), bounds=(0, None), method="highs")
+        assert r.status == 0
+        np.testing.assert_allclose(r.fun, q, rtol=1e-7, atol=1e-7)
 
 
 @pytest.mark.slow
