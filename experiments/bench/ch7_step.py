@@ -35,6 +35,9 @@ def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--states", type=int, default=100000)
     p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--lp-states", type=int, default=2000,
+                   help="states of the batched-LP safe policy (its normal matrices take "
+                        "columns^2 x 8 bytes per state: 1e5 states of 256 columns need 52 GB)")
     p.add_argument("--out", type=Path, default=Path("results/bench/ch7_step.json"))
     args = p.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
@@ -71,11 +74,12 @@ def main(argv=None) -> dict:
     pc = padded(cs2)
     S = rng.dirichlet(np.full(cs2.size, 0.3), size=args.states) @ np.asarray(cs2.X)
     Sj = jnp.asarray(S)
-    jax.block_until_ready(safe_policy(pc, Sj))
-    ts = _time(lambda: jax.block_until_ready(safe_policy(pc, Sj)), args.repeats)
-    _, q_lp, st = (np.asarray(v) for v in safe_policy(pc, Sj))
-    out["safe_policy"] = {"states": args.states, "columns": cs2.size, "padded": pc.size,
-                          "per_state_s": timing_stats(np.array(ts) / args.states),
+    Sl = Sj[:args.lp_states]
+    jax.block_until_ready(safe_policy(pc, Sl))
+    ts = _time(lambda: jax.block_until_ready(safe_policy(pc, Sl)), args.repeats)
+    _, q_lp, st = (np.asarray(v) for v in safe_policy(pc, Sl))
+    out["safe_policy"] = {"states": int(Sl.shape[0]), "columns": cs2.size, "padded": pc.size,
+                          "per_state_s": timing_stats(np.array(ts) / int(Sl.shape[0])),
                           "solved": int(np.sum(st == 0)), "thesis_s": 5e-3}
     t0 = time.perf_counter()
     env = safe_policy_facets(cs2)
@@ -89,7 +93,8 @@ def main(argv=None) -> dict:
         "states": args.states, "facets": int(len(env.g)), "build_s": build,
         "per_state_s": timing_stats(np.array(te) / args.states),
         "solved": int(np.sum(se == 0)),
-        "max_abs_q_diff_vs_lp": float(np.max(np.abs(qe[ok] - q_lp[ok]))) if ok.any() else None,
+        "max_abs_q_diff_vs_lp": float(np.max(np.abs(qe[:ok.size][ok] - q_lp[ok])))
+        if ok.any() else None,
         "device": jax.devices()[0].device_kind}
 
     trees = loop.trees
