@@ -73,6 +73,17 @@ def _intervals(J) -> dict:
             "mean_cost_ci95": [m.low, m.high]}
 
 
+def _overlap(its, increases, ci0) -> str:
+    """A note when every increase of (6.27) keeps its 95% bootstrap interval overlapping the
+    one of the iteration before (ci0: iteration 0's)."""
+    ci = {0: ci0, **{it["iteration"]: it.get("worst_case_ci95") for it in its}}
+    inside = [j for j in increases if ci.get(j - 1) and ci.get(j)
+              and ci[j][0] <= ci[j - 1][1]]
+    if increases and len(inside) == len(increases):
+        return "; every increase keeps the two 95% bootstrap intervals overlapping"
+    return ""
+
+
 def _learn(prob, args, x0, key, lifted0, start, save):
     """`learn_robust` from x0 after iteration 0, a line and a bar tick per iteration."""
     box_ = ([-_robust.W_BOUND] * 2, [_robust.W_BOUND] * 2)
@@ -121,6 +132,12 @@ def run(args) -> dict:
     above = [it["iteration"] for it in its if it.get("worst_case_cost") is not None
              and it["worst_case_cost"] > it["lmpc_bound"] * (1 + 1e-9)]
     bound_up = [int(j) + 2 for j in np.nonzero(np.diff(bounds) > 1e-9 * np.abs(bounds[:-1]))[0]]
+    # with the reduced terminal (--envelope-rtol) the decrease holds up to the certified gap of
+    # the terminal iteration j used (built at the end of j - 1; docs/ROBUST.md)
+    gap = {it["iteration"] + 1: it.get("envelope_gap", 0.0) for it in its}
+    bound_beyond = [j for j in bound_up
+                    if bounds[j - 1] - bounds[j - 2] > gap.get(j, 0.0) + 1e-9 * bounds[j - 2]]
+    bound_change = float(abs(bounds[-1] - bounds[-2]) / bounds[-1]) if len(bounds) > 1 else None
     w = np.array(worst)
     increases = [int(j) for j in np.nonzero(np.diff(w) > 1e-9 * w[:-1])[0] + 1]
     last_change = float(abs(w[-1] - w[-2]) / w[-1]) if len(w) > 1 else None
@@ -132,10 +149,15 @@ def run(args) -> dict:
             f"{w[0]:.3f} -> {w[-1]:.3f}", note="thesis: decreasing, then converged"),
         row("iterations where (6.27) increased", increases or "none", "none", Equal(),
             "(6.27) here is the sampled worst case of R fresh roll-outs, an estimate with its "
-            "own noise, not the exact max over W" + scale),
-        row("iterations where the LMPC value J^LMPC(x0) of (6.12) increased",
-            bound_up or "none", "none", Equal(),
-            "Theorem 15's bound: " + " -> ".join(f"{b:.3f}" for b in bounds)),
+            "own noise, not the exact max over W"
+            + _overlap(its, increases, _intervals(J0).get("worst_case_ci95")) + scale),
+        row("iterations where J^LMPC(x0) of (6.12) increased by more than the terminal's "
+            "certified gap", bound_beyond or "none", "none", Equal(),
+            "Theorem 15's bound: " + " -> ".join(f"{b:.4f}" for b in bounds)
+            + (f"; increases within the gap (<= {max(gap.values()):.4f}) at {bound_up}"
+               if bound_up else "")),
+        row("relative change of J^LMPC(x0) at the last iteration", bound_change,
+            THESIS["converged_within"], AtMost(), "Theorem 15's quantity" + scale),
         row("iterations where (6.27) exceeded that iteration's J^LMPC(x0)", above or "none",
             "none", Equal(), "Theorem 15: the LMPC value bounds the realised cost; our Q~ "
             "is sampled (an under-estimate of Q), so this is a check, not a guarantee"),
@@ -151,6 +173,7 @@ def run(args) -> dict:
     return {"x0": x0, "iteration0_gain": K, "iteration0_lqr_r": r_lqr,
             "worst_case_cost": worst, "mean_cost": mean, "non_increasing": not increases,
             "lmpc_value": bounds, "lmpc_value_non_increasing": not bound_up,
+            "lmpc_value_non_increasing_within_gap": not bound_beyond,
             "worst_case_above_lmpc_value": above,
             "iteration0_worst_case_ci95": _intervals(J0).get("worst_case_ci95"),
             "iterations": [{k: v for k, v in it.items() if not k.startswith("_")}
