@@ -24,7 +24,7 @@ def run_cli(*args, timeout=300):
 
 def test_ch6_exploration_smoke(tmp_path):
     out = run_cli("run", "ch6-exploration", "--R", "10", "--iterations", "2", "--T", "25",
-                  "--workers", "1", "--out", str(tmp_path))
+                  "--workers", "1", "--mc-loops", "30", "--out", str(tmp_path))
     assert "x0^1" in out and "thesis" in out
     res = json.loads((tmp_path / "results.json").read_text())
     x0 = [x[0] for x in res["x0"]]
@@ -33,6 +33,12 @@ def test_ch6_exploration_smoke(tmp_path):
     assert x0[1] < x0[0]                              # the domain grows (Theorem 16)
     for it in res["iterations"]:
         assert it["lp_rows"] > 0 and it["lp_vars"] > 0 and it["completed"]["total"] == 10
+        assert 0 <= it["envelope_gap"] <= 1e-3 * 60 and it["lifted_kept"] <= it[
+            "lower_hull_points"] <= it["stored_points"]
+    # issue 14: the Monte Carlo check of Theorem 14 at the last iteration
+    mc = res["monte_carlo"]
+    assert mc["done"] == 30 and mc["iteration"] == 2
+    assert mc["x_violations"] == mc["u_violations"] == 0 and mc["arrived"] == 30
     assert (tmp_path / "fig6_5_closed_loops.png").stat().st_size > 0
     assert figures_problems(tmp_path) == []   # labels, ticks, mathtext (test_figures.py)
 

@@ -23,14 +23,15 @@ from rollouts.disturbances import box_uniform
 
 ROOT = Path(__file__).resolve().parents[2]
 
-# 2 x 256 closed loops: each worker's chunk takes far longer than the test waits
+# 2 x 4096 closed loops on Clarabel (the slower host solver): each worker's chunk takes far
+# longer than the test waits
 SCRIPT = """
 import pickle, sys
 import jax
 jax.config.update("jax_enable_x64", True)
 from jlmpc.robust.host_loops import host_closed_loops
 ctrl, lp, O, x0, ws = pickle.load(open(sys.argv[1], "rb"))
-host_closed_loops(ctrl, lp, O, x0, ws, workers=2)
+host_closed_loops(ctrl, lp, O, x0, ws, workers=2, solver="clarabel")
 print("finished", flush=True)
 """
 
@@ -72,7 +73,7 @@ def _in_job(pid):
 def loops_file(tmp_path_factory):
     prob = robust_double_integrator(N=2, mrpi_epsilon=1e-2)
     lp = [np.asarray(a) for a in prob.ctrl.lp(polyhedral_terminal(prob.O))]
-    ws = np.asarray(box_uniform(jax.random.PRNGKey(1), [-0.1, -0.1], [0.1, 0.1], (512, 12)))
+    ws = np.asarray(box_uniform(jax.random.PRNGKey(1), [-0.1, -0.1], [0.1, 0.1], (8192, 12)))
     path = tmp_path_factory.mktemp("loops") / "loops.pkl"
     path.write_bytes(pickle.dumps((prob.ctrl, lp, prob.O, np.array([-0.9, 0.2]), ws)))
     return path
