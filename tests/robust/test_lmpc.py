@@ -248,6 +248,63 @@ def test_batched_engine_sends_what_the_device_does_not_solve_to_the_host(prob):
     np.testing.assert_allclose(np.nan_to_num(out.x), np.nan_to_num(host.x), atol=1e-12)
 
 
+class _FailingAbove:
+    """A host solver: Clarabel, but NUMERICAL_ERROR wherever the state's velocity (the LP's
+    row 1, x_0[1] = l[1]) exceeds `v`: a failure both engines meet at the same states."""
+
+    host = True
+
+    def __init__(self, v):
+        self.v = v
+
+    def session(self):
+        from jlmpc.solvers import Clarabel
+
+        inner, v = Clarabel().session(), self.v
+
+        class _Session:
+            setups = property(lambda _: inner.setups)
+
+            def set_values(self, A, A_data):
+                inner.set_values(A, A_data)
+
+            def solve(self, P, q, A, l, u, x0=None, y0=None, warm_start=True):
+                if l[1] > v:
+                    from jlmpc.solvers import Solution, Stats
+
+                    return Solution(np.full(q.shape, np.nan), np.full(l.shape, np.nan),
+                                    np.nan, int(Status.NUMERICAL_ERROR),
+                                    Stats(0, np.nan, np.nan, np.nan))
+                return inner.solve(P, q, A, l, u, x0, y0, warm_start)
+
+        return _Session()
+
+
+def test_batched_engine_applies_the_backup_tree_as_the_host_does(prob):
+    """Where the device and the host both fail, the batched engine applies the shifted
+    scenario tree of the last solved LP (or stops the loop at t = 0), exactly as
+    `host_closed_loops`."""
+    from jlmpc.robust.batched_loops import batched_closed_loops
+    from jlmpc.solvers import IPMSettings
+
+    lp = prob.ctrl.lp(polyhedral_terminal(prob.O))
+    ws = box_uniform(jax.random.PRNGKey(6), [-0.1, -0.1], [0.1, 0.1], (6, 12))
+    x0 = np.array([-0.9, 0.2])
+    fail = _FailingAbove(0.35)
+    host = host_closed_loops(prob.ctrl, lp, prob.O, x0, ws, workers=1, solver=fail)
+    out, stats = batched_closed_loops(prob.ctrl, lp, prob.O, x0, ws, fallback=fail,
+                                      settings=IPMSettings(max_iter=2))
+    assert host.backup.any()                       # the case is exercised
+    np.testing.assert_array_equal(out.backup, host.backup)
+    np.testing.assert_array_equal(out.status, host.status)
+    np.testing.assert_array_equal(out.done, host.done)
+    # one Clarabel session for every loop here, one per loop there: on the degenerate LP two
+    # sessions' inputs agree to ~1e-7 (see test_closed_loops_reach_O_safely_...)
+    np.testing.assert_allclose(np.nan_to_num(out.x), np.nan_to_num(host.x), atol=1e-6)
+    np.testing.assert_allclose(np.nan_to_num(out.u), np.nan_to_num(host.u), atol=1e-6)
+    assert stats.fallbacks == stats.lps
+
+
 def test_default_host_solver_daqp_gives_clarabels_worst_case_cost(prob):
     """The host executor's default (DAQP, Clarabel where DAQP fails): the applied input of the
     degenerate LP may differ from Clarabel's, the LP's value (the worst-case cost (6.12),
