@@ -227,6 +227,15 @@ def test_batched_engine_equals_the_host_executor(prob):
                                   fallback="clarabel")
     np.testing.assert_array_equal(out.status, host.status)
     np.testing.assert_allclose(out.obj[same], host.obj[same], rtol=1e-6, atol=1e-8)
+    # where the applied input is unique (at x0: min and max of u_0 over the optimal set
+    # agree), the two engines apply the same one
+    P, q, A, l, u = (np.asarray(a) for a in prob.ctrl.lp(term))
+    L, U = (np.append(v, b) for v, b in zip(set_initial_state(l, u, x0),
+                                           (-1e30, host.obj[0, 0] * (1 + 1e-9))))
+    A2, e = np.vstack([A, np.eye(q.size)[-1:]]), np.eye(q.size)[prob.ctrl.n]
+    lo, hi = (solve_qp(P, s_ * e, A2, L, U, backend="clarabel") for s_ in (1.0, -1.0))
+    assert -float(hi.obj) - float(lo.obj) <= 1e-7               # max - min of u_0
+    np.testing.assert_allclose(out.u[:, 0], host.u[:, 0], atol=1e-6)
 
 
 def test_batched_engine_sends_what_the_device_does_not_solve_to_the_host(prob):
