@@ -26,8 +26,8 @@ from jlmpc.sets import Box, Polytope
 from jlmpc.shapes import Arr, Bool, Float
 
 __all__ = ["MaxAffine", "NoTerminal", "PolyhedralTerminal", "Terminal", "TerminalEpigraph",
-           "TerminalHull", "TerminalPoint", "TerminalSet", "lower_envelope", "lower_facets",
-           "padded_hull",
+           "TerminalHull", "TerminalPoint", "TerminalSet", "affine_fit", "lower_envelope",
+           "lower_facets", "padded_hull",
            "polyhedral_terminal", "pow2_at_least", "terminal_epigraph", "terminal_hull"]
 
 
@@ -104,14 +104,24 @@ def lower_envelope(points, values, tol: float = 1e-9) -> MaxAffine:
     H-form). Affine data (e.g. Q~^0 = 0 on O) give the single plane through them."""
     P = np.asarray(points, dtype=float)
     v = np.asarray(values, dtype=float)
+    plane = affine_fit(P, v)
+    if plane is not None:
+        return plane
+    G, g, _ = lower_facets(P, v, tol, where="lower_envelope")
+    return MaxAffine.unique(G, g)
+
+
+def affine_fit(points, values) -> MaxAffine | None:
+    """The single plane through the lifted points (x_i, v_i) when they lie on one (to 1e-9 of
+    the values' range), else None."""
+    P = np.asarray(points, dtype=float)
+    v = np.asarray(values, dtype=float)
     n = P.shape[1]
     A1 = np.column_stack([P, np.ones(len(P))])
     coef, *_ = np.linalg.lstsq(A1, v, rcond=None)
-    scale_v = max(np.ptp(v), 1.0)
-    if np.max(np.abs(A1 @ coef - v)) <= 1e-9 * scale_v:
+    if np.max(np.abs(A1 @ coef - v)) <= 1e-9 * max(np.ptp(v), 1.0):
         return MaxAffine(coef[None, :n], -coef[None, n])
-    G, g, _ = lower_facets(P, v, tol, where="lower_envelope")
-    return MaxAffine.unique(G, g)
+    return None
 
 
 def lower_facets(points, values, tol: float = 1e-9, where: str = "lower_facets"):

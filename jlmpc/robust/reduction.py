@@ -27,7 +27,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.spatial import ConvexHull
 
-from jlmpc.terminals import lower_envelope, lower_facets
+from jlmpc.terminals import affine_fit, lower_envelope, lower_facets
 
 
 class ReducedLifted(NamedTuple):
@@ -60,8 +60,11 @@ def reduce_lifted(points, values, tol: float, max_points: int | None = None
                          f"got {P.shape} and {V.shape}")
     if not (np.isfinite(tol) and tol >= 0):
         raise ValueError(f"reduce_lifted: argument 'tol' must be finite and >= 0, got {tol!r}")
-    _, _, simplices = lower_facets(P, V, where="reduce_lifted")
-    cand = np.unique(simplices)                      # the lower-hull vertices
+    if affine_fit(P, V) is not None:                 # affine data (e.g. Q~^0 = 0 on O)
+        cand = np.arange(len(P))
+    else:
+        _, _, simplices = lower_facets(P, V, where="reduce_lifted")
+        cand = np.unique(simplices)                  # the lower-hull vertices
     hull_x = cand[ConvexHull(P[cand]).vertices]      # those above a vertex of conv{x_i}
     if max_points is not None and max_points < len(hull_x):
         raise ValueError(f"reduce_lifted: argument 'max_points' must be at least the "

@@ -74,6 +74,13 @@ def test_reduction_max_points_and_bad_input():
         reduce_lifted(pts, vals[:-1], 0.1)
 
 
+def test_affine_data_reduce_to_the_hull_vertices():
+    """Q~^0 = 0 on O (one plane): the hull's vertices, gap 0 (no qhull of flat lifted data)."""
+    pts, _ = _lifted(5, 60)
+    red = reduce_lifted(pts, 2.0 * pts[:, 0] - pts[:, 1] + 3.0, 1e-3)
+    assert red.gap <= 1e-12 and len(red.kept) == len(ConvexHull(pts).vertices)
+
+
 def test_more_data_keeps_the_reduced_lp_small():
     """The piece count depends on the tolerance, not on the amount of data."""
     sizes = []
