@@ -238,25 +238,6 @@ def test_batched_engine_equals_the_host_executor(prob):
     np.testing.assert_allclose(out.u[:, 0], host.u[:, 0], atol=1e-6)
 
 
-def test_batched_engine_sends_what_the_device_does_not_solve_to_the_host(prob):
-    """With an iteration cap the interior point cannot meet, every LP ends MAX_ITER on the
-    device, is counted and solved on the host, and the loops equal the host executor's."""
-    from jlmpc.robust.batched_loops import batched_closed_loops
-    from jlmpc.solvers import IPMSettings
-
-    lp = prob.ctrl.lp(polyhedral_terminal(prob.O))
-    ws = box_uniform(jax.random.PRNGKey(5), [-0.1, -0.1], [0.1, 0.1], (5, 12))
-    x0 = np.array([-0.9, 0.2])
-    host = host_closed_loops(prob.ctrl, lp, prob.O, x0, ws, workers=1, solver="clarabel")
-    out, stats = batched_closed_loops(prob.ctrl, lp, prob.O, x0, ws, fallback="clarabel",
-                                      settings=IPMSettings(max_iter=2))
-    assert stats.fallbacks == stats.lps == int(out.fallback.sum()) > 0
-    assert set(stats.device_failures) <= {"MAX_ITER", "SOLVED_INACCURATE"}
-    np.testing.assert_array_equal(out.status, host.status)
-    np.testing.assert_array_equal(out.done, host.done)
-    np.testing.assert_allclose(np.nan_to_num(out.x), np.nan_to_num(host.x), atol=1e-12)
-
-
 class _FailingAbove:
     """A host solver: Clarabel, but NUMERICAL_ERROR wherever the state's velocity (the LP's
     row 1, x_0[1] = l[1]) exceeds `v`: a failure both engines meet at the same states."""
@@ -290,9 +271,10 @@ class _FailingAbove:
 
 
 def test_batched_engine_applies_the_backup_tree_as_the_host_does(prob):
-    """Where the device and the host both fail, the batched engine applies the shifted
-    scenario tree of the last solved LP (or stops the loop at t = 0), exactly as
-    `host_closed_loops`."""
+    """No silent cap: with an iteration cap the interior point cannot meet, every LP ends
+    MAX_ITER on the device, is counted and solved on the host; and where the host fails too,
+    the batched engine applies the shifted scenario tree of the last solved LP (or stops the
+    loop at t = 0), exactly as `host_closed_loops`."""
     from jlmpc.robust.batched_loops import batched_closed_loops
     from jlmpc.solvers import IPMSettings
 
@@ -304,6 +286,8 @@ def test_batched_engine_applies_the_backup_tree_as_the_host_does(prob):
     out, stats = batched_closed_loops(prob.ctrl, lp, prob.O, x0, ws, fallback=fail,
                                       settings=IPMSettings(max_iter=2))
     assert host.backup.any()                       # the case is exercised
+    assert stats.fallbacks == stats.lps == int(out.fallback.sum()) > 0
+    assert set(stats.device_failures) <= {"MAX_ITER", "SOLVED_INACCURATE"}
     np.testing.assert_array_equal(out.backup, host.backup)
     np.testing.assert_array_equal(out.status, host.status)
     np.testing.assert_array_equal(out.done, host.done)
@@ -311,7 +295,6 @@ def test_batched_engine_applies_the_backup_tree_as_the_host_does(prob):
     # sessions' inputs agree to ~1e-7 (see test_closed_loops_reach_O_safely_...)
     np.testing.assert_allclose(np.nan_to_num(out.x), np.nan_to_num(host.x), atol=1e-6)
     np.testing.assert_allclose(np.nan_to_num(out.u), np.nan_to_num(host.u), atol=1e-6)
-    assert stats.fallbacks == stats.lps
 
 
 def test_default_host_solver_daqp_gives_clarabels_worst_case_cost(prob):
