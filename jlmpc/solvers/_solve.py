@@ -272,10 +272,12 @@ def init(backend, P, A, l=None, u=None, q=None, *, settings=None,
     return _jax_state(solver, P, A, L, U, Q, structure)
 
 
+@functools.partial(jax.jit, static_argnames=("solver", "structure"))
 def _jax_state(solver, P, A, L, U, Q, structure) -> SolverState:
     """`solver.init` with the traced checks: invalid P, A flag the state (and are replaced by
     benign matrices), invalid calibration problems are replaced (`_validate`); on valid data
-    every value passes through unchanged."""
+    every value passes through unchanged. Jitted (solver and structure static): called with
+    concrete arrays it compiles once per shape instead of running op by op."""
     bad = val.invalid_matrices(P, A)
     Ps, As = val.benign_matrices(bad, P, A)
     if L is not None:
@@ -372,9 +374,19 @@ def solve(state, q, l, u, x0=None, y0=None, *, adjoint: ImplicitKKT = ImplicitKK
     x0 = jnp.zeros((state.nz,), dt) if x0 is None else jnp.asarray(x0, dt)
     y0 = jnp.zeros((state.nc,), dt) if y0 is None else jnp.asarray(y0, dt)
     q, l, u = (jnp.asarray(v, dt) for v in (q, l, u))
-    bad = _invalid(state, val.invalid_vectors(q, l, u))
+    return _jax_solve(state, q, l, u, x0, y0, adjoint, False)
+
+
+@functools.partial(jax.jit, static_argnames=("adjoint", "batched"))
+def _jax_solve(state: SolverState, q, l, u, x0, y0, adjoint, batched: bool) -> Solution:
+    """The JAX solve of `solve` / `solve_batch` after the shape checks: invalid vectors
+    replaced and marked, the solver through its adjoint. Jitted (the solver is the state's
+    static field): an eager call compiles once per shape and problem kind instead of
+    tracing the solver's loops on every call; inside a caller's jit it is inlined."""
+    invalid = jax.vmap(val.invalid_vectors) if batched else val.invalid_vectors
+    bad = _invalid(state, invalid(q, l, u))
     q, l, u, x0, y0 = val.benign(bad, q, l, u, x0, y0)
-    return val.mark_invalid(adjoint.apply(state.solver, False, state.data, q, l, u, x0, y0),
+    return val.mark_invalid(adjoint.apply(state.solver, batched, state.data, q, l, u, x0, y0),
                             bad)
 
 
@@ -443,9 +455,7 @@ def solve_batch(state, Q, L, U, X0=None, Y0=None, *,
         return jnp.broadcast_to(v, (B, n))
 
     Q, L, U, X0, Y0 = full(Q, nz), full(L, nc), full(U, nc), full(X0, nz), full(Y0, nc)
-    bad = _invalid(state, jax.vmap(val.invalid_vectors)(Q, L, U))
-    Q, L, U, X0, Y0 = val.benign(bad, Q, L, U, X0, Y0)
-    return val.mark_invalid(adjoint.apply(state.solver, True, state.data, Q, L, U, X0, Y0), bad)
+    return _jax_solve(state, Q, L, U, X0, Y0, adjoint, True)
 
 
 # ----------------------------------------------------------------------------- solve_qp
