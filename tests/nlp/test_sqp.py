@@ -41,7 +41,9 @@ def _instance(rng):
     return x0, p, gx, gu
 
 
-@pytest.mark.parametrize("seed", range(6))
+# seeds 3-5 (-m slow): three more random instances of the same checks (CI budget)
+@pytest.mark.parametrize("seed", [0, 1, 2] + [pytest.param(s, marks=pytest.mark.slow)
+                                             for s in (3, 4, 5)])
 def test_sqp_matches_ipopt_on_random_dubins_instances(seed):
     rng = np.random.default_rng(seed)
     x0, p, gx, gu = _instance(rng)

@@ -30,13 +30,20 @@ from tests.solvers.problems import (
     strictly_complementary,
 )
 
+_HULL_GAP = [pytest.mark.slow, pytest.mark.xfail(
+    strict=True, reason="known gap: on terminal-hull QPs the ADMM stops at MAX_ITER (4000) "
+    "on some problems; see docs/JAX_QP.md")]
 
-@pytest.mark.parametrize("dtype", [np.float64, np.float32])
-@pytest.mark.parametrize("family", [
-    "di_N10", "rand_n3m2_N5_dense",
-    pytest.param("di_N4_hull20", marks=[pytest.mark.slow, pytest.mark.xfail(
-        strict=True, reason="known gap: on terminal-hull QPs the ADMM stops at MAX_ITER "
-        "(4000) on some problems; see docs/JAX_QP.md")])])
+
+# each family in one precision by default, the other with -m slow (CI budget)
+@pytest.mark.parametrize("family, dtype", [
+    pytest.param("di_N10", np.float64, id="di_N10-float64"),
+    pytest.param("rand_n3m2_N5_dense", np.float32, id="rand_n3m2_N5_dense-float32"),
+    pytest.param("di_N10", np.float32, id="di_N10-float32", marks=pytest.mark.slow),
+    pytest.param("rand_n3m2_N5_dense", np.float64, id="rand_n3m2_N5_dense-float64",
+                 marks=pytest.mark.slow),
+    pytest.param("di_N4_hull20", np.float64, id="di_N4_hull20-float64", marks=_HULL_GAP),
+    pytest.param("di_N4_hull20", np.float32, id="di_N4_hull20-float32", marks=_HULL_GAP)])
 def test_matches_clarabel(family, dtype):
     """Objective within 1e-6 (f64) / 1e-3 (f32) relative of Clarabel; statuses agree."""
     tol = 1e-6 if dtype == np.float64 else 1e-3

@@ -31,9 +31,15 @@ from tests.solvers.problems import (
 SOLVED = (Status.SOLVED, Status.SOLVED_INACCURATE)
 
 
-@pytest.mark.parametrize("dtype", [np.float64, np.float32])
-@pytest.mark.parametrize("kw", [dict(N=10), dict(N=5, double_integrator=False, n=3, m=2,
-                                                 dense_cost=True)], ids=["di_N10", "rand_N5"])
+_DI, _RAND = dict(N=10), dict(N=5, double_integrator=False, n=3, m=2, dense_cost=True)
+
+
+# each family in one precision by default, the other two combinations with -m slow (CI budget)
+@pytest.mark.parametrize("kw, dtype", [
+    pytest.param(_DI, np.float64, id="di_N10-float64"),
+    pytest.param(_RAND, np.float32, id="rand_N5-float32"),
+    pytest.param(_DI, np.float32, id="di_N10-float32", marks=pytest.mark.slow),
+    pytest.param(_RAND, np.float64, id="rand_N5-float64", marks=pytest.mark.slow)])
 def test_eliminated_batch_matches_clarabel(kw, dtype):
     """Null-space reduction + batched engine: objective within 1e-6 (f64) / 1e-3 (f32) of
     Clarabel, infeasible statuses agree, across feasible and infeasible initial states."""

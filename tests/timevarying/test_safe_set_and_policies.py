@@ -49,7 +49,9 @@ def _brute(trajs, t, P, num_iterations):
     return out
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+# seeds 1, 2: the same checks on other random memories (~10 s each on 2 cores; CI budget)
+@pytest.mark.parametrize("seed", [0, pytest.param(1, marks=pytest.mark.slow),
+                                  pytest.param(2, marks=pytest.mark.slow)])
 def test_safe_set_matches_brute_force(seed):
     rng = np.random.default_rng(seed)
     lengths = list(rng.integers(5, 14, size=4))
