@@ -27,11 +27,22 @@ THESIS = {
 }
 
 
+_SOLVED = {   # how the QPs are solved, in the note of the final gap
+    "active-set": " and the QPs are solved exactly (to rounding: the active-set backend)",
+    "clarabel": " and the QPs are solved to Clarabel's default tolerances (1e-8), which bound "
+                "the attainable gap",
+    "osqp": " and the QPs are solved to OSQP's tolerances, which bound the attainable gap",
+}
+
+
 def add_arguments(parser):
     parser.add_argument("--N", type=positive_int, default=3, help="LMPC horizon (thesis: 3)")
     parser.add_argument("--iterations", type=positive_int, default=20)
-    parser.add_argument("--backend", default="clarabel", choices=["clarabel", "osqp"],
-                        help="QP backend of the learning loop (see docs/ARCHITECTURE.md)")
+    parser.add_argument("--backend", default="active-set",
+                        choices=["active-set", "clarabel", "osqp"],
+                        help="QP backend of the learning loop: active-set = (4.19) in facet "
+                             "form, DAQP polished to the exact KKT point (jlmpc/policies/"
+                             "_facets.py); see docs/ARCHITECTURE.md")
     parser.add_argument("--goal-tol", type=positive_float, default=1e-8,
                         help="task complete when |x|^2 <= goal-tol (thesis: 1e-8)")
     parser.add_argument("--first-N", type=positive_int, default=10,
@@ -160,8 +171,7 @@ def run(args) -> dict:
                 THESIS["converged_relative_gap"], AtMost(),
                 "" if gap <= THESIS["converged_relative_gap"] else
                 f"absolute gap {r['iteration_cost'][-1] - r['optimal_cost']:.2g}: the loop "
-                f"stops at |x|^2 <= {args.goal_tol:g} and the QPs are solved to Clarabel's "
-                "default tolerances (1e-8), which bound the attainable gap"),
+                f"stops at |x|^2 <= {args.goal_tol:g}" + _SOLVED[args.backend]),
             row(f"x0={r['x0']}: iteration cost non-increasing", r["non_increasing"], True,
                 Equal(), f"largest increase {r['max_increase']:.2g}"),
             row(f"x0={r['x0']}: J^0 -> J^final (optimum)",

@@ -20,11 +20,12 @@ import numpy as np
 from jlmpc.costs import QuadraticCost
 from jlmpc.memory import Memory, add_iteration, empty_memory
 from jlmpc.policies import ConvexLMPC, MixedIntegerLMPC
+from jlmpc.policies.lmpc import ACTIVE_SET
 from jlmpc.sets import Box, Polytope
 from jlmpc.shapes import Arr, Float
 from jlmpc.solvers import Status
 from jlmpc.systems import LinearSystem
-from jlmpc.terminals import terminal_hull
+from jlmpc.terminals import TerminalHull, terminal_hull
 from rollouts.host import host_rollout
 
 
@@ -182,9 +183,12 @@ def learn(problem: LinearProblem, x_start, first_trajectory: Trajectory, N: int,
 
     method: "convex" (4.19) or "mixed-integer" (4.16).
     backend: "clarabel" (default: these QPs are LP-like, and OSQP needs ~1e4 iterations or
-      stops at MAX_ITER on many of them, see docs/ARCHITECTURE.md) or "osqp".
+      stops at MAX_ITER on many of them, see docs/ARCHITECTURE.md), "osqp", or (convex only)
+      "active-set": (4.19) in facet form, condensed, solved by DAQP and polished to its exact
+      KKT point (`ConvexLMPC.host_facets`; the same solutions, to rounding, ~5x faster).
     prune: (convex only) keep only the lower-hull vertices of the lifted stored points; this
-      leaves CS^j and Q_c^j (hence every solution) unchanged and shrinks the QP.
+      leaves CS^j and Q_c^j (hence every solution) unchanged and shrinks the QP ("active-set"
+      always works on the lower envelope's facets: pruning is implied).
     include_goal: add x_F as a safe state of cost 0 (see `terminal_hull`).
     goal_tol: task complete when |x_t - x_F|_2^2 <= goal_tol (Section 4.6.1: 1e-8).
     checkpoint(result): called after each stored iteration with the result so far (a
@@ -219,7 +223,9 @@ def learn(problem: LinearProblem, x_start, first_trajectory: Trajectory, N: int,
     args = (problem.system, problem.cost, problem.state_set, problem.input_set, N)
     for j in range(len(trajectories), iterations + 1):
         t0 = time.perf_counter()
-        if method == "convex":
+        if method == "convex" and backend == ACTIVE_SET:
+            controller = ConvexLMPC(*args).host_facets(stored_hull(memory, goal))
+        elif method == "convex":
             hull = terminal_hull(memory, goal=goal, prune=prune)
             controller = ConvexLMPC(*args).host(hull, backend, settings)
         else:
@@ -239,6 +245,19 @@ def learn(problem: LinearProblem, x_start, first_trajectory: Trajectory, N: int,
             checkpoint(LearningResult(list(trajectories), np.array(costs), memory,
                                       list(all_stats)))
     return LearningResult(trajectories, np.array(costs), memory, all_stats, why)
+
+
+def stored_hull(memory: Memory, goal=None) -> TerminalHull:
+    """Every stored state and its cost-to-go (and x_F with cost 0 if `goal` is given) as a
+    NumPy TerminalHull without padding (`terminal_hull(memory, goal)`'s unmasked entries, in
+    the same order), for the host solvers."""
+    x, ctg, length = (np.asarray(a) for a in (memory.x, memory.cost_to_go, memory.length))
+    mask = np.arange(x.shape[1])[None, :] < length[:, None]
+    pts, vals = x[mask], ctg[mask]
+    if goal is not None:
+        pts = np.vstack([pts, np.asarray(goal, pts.dtype)[None]])
+        vals = np.append(vals, 0.0)
+    return TerminalHull(pts, vals, np.ones(len(vals), bool))
 
 
 def _check_start(start: LearningResult, iterations: int, steps: int) -> None:

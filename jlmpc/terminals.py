@@ -26,8 +26,8 @@ from jlmpc.sets import Box, Polytope
 from jlmpc.shapes import Arr, Bool, Float
 
 __all__ = ["MaxAffine", "NoTerminal", "PolyhedralTerminal", "Terminal", "TerminalEpigraph",
-           "TerminalHull", "TerminalPoint", "TerminalSet", "affine_fit", "lower_envelope",
-           "lower_facets", "padded_hull",
+           "TerminalHull", "TerminalPoint", "TerminalSet", "affine_fit", "facet_form",
+           "lower_envelope", "lower_facets", "padded_hull",
            "polyhedral_terminal", "pow2_at_least", "terminal_epigraph", "terminal_hull"]
 
 
@@ -204,20 +204,28 @@ def polyhedral_terminal(set_: Box | Polytope | None = None, points=None, values=
         if P.ndim != 2 or P.shape[1] < 2 or V.shape != (P.shape[0],):
             raise ValueError(f"polyhedral_terminal: arguments 'points' [K, n] and 'values' [K] "
                              f"(n >= 2) expected, got {P.shape} and {V.shape}")
-        hull = ConvexHull(P)
-        eq = hull.equations
-        H, h = eq[:, :-1], -eq[:, -1]
-        key = np.round(np.column_stack([H, h]), 10)
-        _, keep = np.unique(key, axis=0, return_index=True)
-        H, h = H[np.sort(keep)], h[np.sort(keep)]
-        env = lower_envelope(P, V)
-        G, g = np.asarray(env.G), np.asarray(env.g)
+        H, h, G, g = facet_form(P, V)
     F = pow2_at_least(len(h)) if pad else len(h)
     p = pow2_at_least(len(g)) if pad else len(g)
     Hp, hp, hm = _pad(H, h, F)
     Gp, gp, gm = _pad(G, g, p)
     return PolyhedralTerminal(jnp.asarray(Hp), jnp.asarray(hp), jnp.asarray(Gp),
                               jnp.asarray(gp), jnp.asarray(hm), jnp.asarray(gm))
+
+
+def facet_form(points, values) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """conv{x_i} as {x : H x <= h} and the convex Q-function (4.14) on it as
+    max_f (G_f x - g_f), the lower envelope of the lifted points (x_i, v_i) (NumPy, unpadded;
+    qhull). points [K, n] with n >= 2 spanning R^n, values [K]. Returns (H, h, G, g)."""
+    P = np.asarray(points, dtype=float)
+    V = np.asarray(values, dtype=float)
+    eq = ConvexHull(P).equations
+    H, h = eq[:, :-1], -eq[:, -1]
+    key = np.round(np.column_stack([H, h]), 10)
+    _, keep = np.unique(key, axis=0, return_index=True)
+    keep = np.sort(keep)
+    env = lower_envelope(P, V)
+    return H[keep], h[keep], np.asarray(env.G), np.asarray(env.g)
 
 
 def terminal_hull(memory: Memory, goal=None, prune: bool = False) -> TerminalHull:

@@ -98,7 +98,7 @@ PUBLIC = {
     "jlmpc.terminals": {
         "MaxAffine", "NoTerminal", "PolyhedralTerminal", "Terminal", "TerminalEpigraph",
         "TerminalHull", "TerminalPoint", "TerminalSet", "lower_envelope", "lower_facets",
-        "padded_hull", "affine_fit",
+        "padded_hull", "affine_fit", "facet_form",
         "polyhedral_terminal", "pow2_at_least", "terminal_epigraph", "terminal_hull",
     },
     "jlmpc.gradients": {

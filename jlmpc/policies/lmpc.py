@@ -13,14 +13,21 @@ from dataclasses import dataclass
 
 import jax.numpy as jnp
 import numpy as np
+from scipy.spatial import QhullError
 
+from jlmpc.condensed import condense
 from jlmpc.costs import QuadraticCost
 from jlmpc.ftocp import Layout, TerminalHull, TerminalPoint, build_ftocp
 from jlmpc.memory import Memory, require_nonempty
+from jlmpc.policies._facets import HostFacetLMPC
 from jlmpc.policies._host import FTOCPSolution, HostFTOCP
+from jlmpc.safe_sets import lower_hull_indices
 from jlmpc.sets import Box, Polytope
 from jlmpc.solvers import QP, Status, solve_qp
 from jlmpc.systems import LinearSystem
+from jlmpc.terminals import facet_form, padded_hull
+
+ACTIVE_SET = "active-set"   # the host backend of `ConvexLMPC.host_facets`
 
 
 @dataclass(frozen=True)
@@ -39,15 +46,39 @@ class ConvexLMPC:
                            terminal)
 
     def host(self, terminal: TerminalHull, backend: str = "clarabel",
-             settings=None) -> HostFTOCP:
+             settings=None) -> HostFTOCP | HostFacetLMPC:
         """A CPU solver for (4.19) with this hull (default Clarabel: the QP is LP-like). The
         hull's masked (padding) points are dropped from the host QP (`unpadded`): the same
         solutions, a smaller problem; the solution's `lam` holds the unmasked points'
-        multipliers, in order."""
+        multipliers, in order.
+
+        backend "active-set": the same problem in facet form, condensed, solved by DAQP and
+        polished to its exact KKT point (`HostFacetLMPC`, jlmpc/policies/_facets.py; `lam`
+        empty), Clarabel on the full QP where that fails; `settings` unused."""
+        if backend == ACTIVE_SET:
+            return self.host_facets(terminal)
         qp, lay = self.qp(jnp.zeros(self.system.n), terminal)
         if isinstance(terminal, TerminalHull):
             qp, lay = unpadded(qp, lay, terminal.mask)
         return HostFTOCP(qp, lay, backend, settings)
+
+    def host_facets(self, terminal: TerminalHull) -> HostFacetLMPC | HostFTOCP:
+        """The "active-set" host of (4.19) (`host`). The hull may hold every stored point
+        (NumPy, unpruned): qhull keeps the lower-envelope vertices. Degenerate hulls (qhull
+        fails) get the Clarabel host of the pruned, padded hull."""
+        P, V, mask = (np.asarray(a) for a in terminal)
+        P, V = np.asarray(P[mask], np.float64), np.asarray(V[mask], np.float64)
+
+        def fallback():
+            keep = lower_hull_indices(P, V)
+            return self.host(padded_hull(P[keep], V[keep]), "clarabel")
+
+        try:
+            H_T, h_T, G, g = facet_form(P, V)
+        except (QhullError, ValueError):
+            return fallback()
+        cd = condense(self.system, self.cost, self.state_set, self.input_set, self.N)
+        return HostFacetLMPC(cd, H_T, h_T, G, g, self.system.m, fallback)
 
     def __call__(self, x, terminal: TerminalHull, backend: str = "osqp", settings=None):
         """Pure policy: x [n] -> (u [m], (status, x_pred, u_pred, lam, obj))."""
