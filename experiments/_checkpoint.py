@@ -29,6 +29,7 @@ import re
 import shutil
 import sys
 import tempfile
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -225,12 +226,29 @@ def differing_argument(saved: dict, current: dict) -> str | None:
 
 # ----------------------------------------------------------------------------- a run's checkpoint
 
+def save_interval(environ=None) -> float:
+    """Seconds between two partial saves of a stage: `$JLMPC_CHECKPOINT_INTERVAL`, default 1
+    (a kill loses at most that much work; a save costs milliseconds, more than one iteration
+    of the fast loops, e.g. ch4-clqr's 5 ms); 0 saves after every iteration."""
+    env = os.environ if environ is None else environ
+    raw = env.get("JLMPC_CHECKPOINT_INTERVAL", "1")
+    try:
+        value = float(raw)
+    except ValueError:
+        value = -1.0
+    if not value >= 0:
+        raise SystemExit(f"jlmpc: JLMPC_CHECKPOINT_INTERVAL must be a number of seconds >= 0, "
+                         f"got {raw!r}")
+    return value
+
+
 class Checkpoint:
     """The checkpoint of one run: `open` it at the start of `run(args)`, then run each loop
     through `stage(name, fn)`."""
 
     def __init__(self, folder: Path, resume: bool):
         self.folder, self.resume = folder, resume
+        self.interval = save_interval()
 
     @classmethod
     def open(cls, args, experiment: str, log=None) -> Checkpoint:
@@ -274,11 +292,21 @@ class Checkpoint:
 
     def stage(self, name: str, fn: Callable):
         """Runs one loop: fn(start, save) -> result, with `start` the stage's saved state
-        (None on a fresh start) and `save(state)` its per-iteration checkpoint; a stage done
-        before is not run again: its stored result is returned."""
+        (None on a fresh start) and `save(state)` its per-iteration checkpoint, written when
+        `interval` seconds have passed since the stage started or last saved
+        (`save_interval`); a stage done before is not run again: its stored result is
+        returned."""
         got = self.load(name)
         if got is not None and got[1]:
             return got[0]
-        result = fn(None if got is None else got[0], lambda state: self.save(name, state))
+        last = [time.monotonic()]
+
+        def save(state):
+            now = time.monotonic()
+            if now - last[0] >= self.interval:
+                self.save(name, state)
+                last[0] = time.monotonic()
+
+        result = fn(None if got is None else got[0], save)
         self.save(name, result, done=True)
         return result

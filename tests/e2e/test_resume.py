@@ -4,6 +4,7 @@ equal an uninterrupted run's exactly (CPU, float64, same seed), all but the wall
 timings. A resume with other arguments is refused in one line."""
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -34,6 +35,11 @@ def command(name, out, *args):
     return [sys.executable, "-m", "experiments.cli", "run", name, "--out", str(out), *args]
 
 
+#: a checkpoint after every iteration (default: at most one a second), so that a run can be
+#: killed between two of them
+ENV = {**os.environ, "JLMPC_CHECKPOINT_INTERVAL": "0"}
+
+
 def kill_mid_run(proc, meta, min_seq):
     """SIGKILLs `proc` once the stage metadata `meta` records a partial state with seq >=
     min_seq; returns that metadata (read after the kill)."""
@@ -56,16 +62,16 @@ def killed_and_resumed(tmp_path, name, stage, min_seq, *args):
     resume's stderr); the uninterrupted run and the one to kill run side by side."""
     full, cut = tmp_path / "full", tmp_path / "cut"
     a = subprocess.Popen(command(name, full, *args), stdout=subprocess.DEVNULL,
-                         stderr=subprocess.PIPE, text=True)
+                         stderr=subprocess.PIPE, text=True, env=ENV)
     b = subprocess.Popen(command(name, cut, *args), stdout=subprocess.DEVNULL,
-                         stderr=subprocess.DEVNULL)
+                         stderr=subprocess.DEVNULL, env=ENV)
     meta = kill_mid_run(b, cut / "checkpoint" / f"{stage}.json", min_seq)
     _, err = a.communicate(timeout=300)
     assert a.returncode == 0, err
     assert b.returncode == -signal.SIGKILL and not (cut / "results.json").exists()
     written = (cut / "checkpoint" / "args.json").stat()
     r = subprocess.run(command(name, cut, "--resume", *args), capture_output=True, text=True,
-                       timeout=300)
+                       timeout=300, env=ENV)
     assert r.returncode == 0, r.stderr
     again = (cut / "checkpoint" / "args.json").stat()     # continued, not cleared and redone
     assert (again.st_ino, again.st_mtime_ns) == (written.st_ino, written.st_mtime_ns)

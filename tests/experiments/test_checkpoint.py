@@ -123,6 +123,31 @@ def test_stage_resumes_from_partial_and_skips_done(tmp_path):
     assert ck.load_stage(c.folder, "a") == ("fresh", True)
 
 
+@pytest.mark.parametrize("interval, saved", [("0", [0, 1, 2]), ("3600", [])])
+def test_partial_saves_are_at_most_one_per_interval(tmp_path, monkeypatch, interval, saved):
+    monkeypatch.setenv("JLMPC_CHECKPOINT_INTERVAL", interval)
+    c = ck.Checkpoint.open(_args(tmp_path), "demo")
+    seqs = []
+
+    def loop(start, save):
+        for k in range(3):
+            save({"k": k})
+            meta = ck.load_meta(c.folder, "a")
+            if meta is not None and meta["seq"] not in seqs:
+                seqs.append(meta["seq"])
+        return "result"
+
+    assert c.stage("a", loop) == "result"
+    assert seqs == saved and ck.load_stage(c.folder, "a") == ("result", True)
+
+
+@pytest.mark.parametrize("value", ["-1", "soon", "nan"])
+def test_a_bad_interval_is_a_one_line_error(value):
+    with pytest.raises(SystemExit) as e:
+        ck.save_interval({"JLMPC_CHECKPOINT_INTERVAL": value})
+    assert "JLMPC_CHECKPOINT_INTERVAL" in str(e.value) and "\n" not in str(e.value)
+
+
 def test_unreadable_stage_is_a_one_line_error(tmp_path):
     c = ck.Checkpoint.open(_args(tmp_path), "demo")
     c.save("a", np.arange(2.0))
