@@ -188,15 +188,17 @@ def record_figure(out_dir: Path, file: str, meta: dict) -> Path:
     return path
 
 
-def save_figure(fig, out_dir: Path, name: str) -> Path:
+def save_figure(fig, out_dir: Path, name: str, tight: bool = True) -> Path:
     """Saves a matplotlib figure as PNG into the output folder, records its titles and axis
-    labels in `<out_dir>/figures.json` (see `figure_metadata`), and closes it."""
+    labels in `<out_dir>/figures.json` (see `figure_metadata`), and closes it. `tight`: crop
+    to the drawn artists (one more draw of the figure); False for a figure whose margins are
+    set (`fig.subplots_adjust`)."""
     import matplotlib.pyplot as plt
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / f"{name}.png"
-    fig.savefig(path, dpi=120, bbox_inches="tight")
+    fig.savefig(path, dpi=120, **({"bbox_inches": "tight"} if tight else {}))
     meta = figure_metadata(fig)  # after drawing: the limits and ticks the PNG shows
     plt.close(fig)
     record_figure(out_dir, path.name, meta)

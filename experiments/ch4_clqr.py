@@ -106,6 +106,8 @@ def run_one(problem, x0, args, ckpt: Checkpoint, name: str) -> dict:
 
 
 def plot(runs, out_dir):
+    """Figs. 4.5 and 4.6 analogues. Margins set by hand, no layout engine and no tight crop:
+    each is a pass over every text of the figure (about half of the plotting time)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -115,7 +117,9 @@ def plot(runs, out_dir):
         trajs = run["_trajectories"]
         picks = sorted({j for j in (1, 2, 4, len(trajs) - 1) if 1 <= j < len(trajs)})
         fig, axes = plt.subplots(1, len(picks), figsize=(4 * len(picks), 3.8), sharey=True,
-                                 squeeze=False, layout="constrained")
+                                 squeeze=False)
+        fig.subplots_adjust(left=0.6 / fig.get_figwidth(), right=0.99, bottom=0.13, top=0.84,
+                            wspace=0.08)
         for ax, j in zip(axes[0], picks):
             ss = np.concatenate([t.x for t in trajs[:j]])
             ax.plot(ss[:, 0], ss[:, 1], "o", ms=3, color="tab:blue", alpha=0.5,
@@ -129,9 +133,10 @@ def plot(runs, out_dir):
             ax.legend(fontsize=7, loc="best")
         axes[0, 0].set_ylabel("$x_2$")
         fig.suptitle(f"Fig. 4.5 analogue, $x_0$ = {run['x0']}")
-        save_figure(fig, out_dir, f"fig4_5_trajectories_run{k}")
+        save_figure(fig, out_dir, f"fig4_5_trajectories_run{k}", tight=False)
 
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    fig.subplots_adjust(left=0.08, right=0.99, bottom=0.12, top=0.92, wspace=0.22)
     for n, run in enumerate(runs):
         J = np.asarray(run["iteration_cost"])
         line, = a1.plot(np.arange(len(J)), J, "o-", label=f"$x_0$ = {run['x0']}")
@@ -148,7 +153,7 @@ def plot(runs, out_dir):
     for ax in (a1, a2):
         integer_ticks(ax, "x")
         ax.legend(loc="best")
-    save_figure(fig, out_dir, "fig4_6_iteration_cost")
+    save_figure(fig, out_dir, "fig4_6_iteration_cost", tight=False)
 
 
 def run(args) -> dict:
