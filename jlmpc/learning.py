@@ -21,7 +21,7 @@ from jlmpc.costs import QuadraticCost
 from jlmpc.memory import Memory, add_iteration, empty_memory
 from jlmpc.policies import ConvexLMPC, MixedIntegerLMPC
 from jlmpc.policies.lmpc import ACTIVE_SET
-from jlmpc.sets import Box, Polytope
+from jlmpc.sets import Box, Polytope, host_contains
 from jlmpc.shapes import Arr, Float
 from jlmpc.solvers import Status
 from jlmpc.systems import LinearSystem
@@ -94,13 +94,13 @@ def check_trajectory(problem: LinearProblem, traj: Trajectory, x_start, goal_tol
         t = int(np.argmax(err))
         raise ValueError(f"argument {name!r} does not satisfy the dynamics at t = {t} "
                          f"(error {err[t]:.3g})")
-    inx = np.asarray(problem.state_set.contains(x, tol))
+    inx = host_contains(problem.state_set, x, tol)
     if not inx.all():
         t = int(np.argmin(inx))
         raise ValueError(f"argument {name!r} is infeasible: x_{t} = {x[t]} is outside the "
                          f"state constraint set")
     if u.size:
-        inu = np.asarray(problem.input_set.contains(u, tol))
+        inu = host_contains(problem.input_set, u, tol)
         if not inu.all():
             t = int(np.argmin(inu))
             raise ValueError(f"argument {name!r} is infeasible: u_{t} = {u[t]} is outside the "
@@ -203,7 +203,7 @@ def learn(problem: LinearProblem, x_start, first_trajectory: Trajectory, N: int,
                          f"{method!r}")
     x_start = np.asarray(x_start, dtype=float)
     check_trajectory(problem, first_trajectory, x_start, goal_tol)
-    if not bool(problem.state_set.contains(x_start)):
+    if not bool(host_contains(problem.state_set, x_start)):
         raise ValueError(f"learn: argument 'x_start' = {x_start} is outside the state "
                          f"constraint set")
     steps = max(max_steps + 1, first_trajectory.x.shape[0])
@@ -213,7 +213,7 @@ def learn(problem: LinearProblem, x_start, first_trajectory: Trajectory, N: int,
         memory = add_iteration(memory, problem.cost, first_trajectory.x, first_trajectory.u,
                                problem.cost.u_ref)
         trajectories = [Trajectory(*map(np.asarray, first_trajectory))]
-        costs, all_stats = [float(memory.cost_to_go[0, 0])], []
+        costs, all_stats = [float(np.asarray(memory.cost_to_go)[0, 0])], []
     else:
         _check_start(start, iterations, steps)
         memory, trajectories = start.memory, list(start.trajectories)
@@ -239,7 +239,7 @@ def learn(problem: LinearProblem, x_start, first_trajectory: Trajectory, N: int,
             break
         memory = add_iteration(memory, problem.cost, traj.x, traj.u, problem.cost.u_ref)
         trajectories.append(traj)
-        costs.append(float(memory.cost_to_go[j, 0]))
+        costs.append(float(np.asarray(memory.cost_to_go)[j, 0]))
         all_stats.append(ClosedLoopStats(*stats, setup_time=setup))
         if checkpoint is not None:
             checkpoint(LearningResult(list(trajectories), np.array(costs), memory,

@@ -83,7 +83,7 @@ def add_iteration(memory: Memory, stage_cost: Callable, x, u, u_rest=None) -> Me
     """
     J, T = memory.capacity
     n, m = memory.x.shape[-1], memory.u.shape[-1]
-    x, u = jnp.asarray(x, memory.x.dtype), jnp.asarray(u, memory.u.dtype)
+    x, u = np.asarray(x, memory.x.dtype), np.asarray(u, memory.u.dtype)   # host-side checks
     if x.ndim != 2 or x.shape[1] != n:
         raise ValueError(f"add_iteration: argument 'x' must have shape (L, {n}), got {x.shape}")
     L = x.shape[0]
@@ -97,11 +97,11 @@ def add_iteration(memory: Memory, stage_cost: Callable, x, u, u_rest=None) -> Me
     if j >= J:
         raise ValueError(f"add_iteration: memory is full ({J} iterations); create it with a "
                          f"larger 'iterations'")
-    u_rest = jnp.zeros((m,), u.dtype) if u_rest is None else jnp.asarray(u_rest, u.dtype)
-    u_full = jnp.concatenate([u, u_rest[None]], axis=0)
+    u_rest = np.zeros((m,), u.dtype) if u_rest is None else np.asarray(u_rest, u.dtype)
+    u_full = np.concatenate([u, u_rest[None]], axis=0)
     xp = np.zeros((T, n), x.dtype)
     up = np.zeros((T, m), u.dtype)
-    xp[:L], up[:L] = np.asarray(x), np.asarray(u_full)
+    xp[:L], up[:L] = x, u_full
     if isinstance(stage_cost, tuple):      # a pytree cost (e.g. QuadraticCost): one compile
         return _store(memory, stage_cost, xp, up, jnp.int32(L))
     return _store.__wrapped__(memory, stage_cost, xp, up, jnp.int32(L))

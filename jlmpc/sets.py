@@ -59,6 +59,17 @@ class Box(NamedTuple):
         return jnp.eye(self.dim, dtype=self.lower.dtype), self.lower, self.upper
 
 
+def host_contains(set_: Box | Polytope, x, tol: float = 1e-9) -> np.ndarray:
+    """`set_.contains(x, tol)` in NumPy on concrete data (no JAX dispatch or compilation, for
+    the host-side checks of stored trajectories): x [..., n] -> bool [...]."""
+    x = np.asarray(x, dtype=np.float64)
+    if isinstance(set_, Box):
+        lo, hi = np.asarray(set_.lower, np.float64), np.asarray(set_.upper, np.float64)
+        return np.all((x >= lo - tol) & (x <= hi + tol), axis=-1)
+    H, h = np.asarray(set_.H, np.float64), np.asarray(set_.h, np.float64)
+    return np.all(x @ H.T <= h + tol, axis=-1)
+
+
 def box(lower, upper, dim: int | None = None) -> Box:
     """Validated box; scalars are broadcast to `dim`. Example: `box(-15, 15, dim=2)`."""
     lo, hi = jnp.asarray(lower, dtype=float), jnp.asarray(upper, dtype=float)
