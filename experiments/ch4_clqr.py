@@ -11,7 +11,7 @@ from experiments import _progress
 from experiments._args import positive_float, positive_int
 from experiments._checkpoint import Checkpoint
 from experiments._compare import AtMost, Equal, row
-from experiments._output import integer_ticks, save_figure
+from experiments._figworker import FigureWorker
 from jlmpc.examples import clqr_first_trajectory, clqr_optimum, clqr_problem
 from jlmpc.learning import learn
 
@@ -105,68 +105,48 @@ def run_one(problem, x0, args, ckpt: Checkpoint, name: str) -> dict:
     }
 
 
+FIGURES = "experiments._clqr_figures"
+
+
+def fig4_5_job(run: dict, k: int, out_dir):
+    """(function, arguments) of run k's Fig. 4.5 analogue (`experiments._clqr_figures`)."""
+    return (f"{FIGURES}:fig4_5", str(out_dir), k, run["x0"],
+            [t.x for t in run["_trajectories"]], run["_x_opt"])
+
+
+def fig4_6_job(runs, out_dir):
+    """(function, arguments) of the Fig. 4.6 analogue."""
+    keys = ("x0", "iteration_cost", "optimal_cost", "relative_gap")
+    return (f"{FIGURES}:fig4_6", str(out_dir), [{k: r[k] for k in keys} for r in runs],
+            THESIS["converged_relative_gap"])
+
+
 def plot(runs, out_dir):
-    """Figs. 4.5 and 4.6 analogues. Margins set by hand, no layout engine and no tight crop:
-    each is a pass over every text of the figure (about half of the plotting time)."""
-    import matplotlib
+    """Figs. 4.5 and 4.6 analogues, drawn in this process (`run` draws them in a
+    `FigureWorker` while it computes)."""
+    from experiments._figworker import _call
+    from experiments._output import to_jsonable
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    for k, run in enumerate(runs):
-        trajs = run["_trajectories"]
-        picks = sorted({j for j in (1, 2, 4, len(trajs) - 1) if 1 <= j < len(trajs)})
-        fig, axes = plt.subplots(1, len(picks), figsize=(4 * len(picks), 3.8), sharey=True,
-                                 squeeze=False)
-        fig.subplots_adjust(left=0.6 / fig.get_figwidth(), right=0.99, bottom=0.13, top=0.84,
-                            wspace=0.08)
-        for ax, j in zip(axes[0], picks):
-            ss = np.concatenate([t.x for t in trajs[:j]])
-            ax.plot(ss[:, 0], ss[:, 1], "o", ms=3, color="tab:blue", alpha=0.5,
-                    label="sampled safe set $\\mathcal{SS}^{j-1}$")
-            ax.plot(run["_x_opt"][:, 0], run["_x_opt"][:, 1], "-", color="k", lw=1,
-                    label="CLQR optimum")
-            ax.plot(trajs[j].x[:, 0], trajs[j].x[:, 1], "s-", ms=3, color="tab:red",
-                    label=f"LMPC, iteration {j}")
-            ax.set_title(f"iteration $j$ = {j}")
-            ax.set_xlabel("$x_1$")
-            ax.legend(fontsize=7, loc="best")
-        axes[0, 0].set_ylabel("$x_2$")
-        fig.suptitle(f"Fig. 4.5 analogue, $x_0$ = {run['x0']}")
-        save_figure(fig, out_dir, f"fig4_5_trajectories_run{k}", tight=False)
-
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
-    fig.subplots_adjust(left=0.08, right=0.99, bottom=0.12, top=0.92, wspace=0.22)
-    for n, run in enumerate(runs):
-        J = np.asarray(run["iteration_cost"])
-        line, = a1.plot(np.arange(len(J)), J, "o-", label=f"$x_0$ = {run['x0']}")
-        a1.axhline(run["optimal_cost"], ls="--", color=line.get_color(), lw=1,
-                   label="CLQR optimum" if n == 0 else None)
-        gap = np.maximum(np.asarray(run["relative_gap"]), 1e-16)
-        a2.semilogy(np.arange(len(J)), gap, "o-", label=f"$x_0$ = {run['x0']}")
-    a1.set(xlabel="iteration $j$", ylabel="iteration cost $J^j_{0\\to\\infty}(x_0)$",
-           title="Fig. 4.6 analogue: iteration cost")
-    a2.set(xlabel="iteration $j$", ylabel="relative gap to the CLQR optimum",
-           title="relative gap $(J^j - J^*) / J^*$")
-    a2.axhline(THESIS["converged_relative_gap"], ls=":", color="k",
-               label="thesis: $10^{-10}$ (1e-8 %)")
-    for ax in (a1, a2):
-        integer_ticks(ax, "x")
-        ax.legend(loc="best")
-    save_figure(fig, out_dir, "fig4_6_iteration_cost", tight=False)
+    for fn, *a in [fig4_5_job(r, k, out_dir) for k, r in enumerate(runs)] + [
+            fig4_6_job(runs, out_dir)]:
+        _call({"fn": fn, "args": to_jsonable(a)})
 
 
 def run(args) -> dict:
+    figures = FigureWorker()       # draws each figure while the next run computes
     ckpt = Checkpoint.open(args, "ch4-clqr")
     problem = clqr_problem()
-    runs = [run_one(problem, np.array(x0), args, ckpt, f"run{k}")
-            for k, x0 in enumerate((THESIS["x0_text"], THESIS["x0_public_code"]))]
+    runs = []
+    for k, x0 in enumerate((THESIS["x0_text"], THESIS["x0_public_code"])):
+        runs.append(run_one(problem, np.array(x0), args, ckpt, f"run{k}"))
+        figures.submit(*fig4_5_job(runs[-1], k, args.out))
+    figures.submit(*fig4_6_job(runs, args.out))
     # The first run pays JAX compilation of the builders; time the thesis' case again, warm
     # (a timing: redone whole on a resume unless it had finished).
     _progress.note(args, "ch4-clqr: the thesis' case again, timed after compilation")
     warm = ckpt.stage("warm", lambda start, save: _learn(
         problem, np.array(THESIS["x0_text"]), args, desc="timed again")[1])
-    plot(runs, args.out)
+    figures.close()
     main = runs[0]
     comparison = []
     for r in runs:

@@ -1,0 +1,53 @@
+"""`experiments._figworker`: figures drawn by the child process equal those drawn here (same
+PNG bytes, same figures.json), in submission order; a child that cannot start or fails
+leaves the drawing to this process (a plotting error is raised here)."""
+
+import json
+import subprocess
+
+import numpy as np
+import pytest
+
+from experiments import _figworker
+from experiments._figworker import FigureWorker
+
+RUNS = [{"x0": [-15.0, 1.0], "iteration_cost": [800.0, 600.0, 596.7],
+         "optimal_cost": 596.6, "relative_gap": [0.34, 5e-3, 1e-4]}]
+TRAJ = [np.array([[-3.0, 1.0], [-2.0, 0.5], [0.0, 0.0]])] * 3
+X_OPT = np.array([[-3.0, 1.0], [-1.0, 0.2], [0.0, 0.0]])
+
+
+def _draw(worker, out):
+    worker.submit("experiments._clqr_figures:fig4_5", str(out), 0, [-3.0, 1.0], TRAJ, X_OPT)
+    worker.submit("experiments._clqr_figures:fig4_6", str(out), RUNS, 1e-10)
+    worker.close()
+
+
+def test_the_child_draws_what_this_process_draws(tmp_path, monkeypatch, capfd):
+    child = FigureWorker()
+    _draw(child, tmp_path / "child")
+    assert child.proc.returncode == 0 and "drawing here" not in capfd.readouterr().err
+    monkeypatch.setattr(subprocess, "Popen", lambda *a, **k: (_ for _ in ()).throw(OSError()))
+    w = FigureWorker()
+    assert w.proc is None
+    _draw(w, tmp_path / "here")
+    names = ["fig4_5_trajectories_run0.png", "fig4_6_iteration_cost.png"]
+    for d in ("child", "here"):
+        index = json.loads((tmp_path / d / "figures.json").read_text())["figures"]
+        assert [e["file"] for e in index] == names
+    assert (json.loads((tmp_path / "child" / "figures.json").read_text())
+            == json.loads((tmp_path / "here" / "figures.json").read_text()))
+    for name in names:
+        assert (tmp_path / "child" / name).read_bytes() == (tmp_path / "here" / name).read_bytes()
+
+
+def test_a_failing_job_is_raised_here(tmp_path):
+    w = FigureWorker()
+    w.submit("experiments._clqr_figures:fig4_6", str(tmp_path), [{"x0": 1}], 1e-10)
+    with pytest.raises(KeyError):
+        w.close()
+
+
+def test_only_functions_of_experiments_are_called():
+    with pytest.raises(ValueError, match="not of experiments"):
+        _figworker._call({"fn": "os:system", "args": ["true"]})
