@@ -31,8 +31,27 @@ def _call(job: dict) -> None:
     getattr(importlib.import_module(module), name)(*job["args"])
 
 
+_started: FigureWorker | None = None
+
+
+def prestart() -> None:
+    """Starts the worker that the next `FigureWorker.shared()` returns (the `jlmpc` command
+    calls this before it imports the experiment, so the child imports matplotlib while this
+    process imports JAX)."""
+    global _started
+    if _started is None:
+        _started = FigureWorker()
+
+
 class FigureWorker:
     """A child process that draws figures (module docstring)."""
+
+    @classmethod
+    def shared(cls) -> FigureWorker:
+        """The prestarted worker (`prestart`), else a new one."""
+        global _started
+        worker, _started = _started, None
+        return worker if worker is not None else cls()
 
     def __init__(self):
         self.jobs: list[dict] = []

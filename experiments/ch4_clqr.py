@@ -16,6 +16,7 @@ from jlmpc.examples import clqr_first_trajectory, clqr_optimum, clqr_problem
 from jlmpc.learning import learn
 
 DESCRIPTION = "Sec. 4.6.1: convex LMPC on the constrained LQR (4.25), N=3, 20 iterations"
+FIGURE_WORKER = True   # the jlmpc command starts the figure worker before importing this
 
 THESIS = {
     "x0_text": [-15.0, 1.0],
@@ -133,7 +134,7 @@ def plot(runs, out_dir):
 
 
 def run(args) -> dict:
-    figures = FigureWorker()       # draws each figure while the next run computes
+    figures = FigureWorker.shared()   # draws each figure while the next run computes
     ckpt = Checkpoint.open(args, "ch4-clqr")
     problem = clqr_problem()
     runs = []

@@ -75,6 +75,17 @@ def _suggest(word: str, options) -> str:
     return f"; did you mean {close[0]!r}?" if close else ""
 
 
+def uses_figure_worker(name: str) -> bool:
+    """Whether the experiment's source sets `FIGURE_WORKER = True` (`experiments._figworker`;
+    read without importing it, like `description`)."""
+    spec = importlib.util.find_spec(EXPERIMENTS[name][0])
+    for node in ast.parse(Path(spec.origin).read_text()).body:
+        if isinstance(node, ast.Assign) and any(getattr(t, "id", None) == "FIGURE_WORKER"
+                                                for t in node.targets):
+            return ast.literal_eval(node.value) is True
+    return False
+
+
 def description(name: str) -> str:
     """An experiment's DESCRIPTION read from its source (no import: `list` stays fast and works
     without the optional extras)."""
@@ -172,6 +183,11 @@ def run_experiment(name: str, argv: list[str]) -> dict:
     from experiments._output import format_comparison, write_json
     from experiments.bench._machine import machine
 
+    if name in EXPERIMENTS and not missing_extra(name) and uses_figure_worker(name) \
+            and not {"-h", "--help"} & set(argv):
+        from experiments import _figworker
+
+        _figworker.prestart()   # matplotlib imported in a child while JAX is imported here
     module = _load(name)
     args = _parser_for(name, module).parse_args(argv)
     prepare_output(args.out, args.resume)
