@@ -142,12 +142,12 @@ def run(args) -> dict:
         runs.append(run_one(problem, np.array(x0), args, ckpt, f"run{k}"))
         figures.submit(*fig4_5_job(runs[-1], k, args.out))
     figures.submit(*fig4_6_job(runs, args.out))
+    figures.close()                   # before the timing: the child would share the CPU
     # The first run pays JAX compilation of the builders; time the thesis' case again, warm
     # (a timing: redone whole on a resume unless it had finished).
     _progress.note(args, "ch4-clqr: the thesis' case again, timed after compilation")
     warm = ckpt.stage("warm", lambda start, save: _learn(
         problem, np.array(THESIS["x0_text"]), args, desc="timed again")[1])
-    figures.close()
     main = runs[0]
     comparison = []
     for r in runs:
