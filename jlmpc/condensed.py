@@ -18,6 +18,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from jlmpc.sets import host_rows
+
 
 class Condensed(NamedTuple):
     """Stage costs and the state/input rows of (4.19) in the inputs u [N m] alone.
@@ -80,10 +82,10 @@ def condense(system, cost, state_set, input_set, N: int) -> Condensed:
     F = 2 * np.einsum("kia,ij,kjb->ab", Gam[:N], Q, Phi[:N])
     f = -2 * np.einsum("kia,ij,j->a", Gam[:N], Q, x_ref) - 2 * np.tile(R @ u_ref, N)
     rows = []
-    Gx, lox, hix = (np.asarray(a, np.float64) for a in state_set.rows())
+    Gx, lox, hix = (np.asarray(a, np.float64) for a in host_rows(state_set))
     for k in range(1, N):
         rows.append(_one_sided(Gx @ Gam[k], lox, hix, Gx @ Phi[k]))
-    Gu, lou, hiu = (np.asarray(a, np.float64) for a in input_set.rows())
+    Gu, lou, hiu = (np.asarray(a, np.float64) for a in host_rows(input_set))
     for k in range(N):
         E = np.zeros((Gu.shape[0], nu))
         E[:, k * m:(k + 1) * m] = Gu

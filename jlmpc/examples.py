@@ -107,7 +107,7 @@ def dare_tail_optimum(system: LinearSystem, cost, X, U, N: int, qp_of, where: st
 def clqr_optimum(problem: LinearProblem, x0=CLQR_START, N: int = 100) -> dict:
     """The infinite-horizon optimum of (4.25) (`dare_tail_optimum` from x0)."""
     return dare_tail_optimum(problem.system, problem.cost, problem.state_set,
-                             problem.input_set, N, lambda mpc: mpc.qp(jnp.asarray(x0)),
+                             problem.input_set, N, lambda mpc: mpc.qp(np.asarray(x0), host=True),
                              "clqr_optimum")
 
 

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jlmpc.costs import QuadraticCost
-from jlmpc.sets import Box, Polytope
+from jlmpc.sets import Box, Polytope, host_rows
 from jlmpc.solvers import INF, QP
 from jlmpc.terminals import (
     NoTerminal,
@@ -71,13 +71,9 @@ class Layout(NamedTuple):
         return z[..., self.num_variables - self.K:]
 
 
-def _per_step(M, N):
-    M = jnp.asarray(M)
-    return jnp.broadcast_to(M, (N, *M.shape[-2:])) if M.ndim == 2 else M
-
-
-def _clip(v):
-    return jnp.clip(v, -INF, INF)
+def _per_step(xp, M, N):
+    M = xp.asarray(M)
+    return xp.broadcast_to(M, (N, *M.shape[-2:])) if M.ndim == 2 else M
 
 
 def layout_of(n: int, m: int, N: int, terminal: Terminal) -> Layout:
@@ -88,7 +84,7 @@ def layout_of(n: int, m: int, N: int, terminal: Terminal) -> Layout:
 
 def build_ftocp(dynamics, cost: QuadraticCost, state_set: Box | Polytope,
                 input_set: Box | Polytope, N: int, x0, terminal: Terminal = NoTerminal(),
-                offset=None) -> tuple[QP, Layout]:
+                offset=None, host: bool = False) -> tuple[QP, Layout]:
     """Emits the FTOCP (3.2)/(4.16)/(4.19) for affine dynamics as a canonical QP.
 
     Args:
@@ -100,6 +96,8 @@ def build_ftocp(dynamics, cost: QuadraticCost, state_set: Box | Polytope,
       x0 [n]: the measured state.
       terminal: NoTerminal(), TerminalSet, TerminalHull, TerminalPoint or TerminalEpigraph.
       offset: c_k [n] or [N, n], affine term of the dynamics (default 0).
+      host: NumPy arrays built by NumPy (for the host solvers: the same values, without JAX's
+        tracing and compilation; not traceable); default JAX arrays from a jitted builder.
 
     Returns:
       (qp, layout). `qp.obj + stage-cost constants` is the FTOCP value; use `ftocp_value`.
@@ -142,95 +140,132 @@ def build_ftocp(dynamics, cost: QuadraticCost, state_set: Box | Polytope,
                              f"{np.shape(terminal.H)[:1]} / {np.shape(terminal.G)[:1]}, got "
                              f"{np.shape(terminal.h)} / {np.shape(terminal.g)}")
     lay = layout_of(n, m, N, terminal)
+    if host:
+        return _build_with(np, np.asarray(A_dyn), np.asarray(B_dyn), cost, state_set,
+                           input_set, N, np.asarray(x0), terminal, offset), lay
     return _build(A_dyn, B_dyn, cost, state_set, input_set, N, x0, terminal, offset), lay
 
 
-@partial(jax.jit, static_argnames=("N",))
-def _build(A_dyn, B_dyn, cost, state_set, input_set, N, x0, terminal, offset) -> QP:
+def _set(M, idx, v):
+    """M with M[idx] = v: in place for a NumPy array (the host build owns it), `.at` else."""
+    if isinstance(M, np.ndarray):
+        M[idx] = v
+        return M
+    return M.at[idx].set(v)
+
+
+def _add(M, idx, v):
+    if isinstance(M, np.ndarray):
+        M[idx] += v
+        return M
+    return M.at[idx].add(v)
+
+
+def _set_rows(xp, set_):
+    """(G, lo, hi) of `set_.rows()` as arrays of module xp (NumPy: no JAX dispatch)."""
+    return set_.rows() if xp is jnp else host_rows(set_)
+
+
+def _build_with(xp, A_dyn, B_dyn, cost, state_set, input_set, N, x0, terminal, offset) -> QP:
+    """The QP of `build_ftocp` with array module xp: `jnp` (traced by `_build`) or `np` (the
+    host build, `build_ftocp_host`: the same arrays, without tracing or compilation)."""
     n, m = A_dyn.shape[-1], B_dyn.shape[-1]
     lay = layout_of(n, m, N, terminal)
-    dtype = jnp.result_type(A_dyn, B_dyn, jnp.asarray(x0), cost.Q)
-    As, Bs = _per_step(A_dyn, N).astype(dtype), _per_step(B_dyn, N).astype(dtype)
-    c = jnp.zeros((N, n), dtype) if offset is None else jnp.broadcast_to(
-        jnp.asarray(offset, dtype), (N, n))
+    dtype = xp.result_type(A_dyn, B_dyn, xp.asarray(x0), xp.asarray(cost.Q))
+    As = xp.asarray(_per_step(xp, A_dyn, N)).astype(dtype)
+    Bs = xp.asarray(_per_step(xp, B_dyn, N)).astype(dtype)
+    c = xp.zeros((N, n), dtype) if offset is None else xp.broadcast_to(
+        xp.asarray(offset, dtype), (N, n))
     nx, nu, K = n * (N + 1), m * N, lay.K
     nz = lay.num_variables
-    eye_n = jnp.eye(n, dtype=dtype)
+    eye_n = xp.eye(n, dtype=dtype)
 
     def blkdiag(Ms):  # [N, a, b] -> block-diagonal [N a, N b]
         k, a, b = Ms.shape
-        return jnp.einsum("kl,kij->kilj", jnp.eye(k, dtype=dtype), Ms).reshape(k * a, k * b)
+        return xp.einsum("kl,kij->kilj", xp.eye(k, dtype=dtype), Ms).reshape(k * a, k * b)
 
     # cost: 1/2 z'Pz + q'z with P = 2 blkdiag(Q, ..., Q, P_f, R, ..., R, 0)
-    Q, R = cost.Q.astype(dtype), cost.R.astype(dtype)
-    Pf = (jnp.asarray(terminal.P, dtype) if isinstance(terminal, TerminalSet)
-          and terminal.P is not None else jnp.zeros((n, n), dtype))
-    Pxx = blkdiag(jnp.concatenate([jnp.broadcast_to(Q, (N, n, n)), Pf[None]]))
-    Puu = jnp.kron(jnp.eye(N, dtype=dtype), R)
-    P = jnp.zeros((nz, nz), dtype).at[:nx, :nx].set(2 * Pxx).at[nx:nx + nu, nx:nx + nu].set(
-        2 * Puu)
-    qx = jnp.concatenate([jnp.tile(-2 * Q @ cost.x_ref, N), -2 * Pf @ cost.x_ref])
+    Q, R = xp.asarray(cost.Q).astype(dtype), xp.asarray(cost.R).astype(dtype)
+    x_ref, u_ref = xp.asarray(cost.x_ref), xp.asarray(cost.u_ref)
+    Pf = (xp.asarray(terminal.P, dtype) if isinstance(terminal, TerminalSet)
+          and terminal.P is not None else xp.zeros((n, n), dtype))
+    Pxx = blkdiag(xp.concatenate([xp.broadcast_to(Q, (N, n, n)), Pf[None]]))
+    Puu = xp.kron(xp.eye(N, dtype=dtype), R)
+    P = xp.zeros((nz, nz), dtype)
+    P = _set(P, (slice(None, nx), slice(None, nx)), 2 * Pxx)
+    P = _set(P, (slice(nx, nx + nu), slice(nx, nx + nu)), 2 * Puu)
+    qx = xp.concatenate([xp.tile(-2 * Q @ x_ref, N), -2 * Pf @ x_ref])
     if isinstance(terminal, TerminalHull):
-        qlam = jnp.where(jnp.asarray(terminal.mask), jnp.asarray(terminal.values, dtype), 0.0)
+        qlam = xp.where(xp.asarray(terminal.mask), xp.asarray(terminal.values, dtype), 0.0)
     elif isinstance(terminal, TerminalEpigraph):
-        qlam = jnp.ones((1,), dtype)  # the epigraph variable t is the terminal cost
+        qlam = xp.ones((1,), dtype)  # the epigraph variable t is the terminal cost
     else:
-        qlam = jnp.zeros((0,), dtype)
-    q = jnp.concatenate([qx, jnp.tile(-2 * R @ cost.u_ref, N), qlam]).astype(dtype)
+        qlam = xp.zeros((0,), dtype)
+    q = xp.concatenate([qx, xp.tile(-2 * R @ u_ref, N), qlam]).astype(dtype)
 
     blocks_A, blocks_l, blocks_u = [], [], []
 
     def add(rows, lo, hi):
-        rows = rows.astype(dtype)  # set rows may come in float64 with a float32 system
+        rows = xp.asarray(rows).astype(dtype)  # set rows may be float64 with a float32 system
         blocks_A.append(rows)
-        blocks_l.append(jnp.broadcast_to(jnp.asarray(lo, dtype), rows.shape[:1]))
-        blocks_u.append(jnp.broadcast_to(jnp.asarray(hi, dtype), rows.shape[:1]))
+        blocks_l.append(xp.broadcast_to(xp.asarray(lo, dtype), rows.shape[:1]))
+        blocks_u.append(xp.broadcast_to(xp.asarray(hi, dtype), rows.shape[:1]))
 
     def at_states(G, first, count):  # G acting on x_first .. x_{first+count-1}
-        rows = jnp.kron(jnp.eye(count, dtype=dtype), G)
-        return jnp.zeros((rows.shape[0], nz), dtype).at[
-            :, n * first: n * (first + count)].set(rows)
+        rows = xp.kron(xp.eye(count, dtype=dtype), xp.asarray(G))
+        return _set(xp.zeros((rows.shape[0], nz), dtype),
+                    (slice(None), slice(n * first, n * (first + count))), rows)
 
-    x0 = jnp.asarray(x0, dtype)
+    def clip(v):
+        return xp.clip(xp.asarray(v), -INF, INF)
+
+    x0 = xp.asarray(x0, dtype)
     add(at_states(eye_n, 0, 1), x0, x0)
-    dyn = (jnp.zeros((n * N, nz), dtype)
-           .at[:, :n * N].set(-blkdiag(As))
-           .at[:, n:nx].add(jnp.eye(n * N, dtype=dtype))
-           .at[:, nx:nx + nu].set(-blkdiag(Bs)))
+    dyn = xp.zeros((n * N, nz), dtype)
+    dyn = _set(dyn, (slice(None), slice(None, n * N)), -blkdiag(As))
+    dyn = _add(dyn, (slice(None), slice(n, nx)), xp.eye(n * N, dtype=dtype))
+    dyn = _set(dyn, (slice(None), slice(nx, nx + nu)), -blkdiag(Bs))
     add(dyn, c.reshape(-1), c.reshape(-1))
 
-    Gx, lox, hix = state_set.rows()
+    Gx, lox, hix = _set_rows(xp, state_set)
     if N > 1:
-        add(at_states(Gx, 1, N - 1), jnp.tile(_clip(lox), N - 1), jnp.tile(_clip(hix), N - 1))
-    Gu, lou, hiu = input_set.rows()
-    urows = jnp.zeros((Gu.shape[0] * N, nz), dtype).at[:, nx:nx + nu].set(
-        jnp.kron(jnp.eye(N, dtype=dtype), Gu))
-    add(urows, jnp.tile(_clip(lou), N), jnp.tile(_clip(hiu), N))
+        add(at_states(Gx, 1, N - 1), xp.tile(clip(lox), N - 1), xp.tile(clip(hix), N - 1))
+    Gu, lou, hiu = _set_rows(xp, input_set)
+    urows = _set(xp.zeros((Gu.shape[0] * N, nz), dtype), (slice(None), slice(nx, nx + nu)),
+                 xp.kron(xp.eye(N, dtype=dtype), xp.asarray(Gu)))
+    add(urows, xp.tile(clip(lou), N), xp.tile(clip(hiu), N))
 
     if isinstance(terminal, TerminalSet):
-        Gf, lof, hif = terminal.region.rows()
-        add(at_states(Gf, N, 1), _clip(lof), _clip(hif))
+        Gf, lof, hif = _set_rows(xp, terminal.region)
+        add(at_states(Gf, N, 1), clip(lof), clip(hif))
     elif isinstance(terminal, TerminalPoint):
-        pt = jnp.asarray(terminal.point, dtype)
+        pt = xp.asarray(terminal.point, dtype)
         add(at_states(eye_n, N, 1), pt, pt)
     elif isinstance(terminal, TerminalHull):
-        pts = jnp.asarray(terminal.points, dtype)
-        mask = jnp.asarray(terminal.mask)
-        hull = (jnp.zeros((n + 1, nz), dtype)
-                .at[:n, n * N: nx].set(eye_n)
-                .at[:n, nx + nu:].set(-pts.T)
-                .at[n, nx + nu:].set(1.0))
-        add(hull, jnp.zeros(n + 1, dtype).at[n].set(1.0), jnp.zeros(n + 1, dtype).at[n].set(1.0))
-        lam_rows = jnp.zeros((K, nz), dtype).at[:, nx + nu:].set(jnp.eye(K, dtype=dtype))
-        add(lam_rows, 0.0, jnp.where(mask, INF, 0.0))
+        pts = xp.asarray(terminal.points, dtype)
+        mask = xp.asarray(terminal.mask)
+        hull = xp.zeros((n + 1, nz), dtype)
+        hull = _set(hull, (slice(None, n), slice(n * N, nx)), eye_n)
+        hull = _set(hull, (slice(None, n), slice(nx + nu, None)), -pts.T)
+        hull = _set(hull, (n, slice(nx + nu, None)), 1.0)
+        one = _set(xp.zeros(n + 1, dtype), n, 1.0)
+        add(hull, one, one)
+        lam_rows = _set(xp.zeros((K, nz), dtype), (slice(None), slice(nx + nu, None)),
+                        xp.eye(K, dtype=dtype))
+        add(lam_rows, 0.0, xp.where(mask, INF, 0.0))
     elif isinstance(terminal, TerminalEpigraph):
-        H, G = jnp.asarray(terminal.H, dtype), jnp.asarray(terminal.G, dtype)
-        add(at_states(H, N, 1), -INF, jnp.asarray(terminal.h, dtype))
-        epi = at_states(G, N, 1).at[:, nx + nu].set(-1.0)
-        add(epi, -INF, jnp.asarray(terminal.g, dtype))
+        H, G = xp.asarray(terminal.H, dtype), xp.asarray(terminal.G, dtype)
+        add(at_states(H, N, 1), -INF, xp.asarray(terminal.h, dtype))
+        epi = _set(at_states(G, N, 1), (slice(None), nx + nu), -1.0)
+        add(epi, -INF, xp.asarray(terminal.g, dtype))
 
-    return QP(P, q, jnp.concatenate(blocks_A), jnp.concatenate(blocks_l),
-              jnp.concatenate(blocks_u))
+    return QP(P, q, xp.concatenate(blocks_A), xp.concatenate(blocks_l),
+              xp.concatenate(blocks_u))
+
+
+@partial(jax.jit, static_argnames=("N",))
+def _build(A_dyn, B_dyn, cost, state_set, input_set, N, x0, terminal, offset) -> QP:
+    return _build_with(jnp, A_dyn, B_dyn, cost, state_set, input_set, N, x0, terminal, offset)
 
 
 def set_initial_state(l, u, x):

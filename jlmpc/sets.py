@@ -70,6 +70,15 @@ def host_contains(set_: Box | Polytope, x, tol: float = 1e-9) -> np.ndarray:
     return np.all(x @ H.T <= h + tol, axis=-1)
 
 
+def host_rows(set_: Box | Polytope) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`set_.rows()` as NumPy arrays (no JAX dispatch): (G, lo, hi), lo <= G x <= hi."""
+    if isinstance(set_, Box):
+        lo = np.asarray(set_.lower)
+        return np.eye(lo.shape[-1], dtype=lo.dtype), lo, np.asarray(set_.upper)
+    H, h = np.asarray(set_.H), np.asarray(set_.h)
+    return H, np.full(h.shape, -np.inf), h
+
+
 def box(lower, upper, dim: int | None = None) -> Box:
     """Validated box; scalars are broadcast to `dim`. Example: `box(-15, 15, dim=2)`."""
     lo, hi = jnp.asarray(lower, dtype=float), jnp.asarray(upper, dtype=float)

@@ -40,10 +40,11 @@ class ConvexLMPC:
     input_set: Box | Polytope
     N: int
 
-    def qp(self, x, terminal: TerminalHull) -> tuple[QP, Layout]:
-        """(4.19) from state x [n] with the given hull (pure; `jit`/`vmap` friendly)."""
+    def qp(self, x, terminal: TerminalHull, host: bool = False) -> tuple[QP, Layout]:
+        """(4.19) from state x [n] with the given hull (pure; `jit`/`vmap` friendly; `host`:
+        NumPy arrays, built without JAX, `build_ftocp`)."""
         return build_ftocp(self.system, self.cost, self.state_set, self.input_set, self.N, x,
-                           terminal)
+                           terminal, host=host)
 
     def host(self, terminal: TerminalHull, backend: str = "clarabel",
              settings=None) -> HostFTOCP | HostFacetLMPC:
@@ -57,7 +58,7 @@ class ConvexLMPC:
         empty), Clarabel on the full QP where that fails; `settings` unused."""
         if backend == ACTIVE_SET:
             return self.host_facets(terminal)
-        qp, lay = self.qp(jnp.zeros(self.system.n), terminal)
+        qp, lay = self.qp(np.zeros(self.system.n), terminal, host=True)
         if isinstance(terminal, TerminalHull):
             qp, lay = unpadded(qp, lay, terminal.mask)
         return HostFTOCP(qp, lay, backend, settings)
@@ -114,7 +115,8 @@ class HostMixedInteger:
     def __init__(self, lmpc: MixedIntegerLMPC, points, values, backend: str = "clarabel",
                  settings=None):
         qp, lay = build_ftocp(lmpc.system, lmpc.cost, lmpc.state_set, lmpc.input_set, lmpc.N,
-                              jnp.zeros(lmpc.system.n), TerminalPoint(jnp.zeros(lmpc.system.n)))
+                              np.zeros(lmpc.system.n), TerminalPoint(np.zeros(lmpc.system.n)),
+                              host=True)
         self.host = HostFTOCP(qp, lay, backend, settings)
         self.points = np.asarray(points, dtype=np.float64)
         self.values = np.asarray(values, dtype=np.float64)

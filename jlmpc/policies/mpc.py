@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import jax.numpy as jnp
+import numpy as np
 
 from jlmpc.costs import QuadraticCost
 from jlmpc.ftocp import Layout, NoTerminal, Terminal, build_ftocp
@@ -28,15 +29,15 @@ class MPC:
     N: int
     terminal: Terminal = NoTerminal()
 
-    def qp(self, x) -> tuple[QP, Layout]:
-        """The FTOCP from state x [n] as a canonical QP (pure; `jit`/`vmap` friendly)."""
+    def qp(self, x, host: bool = False) -> tuple[QP, Layout]:
+        """The FTOCP from state x [n] as a canonical QP (pure; `jit`/`vmap` friendly; `host`:
+        NumPy arrays, built without JAX, `build_ftocp`)."""
         return build_ftocp(self.system, self.cost, self.state_set, self.input_set, self.N,
-                           x, self.terminal)
+                           x, self.terminal, host=host)
 
     def host(self, backend: str = "osqp", settings=None) -> HostFTOCP:
         """A CPU solver for this FTOCP, set up once, updated per state."""
-        n = self.system.n
-        qp, lay = self.qp(jnp.zeros(n))
+        qp, lay = self.qp(np.zeros(self.system.n), host=True)
         return HostFTOCP(qp, lay, backend, settings)
 
     def __call__(self, x, backend: str = "osqp", settings=None):
