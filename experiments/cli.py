@@ -305,5 +305,19 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
 
+def entry() -> None:
+    """The `jlmpc` console script (and `python -m experiments.cli`): `main`, then, once it
+    returned, the process ends without the interpreter's teardown (JAX's alone takes ~0.2 s,
+    7% of `jlmpc run ch4-clqr`); every output was written and closed by then, stdout and
+    stderr are flushed here. An exception (or argparse's SystemExit) ends it as usual."""
+    code = main()
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except BrokenPipeError:  # the reader left (`jlmpc list | head`)
+        pass
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    entry()
