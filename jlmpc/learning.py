@@ -20,11 +20,12 @@ import numpy as np
 from jlmpc.costs import QuadraticCost
 from jlmpc.memory import Memory, add_iteration, empty_memory
 from jlmpc.policies import ConvexLMPC, MixedIntegerLMPC
-from jlmpc.sets import Box, Polytope
+from jlmpc.policies.lmpc import ACTIVE_SET
+from jlmpc.sets import Box, Polytope, host_contains
 from jlmpc.shapes import Arr, Float
 from jlmpc.solvers import Status
 from jlmpc.systems import LinearSystem
-from jlmpc.terminals import terminal_hull
+from jlmpc.terminals import TerminalHull, terminal_hull
 from rollouts.host import host_rollout
 
 
@@ -93,13 +94,13 @@ def check_trajectory(problem: LinearProblem, traj: Trajectory, x_start, goal_tol
         t = int(np.argmax(err))
         raise ValueError(f"argument {name!r} does not satisfy the dynamics at t = {t} "
                          f"(error {err[t]:.3g})")
-    inx = np.asarray(problem.state_set.contains(x, tol))
+    inx = host_contains(problem.state_set, x, tol)
     if not inx.all():
         t = int(np.argmin(inx))
         raise ValueError(f"argument {name!r} is infeasible: x_{t} = {x[t]} is outside the "
                          f"state constraint set")
     if u.size:
-        inu = np.asarray(problem.input_set.contains(u, tol))
+        inu = host_contains(problem.input_set, u, tol)
         if not inu.all():
             t = int(np.argmin(inu))
             raise ValueError(f"argument {name!r} is infeasible: u_{t} = {u[t]} is outside the "
@@ -182,9 +183,12 @@ def learn(problem: LinearProblem, x_start, first_trajectory: Trajectory, N: int,
 
     method: "convex" (4.19) or "mixed-integer" (4.16).
     backend: "clarabel" (default: these QPs are LP-like, and OSQP needs ~1e4 iterations or
-      stops at MAX_ITER on many of them, see docs/ARCHITECTURE.md) or "osqp".
+      stops at MAX_ITER on many of them, see docs/ARCHITECTURE.md), "osqp", or (convex only)
+      "active-set": (4.19) in facet form, condensed, solved by DAQP and polished to its exact
+      KKT point (`ConvexLMPC.host_facets`; the same solutions, to rounding, ~5x faster).
     prune: (convex only) keep only the lower-hull vertices of the lifted stored points; this
-      leaves CS^j and Q_c^j (hence every solution) unchanged and shrinks the QP.
+      leaves CS^j and Q_c^j (hence every solution) unchanged and shrinks the QP ("active-set"
+      always works on the lower envelope's facets: pruning is implied).
     include_goal: add x_F as a safe state of cost 0 (see `terminal_hull`).
     goal_tol: task complete when |x_t - x_F|_2^2 <= goal_tol (Section 4.6.1: 1e-8).
     checkpoint(result): called after each stored iteration with the result so far (a
@@ -199,7 +203,7 @@ def learn(problem: LinearProblem, x_start, first_trajectory: Trajectory, N: int,
                          f"{method!r}")
     x_start = np.asarray(x_start, dtype=float)
     check_trajectory(problem, first_trajectory, x_start, goal_tol)
-    if not bool(problem.state_set.contains(x_start)):
+    if not bool(host_contains(problem.state_set, x_start)):
         raise ValueError(f"learn: argument 'x_start' = {x_start} is outside the state "
                          f"constraint set")
     steps = max(max_steps + 1, first_trajectory.x.shape[0])
@@ -209,7 +213,7 @@ def learn(problem: LinearProblem, x_start, first_trajectory: Trajectory, N: int,
         memory = add_iteration(memory, problem.cost, first_trajectory.x, first_trajectory.u,
                                problem.cost.u_ref)
         trajectories = [Trajectory(*map(np.asarray, first_trajectory))]
-        costs, all_stats = [float(memory.cost_to_go[0, 0])], []
+        costs, all_stats = [float(np.asarray(memory.cost_to_go)[0, 0])], []
     else:
         _check_start(start, iterations, steps)
         memory, trajectories = start.memory, list(start.trajectories)
@@ -219,7 +223,9 @@ def learn(problem: LinearProblem, x_start, first_trajectory: Trajectory, N: int,
     args = (problem.system, problem.cost, problem.state_set, problem.input_set, N)
     for j in range(len(trajectories), iterations + 1):
         t0 = time.perf_counter()
-        if method == "convex":
+        if method == "convex" and backend == ACTIVE_SET:
+            controller = ConvexLMPC(*args).host_facets(stored_hull(memory, goal))
+        elif method == "convex":
             hull = terminal_hull(memory, goal=goal, prune=prune)
             controller = ConvexLMPC(*args).host(hull, backend, settings)
         else:
@@ -233,12 +239,25 @@ def learn(problem: LinearProblem, x_start, first_trajectory: Trajectory, N: int,
             break
         memory = add_iteration(memory, problem.cost, traj.x, traj.u, problem.cost.u_ref)
         trajectories.append(traj)
-        costs.append(float(memory.cost_to_go[j, 0]))
+        costs.append(float(np.asarray(memory.cost_to_go)[j, 0]))
         all_stats.append(ClosedLoopStats(*stats, setup_time=setup))
         if checkpoint is not None:
             checkpoint(LearningResult(list(trajectories), np.array(costs), memory,
                                       list(all_stats)))
     return LearningResult(trajectories, np.array(costs), memory, all_stats, why)
+
+
+def stored_hull(memory: Memory, goal=None) -> TerminalHull:
+    """Every stored state and its cost-to-go (and x_F with cost 0 if `goal` is given) as a
+    NumPy TerminalHull without padding (`terminal_hull(memory, goal)`'s unmasked entries, in
+    the same order), for the host solvers."""
+    x, ctg, length = (np.asarray(a) for a in (memory.x, memory.cost_to_go, memory.length))
+    mask = np.arange(x.shape[1])[None, :] < length[:, None]
+    pts, vals = x[mask], ctg[mask]
+    if goal is not None:
+        pts = np.vstack([pts, np.asarray(goal, pts.dtype)[None]])
+        vals = np.append(vals, 0.0)
+    return TerminalHull(pts, vals, np.ones(len(vals), bool))
 
 
 def _check_start(start: LearningResult, iterations: int, steps: int) -> None:
