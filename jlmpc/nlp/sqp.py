@@ -31,11 +31,15 @@ import numpy as np
 
 from jlmpc.nlp.ocp import OCP, Bounds, Guess, make_bounds
 from jlmpc.nlp.status import NLPStatus
-from jlmpc.nlp.subproblem import batched_builder, batched_merit
-from jlmpc.solvers import solve_qp, usable
+from jlmpc.nlp.subproblem import batched_builder, batched_merit, elastic_qp
+from jlmpc.solvers import as_solver, usable
+from jlmpc.solvers._validate import vectors_ok
 
 #: the host QP backends the SQP solves its subproblems with
-QP_BACKENDS = ("clarabel", "osqp")
+QP_BACKENDS = ("clarabel", "osqp", "daqp")
+#: the elastic QP's solver with backend "daqp": that QP is an LP in its slacks (P singular),
+#: which DAQP's proximal iterations solve slowly and not always (docs/NLP.md)
+ELASTIC_BACKEND = "clarabel"
 
 
 @dataclass(frozen=True)
@@ -55,7 +59,9 @@ class SQPSettings:
       line_search_steps: step lengths 1, 1/2, ..., 2^-(steps-1).
       infeasible_patience: elastic iterations in a row without progress on the violation
         (relative decrease < 1e-3) with violation > tol_feas before INFEASIBLE.
-      backend: QP backend of the solver bridge ("clarabel" default, "osqp").
+      backend: QP backend of the solver bridge ("clarabel" default, "osqp", "daqp": the
+        dense dual active-set solver for the normal QP, exact on its active set, and
+        `ELASTIC_BACKEND` for the elastic one).
       qp_settings: that backend's settings object (None: its defaults).
     """
 
@@ -174,14 +180,17 @@ def solve_ocp(ocp: OCP, x0, params=None, bounds: Bounds | None = None,
 
 def solve_ocp_batch(ocp: OCP, x0, params=None, bounds: Bounds | None = None,
                     guess: Guess | None = None, settings: SQPSettings | None = None,
-                    batch_size: int | None = None, params_batched: bool = True) -> SQPResult:
+                    batch_size: int | None = None, params_batched: bool = True,
+                    num_problems: int | None = None) -> SQPResult:
     """Solves B FTOCPs of the same `ocp` at once (e.g. the K terminal candidates of (4.21) or
     (5.12), or the N arrival steps of a minimum-time problem).
 
     x0 [B, n] or [n]; bounds fields [B, ...] or unbatched; guess fields [B, ...] or
     unbatched; params: a pytree whose leaves have a leading axis B (or shared by all if
     `params_batched=False`). `batch_size` (default: inferred) is B. Every problem runs the
-    same SQP as `solve_ocp`; the result has a leading axis B.
+    same SQP as `solve_ocp`; the result has a leading axis B. `num_problems` (default B):
+    only the first num_problems are solved, the rest are padding that keeps the compiled
+    shape B (status NOT_RUN, 0 iterations).
     """
     bounds = make_bounds(ocp) if bounds is None else bounds
     B = batch_size
@@ -200,6 +209,10 @@ def solve_ocp_batch(ocp: OCP, x0, params=None, bounds: Bounds | None = None,
         raise ValueError(f"solve_ocp_batch: argument 'batch_size' must be a positive int, got "
                          f"{B!r}")
     _check_inputs(ocp, x0, bounds, guess, B, "solve_ocp_batch")
+    if num_problems is not None and not (isinstance(num_problems, (int, np.integer))
+                                         and 1 <= num_problems <= B):
+        raise ValueError(f"solve_ocp_batch: argument 'num_problems' must be an int in 1..{B}, "
+                         f"got {num_problems!r}")
     if params_batched and params is not None:
         for leaf in jax.tree.leaves(params):
             if np.ndim(leaf) < 1 or np.shape(leaf)[0] != B:
@@ -217,7 +230,7 @@ def solve_ocp_batch(ocp: OCP, x0, params=None, bounds: Bounds | None = None,
     gb = None if guess is None else Guess(bcast(guess.x, 2), bcast(guess.u, 2),
                                           bcast(guess.w, 1))
     return _solve(ocp, x0b, params, bb, gb, settings or SQPSettings(),
-                  params_batched=params_batched)
+                  params_batched=params_batched, num_problems=num_problems)
 
 
 def _join_np(x, u, w):
@@ -257,17 +270,29 @@ def _sizes(ocp: OCP, p_struct, dtype):
     return int(ne), int(ni)
 
 
+def _qp(session, P, q, A, l, u):
+    """One subproblem through a host solver session, or None if it has no usable solution.
+    The bridge's input checks (`solve_qp`) are skipped: P is the eigenvalue-modified
+    Hessian, positive definite by construction (`subproblem._convexify`), so only the
+    finiteness of the model's values is tested (a NaN from f, g or h is a failed QP, as the
+    bridge's INVALID_INPUT was)."""
+    if not (np.isfinite(P).all() and np.isfinite(A).all() and vectors_ok(q, l, u)):
+        return None
+    r = session.solve(P, q, A, l, u)
+    return r if usable(int(r.status)) else None
+
+
 def _solve(ocp: OCP, x0, params, bounds: Bounds, guess, s: SQPSettings,
-           params_batched: bool) -> SQPResult:
+           params_batched: bool, num_problems: int | None = None) -> SQPResult:
     start = time.perf_counter()
     dtype = jnp.result_type(jnp.zeros(()).dtype)
+    npdt = np.dtype(dtype)
     x0 = np.asarray(x0, np.float64)
     B = x0.shape[0]
     z = _initial(ocp, x0, bounds, guess)
     bounds = Bounds(*(jnp.asarray(a, dtype) for a in bounds))
     x0j = jnp.asarray(x0, dtype)
-    build = batched_builder(ocp, False, s.hess_reg, s.max_step, params_batched)
-    build_el = batched_builder(ocp, True, s.hess_reg, s.max_step, params_batched)
+    build = batched_builder(ocp, s.hess_reg, s.max_step, params_batched)
     merit = batched_merit(ocp, params_batched)
     alphas = jnp.asarray(0.5 ** np.arange(s.line_search_steps), dtype)
     leaves, tree = jax.tree.flatten(params)
@@ -275,51 +300,45 @@ def _solve(ocp: OCP, x0, params, bounds: Bounds, guess, s: SQPSettings,
                       jnp.asarray(a).dtype) for a in leaves)
     ne, ni = _sizes(ocp, (tree, p_shapes), dtype)
     nz = z.shape[1]
+    session = as_solver(s.backend, s.qp_settings).session()
+    session_el = (session if s.backend != "daqp" else
+                  as_solver(ELASTIC_BACKEND, None).session())
 
     y_eq = np.zeros((B, ne))
     y_in = np.zeros((B, ni))
     mu = np.full(B, float(s.mu0))
-    rho = np.full(B, float(s.elastic_penalty))
+    rho = float(s.elastic_penalty)
     status = np.full(B, int(NLPStatus.NOT_RUN), np.int32)
     iters = np.zeros(B, np.int32)
     viol = np.full(B, np.inf)
     stall = np.zeros(B, np.int32)
     ls_fail = np.zeros(B, np.int32)
     active = np.ones(B, bool)
-    Fval = np.full(B, np.nan)
+    if num_problems is not None:            # padding slots: never solved (NOT_RUN)
+        active[num_problems:] = False
 
     for _ in range(s.max_iter):
         if not active.any():
             break
-        args = (jnp.asarray(z, dtype), jnp.asarray(y_eq, dtype), jnp.asarray(y_in, dtype),
-                x0j, params, bounds, jnp.asarray(rho, dtype))
-        P, q, A, l, u, lin = jax.device_get(build(*args))
+        P, q, A, l, u, lin = jax.device_get(build(z.astype(npdt), y_eq.astype(npdt),
+                                                  y_in.astype(npdt), x0j, params, bounds))
         d = np.zeros((B, nz))
         elastic = np.zeros(B, bool)
-        need_el = []
         for b in np.nonzero(active)[0]:
             viol[b] = lin.max_violation[b]
-            Fval[b] = lin.F[b]
-            r = solve_qp(P[b], q[b], A[b], l[b], u[b], backend=s.backend,
-                         settings=s.qp_settings, check=False)
             iters[b] += 1
-            if usable(int(r.status)):
+            r = _qp(session, P[b], q[b], A[b], l[b], u[b])
+            if r is not None:
                 d[b] = r.x
-                y_eq[b], y_in[b] = r.y[:ne], r.y[ne:ne + ni]
-            else:
-                need_el.append(b)
-        if need_el:
-            Pe, qe, Ae, le, ue, _ = jax.device_get(build_el(*args))
-            for b in need_el:
-                r = solve_qp(Pe[b], qe[b], Ae[b], le[b], ue[b], backend=s.backend,
-                             settings=s.qp_settings, check=False)
-                if usable(int(r.status)):
-                    d[b] = r.x[:nz]
-                    y_eq[b], y_in[b] = r.y[:ne], r.y[ne:ne + ni]
-                    elastic[b] = True
-                else:
+            else:          # inconsistent linearisation: the elastic QP, from the same pieces
+                r = _qp(session_el, *elastic_qp(P[b], q[b], A[b], l[b], u[b], ne, ni, rho))
+                if r is None:
                     status[b] = int(NLPStatus.QP_FAILED)
                     active[b] = False
+                    continue
+                d[b] = r.x[:nz]
+                elastic[b] = True
+            y_eq[b], y_in[b] = r.y[:ne], r.y[ne:ne + ni]
 
         # convergence / infeasibility tests at the current iterate
         step = np.max(np.abs(d), axis=1)
@@ -352,8 +371,8 @@ def _solve(ocp: OCP, x0, params, bounds: Bounds, guess, s: SQPSettings,
         v1 = np.sum(np.abs(c_lin), axis=1) + np.sum(np.maximum(g_lin, 0.0), axis=1)
         D = np.einsum("bi,bi->b", lin.grad, d) + mu * (v1 - v0)
         D = np.minimum(D, 0.0)
-        phi, mviol = jax.device_get(merit(jnp.asarray(z, dtype), jnp.asarray(d, dtype), alphas,
-                                          jnp.asarray(mu, dtype), x0j, params))
+        phi, mviol = jax.device_get(merit(z.astype(npdt), d.astype(npdt), alphas,
+                                          mu.astype(npdt), x0j, params))
         phi0 = lin.F + mu * v0
         alph = np.asarray(alphas)
         ok = phi <= phi0[:, None] + s.armijo * alph[None, :] * D[:, None] + \

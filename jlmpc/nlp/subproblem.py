@@ -14,7 +14,8 @@ constraints are inconsistent the solver falls back to the elastic (S l1 QP) form
     s.t. c + J_c d = s_p - s_n,   g + J_g d <= t,   s_p, s_n, t >= 0,  box on d,
 
 which is always feasible and is the model of the l1 merit function with penalty rho.
-Both are emitted in the canonical form of the solver bridge (`l <= A v <= u`).
+Both are in the canonical form of the solver bridge (`l <= A v <= u`); the normal QP is built
+by ONE jitted and vmapped call per batch, the elastic one from its pieces on the host.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jlmpc.nlp import functions as fn
 from jlmpc.nlp.ocp import OCP, Bounds
@@ -54,9 +56,10 @@ def _clip_inf(v):
     return jnp.clip(v, -INF, INF)
 
 
-def build_qp(ocp: OCP, z, y_eq, y_in, x0, p, bounds: Bounds, rho, *, elastic: bool,
-             reg: float, max_step: float):
-    """(P, q, A, l, u, Linearization) of the (elastic) QP subproblem at z; pure JAX."""
+def build_qp(ocp: OCP, z, y_eq, y_in, x0, p, bounds: Bounds, *, reg: float,
+             max_step: float):
+    """(P, q, A, l, u, Linearization) of the QP subproblem at z; pure JAX. The rows of A are
+    [J_c; J_g; I] (equalities, inequalities, the box on d), the layout `elastic_qp` reads."""
     F, grad = jax.value_and_grad(lambda v: fn.objective(ocp, v, p))(z)
     c = fn.equalities(ocp, z, x0, p)
     Jc = jax.jacfwd(lambda v: fn.equalities(ocp, v, x0, p))(z)
@@ -71,40 +74,43 @@ def build_qp(ocp: OCP, z, y_eq, y_in, x0, p, bounds: Bounds, rho, *, elastic: bo
     lb, ub = fn.box(ocp, bounds)
     d_lo = jnp.maximum(lb - z, -max_step)
     d_hi = jnp.minimum(ub - z, max_step)
-    nz, ne, ni = z.shape[0], c.shape[0], g.shape[0]
+    nz, ni = z.shape[0], g.shape[0]
     dt = z.dtype
-    if not elastic:
-        P = H
-        q = grad
-        A = jnp.concatenate([Jc, Jg, jnp.eye(nz, dtype=dt)])
-        l = jnp.concatenate([-c, jnp.full((ni,), -INF, dt), _clip_inf(d_lo)])
-        u = jnp.concatenate([-c, -g, _clip_inf(d_hi)])
-    else:
-        ns = 2 * ne + ni
-        P = jnp.zeros((nz + ns, nz + ns), dt).at[:nz, :nz].set(H)
-        q = jnp.concatenate([grad, jnp.full((ns,), rho, dt)])
-        I_e = jnp.eye(ne, dtype=dt)
-        A_eq = jnp.concatenate([Jc, -I_e, I_e, jnp.zeros((ne, ni), dt)], axis=1)
-        A_in = jnp.concatenate([Jg, jnp.zeros((ni, 2 * ne), dt), -jnp.eye(ni, dtype=dt)],
-                               axis=1)
-        A_box = jnp.concatenate([jnp.eye(nz, dtype=dt), jnp.zeros((nz, ns), dt)], axis=1)
-        A_s = jnp.concatenate([jnp.zeros((ns, nz), dt), jnp.eye(ns, dtype=dt)], axis=1)
-        A = jnp.concatenate([A_eq, A_in, A_box, A_s])
-        l = jnp.concatenate([-c, jnp.full((ni,), -INF, dt), _clip_inf(d_lo),
-                             jnp.zeros((ns,), dt)])
-        u = jnp.concatenate([-c, -g, _clip_inf(d_hi), jnp.full((ns,), INF, dt)])
+    A = jnp.concatenate([Jc, Jg, jnp.eye(nz, dtype=dt)])
+    l = jnp.concatenate([-c, jnp.full((ni,), -INF, dt), _clip_inf(d_lo)])
+    u = jnp.concatenate([-c, -g, _clip_inf(d_hi)])
     mv = jnp.maximum(jnp.max(jnp.abs(c), initial=0.0), jnp.max(jnp.maximum(g, 0.0), initial=0.0))
-    return P, q, A, l, u, Linearization(F, grad, c, Jc, g, Jg, mv)
+    return H, grad, A, l, u, Linearization(F, grad, c, Jc, g, Jg, mv)
+
+
+def elastic_qp(P, q, A, l, u, ne: int, ni: int, rho: float):
+    """The elastic QP (S l1 QP, module docstring) in d and the slacks (s_p, s_n [ne],
+    t [ni]), assembled on the host (NumPy) from the pieces of the normal QP of `build_qp`
+    (P = H, q = grad F, A = [J_c; J_g; I], l, u): the same H and linearisation, so no second
+    jitted build is needed when a linearisation is inconsistent."""
+    nz = q.shape[0]
+    ns = 2 * ne + ni
+    Pe = np.zeros((nz + ns, nz + ns))
+    Pe[:nz, :nz] = P
+    qe = np.concatenate([q, np.full(ns, rho)])
+    Ae = np.zeros((ne + ni + nz + ns, nz + ns))
+    Ae[:ne + ni + nz, :nz] = A
+    Ae[:ne, nz:nz + ne] = -np.eye(ne)
+    Ae[:ne, nz + ne:nz + 2 * ne] = np.eye(ne)
+    Ae[ne:ne + ni, nz + 2 * ne:] = -np.eye(ni)
+    Ae[ne + ni + nz:, nz:] = np.eye(ns)
+    le = np.concatenate([l, np.zeros(ns)])
+    ue = np.concatenate([u, np.full(ns, INF)])
+    return Pe, qe, Ae, le, ue
 
 
 @lru_cache(maxsize=64)
-def batched_builder(ocp: OCP, elastic: bool, reg: float, max_step: float, params_batched: bool):
+def batched_builder(ocp: OCP, reg: float, max_step: float, params_batched: bool):
     """jit(vmap(build_qp)) over a leading batch axis (params shared if not params_batched)."""
-    def one(z, y_eq, y_in, x0, p, bounds, rho):
-        return build_qp(ocp, z, y_eq, y_in, x0, p, bounds, rho, elastic=elastic, reg=reg,
-                        max_step=max_step)
+    def one(z, y_eq, y_in, x0, p, bounds):
+        return build_qp(ocp, z, y_eq, y_in, x0, p, bounds, reg=reg, max_step=max_step)
 
-    in_axes = (0, 0, 0, 0, 0 if params_batched else None, 0, 0)
+    in_axes = (0, 0, 0, 0, 0 if params_batched else None, 0)
     return jax.jit(jax.vmap(one, in_axes=in_axes))
 
 

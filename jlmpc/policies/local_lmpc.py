@@ -260,7 +260,7 @@ class LocalLMPC:
             pad = part + [part[-1]] * (chunk - B)       # fixed batch shape: one compile
             res = solve_ocp_batch(self.ocp, jnp.asarray(x), None, self._bounds(pad),
                                   state.guess, self.settings, batch_size=chunk,
-                                  params_batched=False)
+                                  params_batched=False, num_problems=B)
             solved += B
             sqp_its += int(np.sum(res.iterations[:B]))
             ok = [b for b in range(B) if res.status[b] == int(NLPStatus.CONVERGED)]
