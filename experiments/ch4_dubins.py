@@ -52,8 +52,9 @@ def add_arguments(parser):
                         help="length of the hand-made first feasible trajectory (thesis: 39)")
     parser.add_argument("--batch-size", type=positive_int, default=4,
                         help="terminal candidates solved per batched SQP (0: all at once)")
-    parser.add_argument("--backend", default="clarabel", choices=["clarabel", "osqp"],
-                        help="QP backend of the SQP")
+    parser.add_argument("--backend", default="daqp", choices=["daqp", "clarabel", "osqp"],
+                        help="QP backend of the SQP (daqp: DAQP for the normal QP, Clarabel "
+                             "for the elastic one; docs/NLP.md)")
     parser.add_argument("--reg", type=nonneg_float, default=0.0,
                         help="reg * |u|^2 added to each FTOCP (thesis: none)")
     parser.add_argument("--progress", type=nonneg_float, default=PROGRESS,

@@ -52,6 +52,39 @@ def _convexify(H, reg):
     return (V * lam[None, :]) @ V.T
 
 
+def stage_blocks(ocp: OCP):
+    """Index arrays of the diagonal blocks of the Lagrangian Hessian in z: (x_k, u_k) for
+    k = 0..N-1 ([N, n+m]) and (x_N, w) ([n+num_extra]). Every term of the FTOCP (l, f, g, h
+    of one stage; V, e, c of x_N and w) depends on one block only, so the Hessian is
+    block diagonal with exactly these blocks."""
+    n, m, N = ocp.n, ocp.m, ocp.N
+    nx = (N + 1) * n
+    k = np.arange(N)[:, None]
+    stage = np.concatenate([k * n + np.arange(n), nx + k * m + np.arange(m)], axis=1)
+    last = np.concatenate([N * n + np.arange(n), nx + N * m + np.arange(ocp.num_extra)])
+    return stage, last
+
+
+def _convexify_blocks(H, reg, blocks):
+    """`_convexify` of a block-diagonal H, one small eigh per block: the eigenpairs of H are
+    those of its blocks, so the result is the same matrix (|lambda| floored at
+    reg * max(1, max|lambda|) over all blocks), at a fraction of one nz x nz eigh."""
+    stage, last = blocks
+    Hs = H[stage[:, :, None], stage[:, None, :]]
+    Hs = 0.5 * (Hs + jnp.swapaxes(Hs, 1, 2))
+    Hl = H[last[:, None], last[None, :]]
+    Hl = 0.5 * (Hl + Hl.T)
+    lam_s, V_s = jnp.linalg.eigh(Hs)
+    lam_l, V_l = jnp.linalg.eigh(Hl)
+    scale = jnp.maximum(1.0, jnp.maximum(jnp.max(jnp.abs(lam_s)), jnp.max(jnp.abs(lam_l))))
+    lam_s = jnp.maximum(jnp.abs(lam_s), reg * scale)
+    lam_l = jnp.maximum(jnp.abs(lam_l), reg * scale)
+    Ms = jnp.einsum("bij,bj,bkj->bik", V_s, lam_s, V_s)
+    Ml = (V_l * lam_l[None, :]) @ V_l.T
+    out = jnp.zeros_like(H).at[stage[:, :, None], stage[:, None, :]].set(Ms)
+    return out.at[last[:, None], last[None, :]].set(Ml)
+
+
 def _clip_inf(v):
     return jnp.clip(v, -INF, INF)
 
@@ -70,7 +103,7 @@ def build_qp(ocp: OCP, z, y_eq, y_in, x0, p, bounds: Bounds, *, reg: float,
         return (fn.objective(ocp, v, p) + y_eq @ fn.equalities(ocp, v, x0, p)
                 + y_in @ fn.inequalities(ocp, v, p))
 
-    H = _convexify(jax.hessian(lagrangian)(z), reg)
+    H = _convexify_blocks(jax.hessian(lagrangian)(z), reg, stage_blocks(ocp))
     lb, ub = fn.box(ocp, bounds)
     d_lo = jnp.maximum(lb - z, -max_step)
     d_hi = jnp.minimum(ub - z, max_step)
