@@ -21,6 +21,11 @@ from jlmpc.policies.local_lmpc import LocalLMPC, learn_local
 #: candidate's plan is re-solved with progress * sum_k |x_k - x_F|^2, kept only if feasible.
 PROGRESS = 1e-2
 
+#: SQPSettings.elastic_limit of the candidates' SQPs (docs/NLP.md, "Speed, issue 19"): the
+#: infeasible candidates stop after 4 elastic iterations in a row instead of crawling to
+#: max_iter; the same closed loop (trajectories equal to the last digit), half the SQP work.
+ELASTIC_LIMIT = 4
+
 DESCRIPTION = ("Sec. 4.6.2: local LMPC (4.21) by SQP on the minimum-time Dubins car (4.26), "
                "N=6, K=10, last 2 iterations")
 
@@ -55,6 +60,10 @@ def add_arguments(parser):
     parser.add_argument("--backend", default="daqp", choices=["daqp", "clarabel", "osqp"],
                         help="QP backend of the SQP (daqp: DAQP for the normal QP, Clarabel "
                              "for the elastic one; docs/NLP.md)")
+    parser.add_argument("--elastic-limit", type=int, default=ELASTIC_LIMIT,
+                        help="a candidate's SQP is INFEASIBLE after this many elastic "
+                             "(inconsistent) QPs in a row (default "
+                             f"{ELASTIC_LIMIT}; 0: no limit, max_iter decides; docs/NLP.md)")
     parser.add_argument("--reg", type=nonneg_float, default=0.0,
                         help="reg * |u|^2 added to each FTOCP (thesis: none)")
     parser.add_argument("--progress", type=nonneg_float, default=PROGRESS,
@@ -88,7 +97,9 @@ def run(args) -> dict:
     iterations = 3 if args.quick else args.iterations
     task = dubins_task(args.goal_tol, args.reg, getattr(args, "progress", 0.0))
     x0_traj, u0_traj = dubins_first_trajectory(args.first_steps)
-    settings = SQPSettings(max_iter=30, backend=args.backend)
+    limit = getattr(args, "elastic_limit", ELASTIC_LIMIT)
+    settings = SQPSettings(max_iter=30, backend=args.backend,
+                           elastic_limit=limit if limit and limit > 0 else None)
     policy = LocalLMPC(task, args.N, args.K, args.num_iterations, settings=settings,
                        batch_size=None if args.batch_size == 0 else args.batch_size,
                        ord=int(args.norm) if float(args.norm).is_integer() else args.norm)
@@ -154,7 +165,8 @@ def run(args) -> dict:
         "comparison": comparison,
         "config": {"iterations_run": iterations, "reg": task.reg, "progress": task.progress,
                    "sqp": {"max_iter": settings.max_iter, "tol_feas": settings.tol_feas,
-                           "backend": settings.backend}},
+                           "backend": settings.backend,
+                           "elastic_limit": settings.elastic_limit}},
     }
 
 

@@ -59,6 +59,12 @@ class SQPSettings:
       line_search_steps: step lengths 1, 1/2, ..., 2^-(steps-1).
       infeasible_patience: elastic iterations in a row without progress on the violation
         (relative decrease < 1e-3) with violation > tol_feas before INFEASIBLE.
+      elastic_limit: None (default), or INFEASIBLE after this many elastic iterations in a
+        row (inconsistent linearisations every time) with violation > tol_feas, whatever the
+        progress: the early verdict for the many infeasible candidates of a minimum-time
+        LMPC, whose violation decreases by 1-2 % per iteration until max_iter (docs/NLP.md,
+        "Speed, issue 19"). A feasible start (the shifted plan of Theorem 7's candidate)
+        begins with a consistent QP (d = 0 satisfies it).
       backend: QP backend of the solver bridge ("clarabel" default, "osqp", "daqp": the
         dense dual active-set solver for the normal QP, exact on its active set, and
         `ELASTIC_BACKEND` for the elastic one).
@@ -76,6 +82,7 @@ class SQPSettings:
     armijo: float = 1e-4
     line_search_steps: int = 14
     infeasible_patience: int = 3
+    elastic_limit: int | None = None
     backend: str = "clarabel"
     qp_settings: object = None
 
@@ -94,6 +101,10 @@ class SQPSettings:
             if not (isinstance(v, int) and v >= 1):
                 raise ValueError(f"SQPSettings: argument {name!r} must be an int >= 1, got "
                                  f"{v!r}")
+        if self.elastic_limit is not None and not (isinstance(self.elastic_limit, int)
+                                                   and self.elastic_limit >= 1):
+            raise ValueError(f"SQPSettings: argument 'elastic_limit' must be None or an int "
+                             f">= 1, got {self.elastic_limit!r}")
 
 
 class SQPResult(NamedTuple):
@@ -312,6 +323,8 @@ def _solve(ocp: OCP, x0, params, bounds: Bounds, guess, s: SQPSettings,
     iters = np.zeros(B, np.int32)
     viol = np.full(B, np.inf)
     stall = np.zeros(B, np.int32)
+    el_run = np.zeros(B, np.int32)          # elastic iterations in a row
+    el_limit = s.max_iter + 1 if s.elastic_limit is None else s.elastic_limit
     ls_fail = np.zeros(B, np.int32)
     active = np.ones(B, bool)
     if num_problems is not None:            # padding slots: never solved (NOT_RUN)
@@ -341,6 +354,7 @@ def _solve(ocp: OCP, x0, params, bounds: Bounds, guess, s: SQPSettings,
             y_eq[b], y_in[b] = r.y[:ne], r.y[ne:ne + ni]
 
         # convergence / infeasibility tests at the current iterate
+        el_run = np.where(elastic, el_run + 1, 0)
         step = np.max(np.abs(d), axis=1)
         zscale = np.maximum(1.0, np.max(np.abs(z), axis=1))
         small = step <= s.tol_step * zscale
@@ -353,7 +367,8 @@ def _solve(ocp: OCP, x0, params, bounds: Bounds, guess, s: SQPSettings,
             if small_or_kkt[b] and viol[b] <= s.tol_feas * zscale[b]:
                 status[b] = int(NLPStatus.CONVERGED)
                 active[b] = False
-            elif elastic[b] and viol[b] > s.tol_feas * zscale[b] and small[b]:
+            elif elastic[b] and viol[b] > s.tol_feas * zscale[b] and (
+                    small[b] or el_run[b] >= el_limit):
                 status[b] = int(NLPStatus.INFEASIBLE)
                 active[b] = False
         if not active.any():
