@@ -31,7 +31,7 @@ import numpy as np
 
 from jlmpc.nlp.ocp import OCP, Bounds, Guess, make_bounds
 from jlmpc.nlp.status import NLPStatus
-from jlmpc.nlp.subproblem import batched_builder, batched_merit, elastic_qp
+from jlmpc.nlp.subproblem import batched_builder, batched_merit, elastic_qp, unpack_qp
 from jlmpc.solvers import as_solver, usable
 from jlmpc.solvers._validate import vectors_ok
 
@@ -231,9 +231,9 @@ def solve_ocp_batch(ocp: OCP, x0, params=None, bounds: Bounds | None = None,
                                  f"leading batch axis of size {B} (or pass "
                                  f"params_batched=False), got shape {np.shape(leaf)}")
 
-    def bcast(a, k):
-        a = jnp.asarray(a)
-        return a if a.ndim == k + 1 else jnp.broadcast_to(a, (B, *a.shape))
+    def bcast(a, k):                 # host arrays: no eager JAX dispatch per argument
+        a = np.asarray(a)
+        return a if a.ndim == k + 1 else np.broadcast_to(a, (B, *a.shape))
 
     x0b = bcast(x0, 1)
     bb = Bounds(bcast(bounds.x_lb, 2), bcast(bounds.x_ub, 2), bcast(bounds.u_lb, 2),
@@ -305,7 +305,8 @@ def _solve(ocp: OCP, x0, params, bounds: Bounds, guess, s: SQPSettings,
     x0j = jnp.asarray(x0, dtype)
     build = batched_builder(ocp, s.hess_reg, s.max_step, params_batched)
     merit = batched_merit(ocp, params_batched)
-    alphas = jnp.asarray(0.5 ** np.arange(s.line_search_steps), dtype)
+    alph = 0.5 ** np.arange(s.line_search_steps)
+    alphas = jnp.asarray(alph, dtype)
     leaves, tree = jax.tree.flatten(params)
     p_shapes = tuple((np.shape(a)[1:] if params_batched else np.shape(a),
                       jnp.asarray(a).dtype) for a in leaves)
@@ -333,8 +334,9 @@ def _solve(ocp: OCP, x0, params, bounds: Bounds, guess, s: SQPSettings,
     for _ in range(s.max_iter):
         if not active.any():
             break
-        P, q, A, l, u, lin = jax.device_get(build(z.astype(npdt), y_eq.astype(npdt),
-                                                  y_in.astype(npdt), x0j, params, bounds))
+        P, q, A, l, u, lin = unpack_qp(np.asarray(build(z.astype(npdt), y_eq.astype(npdt),
+                                                        y_in.astype(npdt), x0j, params,
+                                                        bounds)), nz, ne, ni)
         d = np.zeros((B, nz))
         elastic = np.zeros(B, bool)
         for b in np.nonzero(active)[0]:
@@ -386,10 +388,9 @@ def _solve(ocp: OCP, x0, params, bounds: Bounds, guess, s: SQPSettings,
         v1 = np.sum(np.abs(c_lin), axis=1) + np.sum(np.maximum(g_lin, 0.0), axis=1)
         D = np.einsum("bi,bi->b", lin.grad, d) + mu * (v1 - v0)
         D = np.minimum(D, 0.0)
-        phi, mviol = jax.device_get(merit(z.astype(npdt), d.astype(npdt), alphas,
-                                          mu.astype(npdt), x0j, params))
+        phi, mviol = np.moveaxis(np.asarray(merit(z.astype(npdt), d.astype(npdt), alphas,
+                                                  mu.astype(npdt), x0j, params)), 1, 0)
         phi0 = lin.F + mu * v0
-        alph = np.asarray(alphas)
         ok = phi <= phi0[:, None] + s.armijo * alph[None, :] * D[:, None] + \
             1e-12 * np.maximum(1.0, np.abs(phi0))[:, None]
         for b in np.nonzero(active)[0]:
@@ -415,11 +416,11 @@ def _solve(ocp: OCP, x0, params, bounds: Bounds, guess, s: SQPSettings,
 
     status[active] = int(NLPStatus.MAX_ITER)
     # values at the returned iterate
-    zj = jnp.asarray(z, dtype)
-    fin = jax.device_get(merit(zj, jnp.zeros_like(zj), alphas[:1], jnp.zeros(B, dtype), x0j,
-                               params))
-    Fval = fin[0][:, 0]
-    viol = fin[1][:, 0]
+    zn = z.astype(npdt)
+    fin = np.asarray(merit(zn, np.zeros_like(zn), alph[:1].astype(npdt), np.zeros(B, npdt),
+                           x0j, params))
+    Fval = fin[:, 0, 0]
+    viol = fin[:, 1, 0]
     nx, nu = (ocp.N + 1) * ocp.n, ocp.N * ocp.m
     x = z[:, :nx].reshape(B, ocp.N + 1, ocp.n)
     u = z[:, nx:nx + nu].reshape(B, ocp.N, ocp.m)

@@ -139,24 +139,44 @@ def elastic_qp(P, q, A, l, u, ne: int, ni: int, rho: float):
 
 @lru_cache(maxsize=64)
 def batched_builder(ocp: OCP, reg: float, max_step: float, params_batched: bool):
-    """jit(vmap(build_qp)) over a leading batch axis (params shared if not params_batched)."""
+    """jit(vmap(build_qp)) over a leading batch axis (params shared if not params_batched),
+    its outputs packed into ONE array [B, L] (one device-to-host copy per SQP iteration
+    instead of thirteen; `unpack_qp` splits it)."""
     def one(z, y_eq, y_in, x0, p, bounds):
-        return build_qp(ocp, z, y_eq, y_in, x0, p, bounds, reg=reg, max_step=max_step)
+        P, q, A, l, u, lin = build_qp(ocp, z, y_eq, y_in, x0, p, bounds, reg=reg,
+                                      max_step=max_step)
+        return jnp.concatenate([P.reshape(-1), q, A.reshape(-1), l, u, lin.F[None], lin.c,
+                                lin.g, lin.max_violation[None]])
 
     in_axes = (0, 0, 0, 0, 0 if params_batched else None, 0)
     return jax.jit(jax.vmap(one, in_axes=in_axes))
 
 
+def unpack_qp(flat, nz: int, ne: int, ni: int):
+    """(P [B, nz, nz], q, A [B, nc, nz], l, u, Linearization) from `batched_builder`'s
+    packed host array [B, L] (views; grad is q, J_c and J_g are the first rows of A)."""
+    B = flat.shape[0]
+    nc = ne + ni + nz
+    o = np.cumsum([0, nz * nz, nz, nc * nz, nc, nc, 1, ne, ni, 1])
+    P = flat[:, o[0]:o[1]].reshape(B, nz, nz)
+    q = flat[:, o[1]:o[2]]
+    A = flat[:, o[2]:o[3]].reshape(B, nc, nz)
+    l, u = flat[:, o[3]:o[4]], flat[:, o[4]:o[5]]
+    lin = Linearization(flat[:, o[5]], q, flat[:, o[6]:o[7]], A[:, :ne], flat[:, o[7]:o[8]],
+                        A[:, ne:ne + ni], flat[:, o[8]])
+    return P, q, A, l, u, lin
+
+
 @lru_cache(maxsize=64)
 def batched_merit(ocp: OCP, params_batched: bool):
     """jit(vmap): phi(z + alpha d) = F + mu * ||violation||_1 for every alpha of a grid, and
-    the max violation there; shapes [B, A]."""
+    the max violation there, stacked: [B, 2, A] (one device-to-host copy)."""
     def one(z, d, alphas, mu, x0, p):
         def at(a):
             v = z + a * d
             return (fn.objective(ocp, v, p) + mu * fn.violation(ocp, v, x0, p),
                     fn.max_violation(ocp, v, x0, p))
-        return jax.vmap(at)(alphas)
+        return jnp.stack(jax.vmap(at)(alphas))
 
     in_axes = (0, 0, None, 0, 0, 0 if params_batched else None)
     return jax.jit(jax.vmap(one, in_axes=in_axes))

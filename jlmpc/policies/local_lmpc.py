@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jlmpc.memory import Memory, add_iteration, empty_memory
-from jlmpc.nlp import OCP, Bounds, Guess, NLPStatus, SQPSettings, shift_guess, solve_ocp_batch
+from jlmpc.nlp import OCP, Bounds, Guess, NLPStatus, SQPSettings, solve_ocp_batch
 from jlmpc.safe_sets import local_safe_set
 from rollouts.host import host_rollout
 
@@ -241,8 +241,7 @@ class LocalLMPC:
         ulb = np.broadcast_to(np.asarray(t.u_lb, float), (B, N, t.m))
         uub = np.broadcast_to(np.asarray(t.u_ub, float), (B, N, t.m))
         e = np.zeros((B, 0))
-        return Bounds(jnp.asarray(xlb), jnp.asarray(xub), jnp.asarray(ulb), jnp.asarray(uub),
-                      jnp.asarray(e), jnp.asarray(e))
+        return Bounds(xlb, xub, ulb, uub, e, e)
 
     # ---- one step -------------------------------------------------------------------------
     def step(self, state: LocalState, x) -> tuple[np.ndarray | None, LocalState, StepInfo]:
@@ -258,7 +257,7 @@ class LocalLMPC:
             part = cands[s:s + chunk]
             B = len(part)
             pad = part + [part[-1]] * (chunk - B)       # fixed batch shape: one compile
-            res = solve_ocp_batch(self.ocp, jnp.asarray(x), None, self._bounds(pad),
+            res = solve_ocp_batch(self.ocp, x, None, self._bounds(pad),
                                   state.guess, self.settings, batch_size=chunk,
                                   params_batched=False, num_problems=B)
             solved += B
@@ -293,9 +292,9 @@ class LocalLMPC:
         is kept if its last iterate is feasible (CONVERGED, or MAX_ITER / LINE_SEARCH_FAILED
         with violation <= tol_feas * max(1, |z|_inf); every SQP iterate keeps the box
         bounds, the terminal point among them), else the plain plan. Returns (x, u, SQP its)."""
-        res = solve_ocp_batch(self.progress_ocp, jnp.asarray(x), None, self._bounds([c]),
-                              Guess(jnp.asarray(xp)[None], jnp.asarray(up)[None],
-                                    jnp.zeros((1, 0))),
+        res = solve_ocp_batch(self.progress_ocp, x, None, self._bounds([c]),
+                              Guess(np.asarray(xp)[None], np.asarray(up)[None],
+                                    np.zeros((1, 0))),
                               self.settings, batch_size=1, params_batched=False)
         st = int(res.status[0])
         zmax = max(1.0, float(np.max(np.abs(res.x[0]))), float(np.max(np.abs(res.u[0]))))
@@ -316,9 +315,10 @@ class LocalLMPC:
             k = min(c.time + 1, L - 1)
             z_next = np.asarray(mem.x[c.iteration, k])
             u_last = np.asarray(mem.u[c.iteration, c.time])
-        g = shift_guess(xp, up, x_last=z_next, u_last=u_last)
-        return state._replace(z=z_next, guess=Guess(np.asarray(g.x), np.asarray(g.u),
-                                                    np.zeros((0,))))
+        # shift_guess on the host (NumPy: no eager JAX dispatch per step)
+        xs = np.concatenate([np.asarray(xp)[1:], np.asarray(z_next, float)[None]])
+        us = np.concatenate([np.asarray(up)[1:], np.asarray(u_last, float)[None]])
+        return state._replace(z=z_next, guess=Guess(xs, us, np.zeros((0,))))
 
 
 class LocalIteration(NamedTuple):

@@ -13,7 +13,7 @@ from jlmpc.nlp.subproblem import _convexify, _convexify_blocks, stage_blocks
 
 casadi = pytest.importorskip("casadi")
 from jlmpc.nlp.reference import IpoptDubins  # noqa: E402
-from tests.nlp.test_sqp import N, U_LB, U_UB, _instance, _terminal_point_ocp  # noqa: E402
+from tests.nlp.test_sqp import U_LB, U_UB, N, _instance, _terminal_point_ocp  # noqa: E402
 
 DAQP = SQPSettings(backend="daqp")
 
