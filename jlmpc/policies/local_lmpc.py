@@ -152,33 +152,44 @@ class LocalLMPC:
 
     @functools.cached_property
     def ocp(self) -> OCP:
-        """The FTOCP of one terminal candidate (the candidate enters through the bounds)."""
+        """The FTOCP of one terminal candidate (the candidate enters through the bounds).
+        With the `progress` tie-breaker its stage cost is p["progress"] * |x - x_F|^2 (+ reg
+        |u|^2): the search solves it with p["progress"] = 0 (exactly the plain FTOCP: every
+        value, gradient and Hessian entry of that term is an exact zero) and the re-solve with
+        the task's weight, so both share one traced and compiled SQP."""
         t = self.task
         reg = float(t.reg)
+        goal = np.asarray(t.goal, float)
 
         def stage(x, u, p):
             h = 0.0 if t.minimum_time else t.stage_cost(x, u)
             return h + reg * jnp.sum(u * u)
 
-        return OCP(n=t.n, m=t.m, N=self.N, dynamics=lambda x, u, p: t.dynamics(x, u, p),
-                   stage_cost=None if (t.minimum_time and reg <= 0) else stage,
-                   state_ineq=t.state_ineq)
-
-    @functools.cached_property
-    def progress_ocp(self) -> OCP | None:
-        """The `progress` tie-breaker: the chosen candidate re-solved from its feasible plan."""
-        t = self.task
-        reg, prog = float(t.reg), float(t.progress)
-        if not (t.minimum_time and prog > 0):
-            return None
-        goal = np.asarray(t.goal, float)
-
         def progress_stage(x, u, p):
             e = x - jnp.asarray(goal, x.dtype)
-            return prog * jnp.sum(e * e) + reg * jnp.sum(u * u)
+            return p["progress"] * jnp.sum(e * e) + reg * jnp.sum(u * u)
 
+        if self.progress_ocp_active:
+            cost = progress_stage
+        else:
+            cost = None if (t.minimum_time and reg <= 0) else stage
         return OCP(n=t.n, m=t.m, N=self.N, dynamics=lambda x, u, p: t.dynamics(x, u, p),
-                   stage_cost=progress_stage, state_ineq=t.state_ineq)
+                   stage_cost=cost, state_ineq=t.state_ineq)
+
+    @property
+    def progress_ocp_active(self) -> bool:
+        """Whether the `progress` tie-breaker re-solves the chosen candidate."""
+        return bool(self.task.minimum_time and float(self.task.progress) > 0)
+
+    @property
+    def progress_ocp(self) -> OCP | None:
+        """The `progress` tie-breaker's FTOCP (`ocp`, with p["progress"] = the task's weight),
+        or None without the tie-breaker."""
+        return self.ocp if self.progress_ocp_active else None
+
+    def _params(self, weight: float):
+        """The `p` of `ocp`: None, or {"progress": weight} (0 for the candidate search)."""
+        return {"progress": np.asarray(weight, float)} if self.progress_ocp_active else None
 
     # ---- iteration set-up ---------------------------------------------------------------
     def init(self, memory: Memory) -> LocalState:
@@ -257,7 +268,7 @@ class LocalLMPC:
             part = cands[s:s + chunk]
             B = len(part)
             pad = part + [part[-1]] * (chunk - B)       # fixed batch shape: one compile
-            res = solve_ocp_batch(self.ocp, x, None, self._bounds(pad),
+            res = solve_ocp_batch(self.ocp, x, self._params(0.0), self._bounds(pad),
                                   state.guess, self.settings, batch_size=chunk,
                                   params_batched=False, num_problems=B)
             solved += B
@@ -277,8 +288,8 @@ class LocalLMPC:
             return None, state, StepInfo(np.inf, None, None, -1, -1, 0, solved, sqp_its,
                                          seconds)
         c, xp, up, cost = best
-        if self.progress_ocp is not None:
-            xp, up, its = self._refine(c, x, xp, up)
+        if self.progress_ocp_active:
+            xp, up, its = self._refine(c, x, xp, up, chunk)
             sqp_its += its
             seconds = time.perf_counter() - start
         state = self._advance(state, c, xp, up)._replace(last_cost=cost)
@@ -286,16 +297,19 @@ class LocalLMPC:
                                       c.time if c.arrival == 0 else -1, c.arrival, solved,
                                       sqp_its, seconds)
 
-    def _refine(self, c: Candidate, x, xp, up):
+    def _refine(self, c: Candidate, x, xp, up, chunk: int):
         """The `progress` tie-breaker: the chosen candidate (cost fixed) re-solved with the
         objective progress * sum_k |x_k - x_F|^2 from its feasible plan (xp, up). The result
         is kept if its last iterate is feasible (CONVERGED, or MAX_ITER / LINE_SEARCH_FAILED
         with violation <= tol_feas * max(1, |z|_inf); every SQP iterate keeps the box
-        bounds, the terminal point among them), else the plain plan. Returns (x, u, SQP its)."""
-        res = solve_ocp_batch(self.progress_ocp, x, None, self._bounds([c]),
-                              Guess(np.asarray(xp)[None], np.asarray(up)[None],
-                                    np.zeros((1, 0))),
-                              self.settings, batch_size=1, params_batched=False)
+        bounds, the terminal point among them), else the plain plan. Padded to the search's
+        batch shape `chunk` (one problem solved): the same compiled SQP as the search.
+        Returns (x, u, SQP its)."""
+        res = solve_ocp_batch(self.ocp, x, self._params(self.task.progress),
+                              self._bounds([c] * chunk),
+                              Guess(np.asarray(xp), np.asarray(up), np.zeros((0,))),
+                              self.settings, batch_size=chunk, params_batched=False,
+                              num_problems=1)
         st = int(res.status[0])
         zmax = max(1.0, float(np.max(np.abs(res.x[0]))), float(np.max(np.abs(res.u[0]))))
         ok = st == int(NLPStatus.CONVERGED) or (
