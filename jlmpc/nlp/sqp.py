@@ -32,8 +32,7 @@ import numpy as np
 from jlmpc.nlp.ocp import OCP, Bounds, Guess, make_bounds
 from jlmpc.nlp.status import NLPStatus
 from jlmpc.nlp.subproblem import batched_builder, batched_merit, elastic_qp, unpack_qp
-from jlmpc.solvers import as_solver, usable
-from jlmpc.solvers._validate import vectors_ok
+from jlmpc.solvers import INF, as_solver, usable
 
 #: the host QP backends the SQP solves its subproblems with
 QP_BACKENDS = ("clarabel", "osqp", "daqp")
@@ -287,7 +286,8 @@ def _qp(session, P, q, A, l, u):
     Hessian, positive definite by construction (`subproblem._convexify`), so only the
     finiteness of the model's values is tested (a NaN from f, g or h is a failed QP, as the
     bridge's INVALID_INPUT was)."""
-    if not (np.isfinite(P).all() and np.isfinite(A).all() and vectors_ok(q, l, u)):
+    if not (np.isfinite(P).all() and np.isfinite(A).all() and np.isfinite(q).all()
+            and ((l <= u) & (l < INF) & (u > -INF)).all()):
         return None
     r = session.solve(P, q, A, l, u)
     return r if usable(int(r.status)) else None
