@@ -2,8 +2,9 @@
 
 Each iteration linearises the problem at z (JAX: `value_and_grad`, `jacfwd`, `hessian` of the
 Lagrangian, in one jitted and vmapped function per OCP, see `subproblem`), solves the QP
-subproblem through the solver bridge (`jlmpc.solvers.solve_qp`, backend selectable, default
-Clarabel: an interior-point method, accurate to 1e-10) and takes a step chosen by a
+subproblem through a host session of the solver layer (`jlmpc.solvers.as_solver(backend)`,
+default Clarabel: an interior-point method, accurate to 1e-10; "daqp": DAQP's dense active
+set for the normal QP, Clarabel for the elastic one) and takes a step chosen by a
 backtracking line search on the l1 merit function
 
     phi(z) = F(z) + mu (||c(z)||_1 + ||max(g(z), 0)||_1),
@@ -13,9 +14,11 @@ If the linearised constraints are inconsistent the elastic QP is solved instead 
 of phi); a stationary point of phi whose violation stays above `tol_feas` is reported
 INFEASIBLE. The QP duals are the multiplier estimates of the next Hessian.
 
-The host loop runs a whole batch of problems at once: one jitted call builds every QP, the QPs
-are solved one after the other by the CPU backend, and one jitted call evaluates the merit
-function on the whole step-length grid for every problem. Converged problems drop out.
+The host loop runs a whole batch of problems at once: one jitted call builds every QP (one
+packed array back to the host), the QPs are solved one after the other by the CPU backend
+(the elastic one assembled on the host from the same pieces), and one jitted call evaluates
+the merit function on the whole step-length grid for every problem. Converged problems drop
+out; padding slots (`num_problems`) are never solved.
 """
 
 from __future__ import annotations
