@@ -286,7 +286,7 @@ def _sizes(ocp: OCP, p_struct, dtype):
 def _qp(session, P, q, A, l, u):
     """One subproblem through a host solver session, or None if it has no usable solution.
     The bridge's input checks (`solve_qp`) are skipped: P is the eigenvalue-modified
-    Hessian, positive definite by construction (`subproblem._convexify`), so only the
+    Hessian, positive definite by construction (`subproblem._convexify_blocks`), so only the
     finiteness of the model's values is tested (a NaN from f, g or h is a failed QP, as the
     bridge's INVALID_INPUT was)."""
     if not (np.isfinite(P).all() and np.isfinite(A).all() and np.isfinite(q).all()
