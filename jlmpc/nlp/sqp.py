@@ -2,8 +2,9 @@
 
 Each iteration linearises the problem at z (JAX: `value_and_grad`, `jacfwd`, `hessian` of the
 Lagrangian, in one jitted and vmapped function per OCP, see `subproblem`), solves the QP
-subproblem through the solver bridge (`jlmpc.solvers.solve_qp`, backend selectable, default
-Clarabel: an interior-point method, accurate to 1e-10) and takes a step chosen by a
+subproblem through a host session of the solver layer (`jlmpc.solvers.as_solver(backend)`,
+default Clarabel: an interior-point method, accurate to 1e-10; "daqp": DAQP's dense active
+set for the normal QP, Clarabel for the elastic one) and takes a step chosen by a
 backtracking line search on the l1 merit function
 
     phi(z) = F(z) + mu (||c(z)||_1 + ||max(g(z), 0)||_1),
@@ -13,9 +14,11 @@ If the linearised constraints are inconsistent the elastic QP is solved instead 
 of phi); a stationary point of phi whose violation stays above `tol_feas` is reported
 INFEASIBLE. The QP duals are the multiplier estimates of the next Hessian.
 
-The host loop runs a whole batch of problems at once: one jitted call builds every QP, the QPs
-are solved one after the other by the CPU backend, and one jitted call evaluates the merit
-function on the whole step-length grid for every problem. Converged problems drop out.
+The host loop runs a whole batch of problems at once: one jitted call builds every QP (one
+packed array back to the host), the QPs are solved one after the other by the CPU backend
+(the elastic one assembled on the host from the same pieces), and one jitted call evaluates
+the merit function on the whole step-length grid for every problem. Converged problems drop
+out; padding slots (`num_problems`) are never solved.
 """
 
 from __future__ import annotations
@@ -31,11 +34,14 @@ import numpy as np
 
 from jlmpc.nlp.ocp import OCP, Bounds, Guess, make_bounds
 from jlmpc.nlp.status import NLPStatus
-from jlmpc.nlp.subproblem import batched_builder, batched_merit
-from jlmpc.solvers import solve_qp, usable
+from jlmpc.nlp.subproblem import batched_builder, batched_merit, elastic_qp, unpack_qp
+from jlmpc.solvers import INF, as_solver, usable
 
 #: the host QP backends the SQP solves its subproblems with
-QP_BACKENDS = ("clarabel", "osqp")
+QP_BACKENDS = ("clarabel", "osqp", "daqp")
+#: the elastic QP's solver with backend "daqp": that QP is an LP in its slacks (P singular),
+#: which DAQP's proximal iterations solve slowly and not always (docs/NLP.md)
+ELASTIC_BACKEND = "clarabel"
 
 
 @dataclass(frozen=True)
@@ -55,7 +61,15 @@ class SQPSettings:
       line_search_steps: step lengths 1, 1/2, ..., 2^-(steps-1).
       infeasible_patience: elastic iterations in a row without progress on the violation
         (relative decrease < 1e-3) with violation > tol_feas before INFEASIBLE.
-      backend: QP backend of the solver bridge ("clarabel" default, "osqp").
+      elastic_limit: None (default), or INFEASIBLE after this many elastic iterations in a
+        row (inconsistent linearisations every time) with violation > tol_feas, whatever the
+        progress: the early verdict for the many infeasible candidates of a minimum-time
+        LMPC, whose violation decreases by 1-2 % per iteration until max_iter (docs/NLP.md,
+        "Speed, issue 19"). A feasible start (the shifted plan of Theorem 7's candidate)
+        begins with a consistent QP (d = 0 satisfies it).
+      backend: QP backend of the solver bridge ("clarabel" default, "osqp", "daqp": the
+        dense dual active-set solver for the normal QP, exact on its active set, and
+        `ELASTIC_BACKEND` for the elastic one).
       qp_settings: that backend's settings object (None: its defaults).
     """
 
@@ -70,6 +84,7 @@ class SQPSettings:
     armijo: float = 1e-4
     line_search_steps: int = 14
     infeasible_patience: int = 3
+    elastic_limit: int | None = None
     backend: str = "clarabel"
     qp_settings: object = None
 
@@ -88,6 +103,10 @@ class SQPSettings:
             if not (isinstance(v, int) and v >= 1):
                 raise ValueError(f"SQPSettings: argument {name!r} must be an int >= 1, got "
                                  f"{v!r}")
+        if self.elastic_limit is not None and not (isinstance(self.elastic_limit, int)
+                                                   and self.elastic_limit >= 1):
+            raise ValueError(f"SQPSettings: argument 'elastic_limit' must be None or an int "
+                             f">= 1, got {self.elastic_limit!r}")
 
 
 class SQPResult(NamedTuple):
@@ -174,14 +193,17 @@ def solve_ocp(ocp: OCP, x0, params=None, bounds: Bounds | None = None,
 
 def solve_ocp_batch(ocp: OCP, x0, params=None, bounds: Bounds | None = None,
                     guess: Guess | None = None, settings: SQPSettings | None = None,
-                    batch_size: int | None = None, params_batched: bool = True) -> SQPResult:
+                    batch_size: int | None = None, params_batched: bool = True,
+                    num_problems: int | None = None) -> SQPResult:
     """Solves B FTOCPs of the same `ocp` at once (e.g. the K terminal candidates of (4.21) or
     (5.12), or the N arrival steps of a minimum-time problem).
 
     x0 [B, n] or [n]; bounds fields [B, ...] or unbatched; guess fields [B, ...] or
     unbatched; params: a pytree whose leaves have a leading axis B (or shared by all if
     `params_batched=False`). `batch_size` (default: inferred) is B. Every problem runs the
-    same SQP as `solve_ocp`; the result has a leading axis B.
+    same SQP as `solve_ocp`; the result has a leading axis B. `num_problems` (default B):
+    only the first num_problems are solved, the rest are padding that keeps the compiled
+    shape B (status NOT_RUN, 0 iterations).
     """
     bounds = make_bounds(ocp) if bounds is None else bounds
     B = batch_size
@@ -200,6 +222,10 @@ def solve_ocp_batch(ocp: OCP, x0, params=None, bounds: Bounds | None = None,
         raise ValueError(f"solve_ocp_batch: argument 'batch_size' must be a positive int, got "
                          f"{B!r}")
     _check_inputs(ocp, x0, bounds, guess, B, "solve_ocp_batch")
+    if num_problems is not None and not (isinstance(num_problems, (int, np.integer))
+                                         and 1 <= num_problems <= B):
+        raise ValueError(f"solve_ocp_batch: argument 'num_problems' must be an int in 1..{B}, "
+                         f"got {num_problems!r}")
     if params_batched and params is not None:
         for leaf in jax.tree.leaves(params):
             if np.ndim(leaf) < 1 or np.shape(leaf)[0] != B:
@@ -207,9 +233,9 @@ def solve_ocp_batch(ocp: OCP, x0, params=None, bounds: Bounds | None = None,
                                  f"leading batch axis of size {B} (or pass "
                                  f"params_batched=False), got shape {np.shape(leaf)}")
 
-    def bcast(a, k):
-        a = jnp.asarray(a)
-        return a if a.ndim == k + 1 else jnp.broadcast_to(a, (B, *a.shape))
+    def bcast(a, k):                 # host arrays: no eager JAX dispatch per argument
+        a = np.asarray(a)
+        return a if a.ndim == k + 1 else np.broadcast_to(a, (B, *a.shape))
 
     x0b = bcast(x0, 1)
     bb = Bounds(bcast(bounds.x_lb, 2), bcast(bounds.x_ub, 2), bcast(bounds.u_lb, 2),
@@ -217,7 +243,7 @@ def solve_ocp_batch(ocp: OCP, x0, params=None, bounds: Bounds | None = None,
     gb = None if guess is None else Guess(bcast(guess.x, 2), bcast(guess.u, 2),
                                           bcast(guess.w, 1))
     return _solve(ocp, x0b, params, bb, gb, settings or SQPSettings(),
-                  params_batched=params_batched)
+                  params_batched=params_batched, num_problems=num_problems)
 
 
 def _join_np(x, u, w):
@@ -257,71 +283,83 @@ def _sizes(ocp: OCP, p_struct, dtype):
     return int(ne), int(ni)
 
 
+def _qp(session, P, q, A, l, u):
+    """One subproblem through a host solver session, or None if it has no usable solution.
+    The bridge's input checks (`solve_qp`) are skipped: P is the eigenvalue-modified
+    Hessian, positive definite by construction (`subproblem._convexify_blocks`), so only the
+    finiteness of the model's values is tested (a NaN from f, g or h is a failed QP, as the
+    bridge's INVALID_INPUT was)."""
+    if not (np.isfinite(P).all() and np.isfinite(A).all() and np.isfinite(q).all()
+            and ((l <= u) & (l < INF) & (u > -INF)).all()):
+        return None
+    r = session.solve(P, q, A, l, u)
+    return r if usable(int(r.status)) else None
+
+
 def _solve(ocp: OCP, x0, params, bounds: Bounds, guess, s: SQPSettings,
-           params_batched: bool) -> SQPResult:
+           params_batched: bool, num_problems: int | None = None) -> SQPResult:
     start = time.perf_counter()
     dtype = jnp.result_type(jnp.zeros(()).dtype)
+    npdt = np.dtype(dtype)
     x0 = np.asarray(x0, np.float64)
     B = x0.shape[0]
     z = _initial(ocp, x0, bounds, guess)
     bounds = Bounds(*(jnp.asarray(a, dtype) for a in bounds))
     x0j = jnp.asarray(x0, dtype)
-    build = batched_builder(ocp, False, s.hess_reg, s.max_step, params_batched)
-    build_el = batched_builder(ocp, True, s.hess_reg, s.max_step, params_batched)
+    build = batched_builder(ocp, s.hess_reg, s.max_step, params_batched)
     merit = batched_merit(ocp, params_batched)
-    alphas = jnp.asarray(0.5 ** np.arange(s.line_search_steps), dtype)
+    alph = 0.5 ** np.arange(s.line_search_steps)
+    alphas = jnp.asarray(alph, dtype)
     leaves, tree = jax.tree.flatten(params)
     p_shapes = tuple((np.shape(a)[1:] if params_batched else np.shape(a),
                       jnp.asarray(a).dtype) for a in leaves)
     ne, ni = _sizes(ocp, (tree, p_shapes), dtype)
     nz = z.shape[1]
+    session = as_solver(s.backend, s.qp_settings).session()
+    session_el = (session if s.backend != "daqp" else
+                  as_solver(ELASTIC_BACKEND, None).session())
 
     y_eq = np.zeros((B, ne))
     y_in = np.zeros((B, ni))
     mu = np.full(B, float(s.mu0))
-    rho = np.full(B, float(s.elastic_penalty))
+    rho = float(s.elastic_penalty)
     status = np.full(B, int(NLPStatus.NOT_RUN), np.int32)
     iters = np.zeros(B, np.int32)
     viol = np.full(B, np.inf)
     stall = np.zeros(B, np.int32)
+    el_run = np.zeros(B, np.int32)          # elastic iterations in a row
+    el_limit = s.max_iter + 1 if s.elastic_limit is None else s.elastic_limit
     ls_fail = np.zeros(B, np.int32)
     active = np.ones(B, bool)
-    Fval = np.full(B, np.nan)
+    if num_problems is not None:            # padding slots: never solved (NOT_RUN)
+        active[num_problems:] = False
 
     for _ in range(s.max_iter):
         if not active.any():
             break
-        args = (jnp.asarray(z, dtype), jnp.asarray(y_eq, dtype), jnp.asarray(y_in, dtype),
-                x0j, params, bounds, jnp.asarray(rho, dtype))
-        P, q, A, l, u, lin = jax.device_get(build(*args))
+        P, q, A, l, u, lin = unpack_qp(np.asarray(build(z.astype(npdt), y_eq.astype(npdt),
+                                                        y_in.astype(npdt), x0j, params,
+                                                        bounds)), nz, ne, ni)
         d = np.zeros((B, nz))
         elastic = np.zeros(B, bool)
-        need_el = []
         for b in np.nonzero(active)[0]:
             viol[b] = lin.max_violation[b]
-            Fval[b] = lin.F[b]
-            r = solve_qp(P[b], q[b], A[b], l[b], u[b], backend=s.backend,
-                         settings=s.qp_settings, check=False)
             iters[b] += 1
-            if usable(int(r.status)):
+            r = _qp(session, P[b], q[b], A[b], l[b], u[b])
+            if r is not None:
                 d[b] = r.x
-                y_eq[b], y_in[b] = r.y[:ne], r.y[ne:ne + ni]
-            else:
-                need_el.append(b)
-        if need_el:
-            Pe, qe, Ae, le, ue, _ = jax.device_get(build_el(*args))
-            for b in need_el:
-                r = solve_qp(Pe[b], qe[b], Ae[b], le[b], ue[b], backend=s.backend,
-                             settings=s.qp_settings, check=False)
-                if usable(int(r.status)):
-                    d[b] = r.x[:nz]
-                    y_eq[b], y_in[b] = r.y[:ne], r.y[ne:ne + ni]
-                    elastic[b] = True
-                else:
+            else:          # inconsistent linearisation: the elastic QP, from the same pieces
+                r = _qp(session_el, *elastic_qp(P[b], q[b], A[b], l[b], u[b], ne, ni, rho))
+                if r is None:
                     status[b] = int(NLPStatus.QP_FAILED)
                     active[b] = False
+                    continue
+                d[b] = r.x[:nz]
+                elastic[b] = True
+            y_eq[b], y_in[b] = r.y[:ne], r.y[ne:ne + ni]
 
         # convergence / infeasibility tests at the current iterate
+        el_run = np.where(elastic, el_run + 1, 0)
         step = np.max(np.abs(d), axis=1)
         zscale = np.maximum(1.0, np.max(np.abs(z), axis=1))
         small = step <= s.tol_step * zscale
@@ -334,7 +372,8 @@ def _solve(ocp: OCP, x0, params, bounds: Bounds, guess, s: SQPSettings,
             if small_or_kkt[b] and viol[b] <= s.tol_feas * zscale[b]:
                 status[b] = int(NLPStatus.CONVERGED)
                 active[b] = False
-            elif elastic[b] and viol[b] > s.tol_feas * zscale[b] and small[b]:
+            elif elastic[b] and viol[b] > s.tol_feas * zscale[b] and (
+                    small[b] or el_run[b] >= el_limit):
                 status[b] = int(NLPStatus.INFEASIBLE)
                 active[b] = False
         if not active.any():
@@ -352,10 +391,9 @@ def _solve(ocp: OCP, x0, params, bounds: Bounds, guess, s: SQPSettings,
         v1 = np.sum(np.abs(c_lin), axis=1) + np.sum(np.maximum(g_lin, 0.0), axis=1)
         D = np.einsum("bi,bi->b", lin.grad, d) + mu * (v1 - v0)
         D = np.minimum(D, 0.0)
-        phi, mviol = jax.device_get(merit(jnp.asarray(z, dtype), jnp.asarray(d, dtype), alphas,
-                                          jnp.asarray(mu, dtype), x0j, params))
+        phi, mviol = np.moveaxis(np.asarray(merit(z.astype(npdt), d.astype(npdt), alphas,
+                                                  mu.astype(npdt), x0j, params)), 1, 0)
         phi0 = lin.F + mu * v0
-        alph = np.asarray(alphas)
         ok = phi <= phi0[:, None] + s.armijo * alph[None, :] * D[:, None] + \
             1e-12 * np.maximum(1.0, np.abs(phi0))[:, None]
         for b in np.nonzero(active)[0]:
@@ -381,11 +419,11 @@ def _solve(ocp: OCP, x0, params, bounds: Bounds, guess, s: SQPSettings,
 
     status[active] = int(NLPStatus.MAX_ITER)
     # values at the returned iterate
-    zj = jnp.asarray(z, dtype)
-    fin = jax.device_get(merit(zj, jnp.zeros_like(zj), alphas[:1], jnp.zeros(B, dtype), x0j,
-                               params))
-    Fval = fin[0][:, 0]
-    viol = fin[1][:, 0]
+    zn = z.astype(npdt)
+    fin = np.asarray(merit(zn, np.zeros_like(zn), alph[:1].astype(npdt), np.zeros(B, npdt),
+                           x0j, params))
+    Fval = fin[:, 0, 0]
+    viol = fin[:, 1, 0]
     nx, nu = (ocp.N + 1) * ocp.n, ocp.N * ocp.m
     x = z[:, :nx].reshape(B, ocp.N + 1, ocp.n)
     u = z[:, nx:nx + nu].reshape(B, ocp.N, ocp.m)
