@@ -45,12 +45,19 @@ def _instance(rng):
 @pytest.mark.parametrize("seed", [0, 1, 2] + [pytest.param(s, marks=pytest.mark.slow)
                                              for s in (3, 4, 5)])
 def test_sqp_matches_ipopt_on_random_dubins_instances(seed):
+    check_matches_ipopt(seed)
+
+
+def check_matches_ipopt(seed, settings=None):
+    """Our SQP (`settings`, default SQPSettings()) and IPOPT from the same guess on the
+    random instance `seed`."""
     rng = np.random.default_rng(seed)
     x0, p, gx, gu = _instance(rng)
     ocp = quadratic_dubins_ocp(N)
     b = make_bounds(ocp, u_lb=U_LB, u_ub=U_UB)
+    kw = {} if settings is None else {"settings": settings}
     r = solve_ocp(ocp, x0, {k: jnp.asarray(v) for k, v in p.items()}, b,
-                  Guess(gx, gu, np.zeros(0)))
+                  Guess(gx, gu, np.zeros(0)), **kw)
     assert r.status == NLPStatus.CONVERGED, NLPStatus(int(r.status)).name
     xi, ui, fi, ok, _ = IpoptDubins(N).solve(x0, p, gx, gu)
     assert ok

@@ -12,8 +12,14 @@ from jlmpc.nlp.dubins import quadratic_dubins_ocp
 from jlmpc.nlp.subproblem import _convexify, _convexify_blocks, stage_blocks
 
 casadi = pytest.importorskip("casadi")
-from jlmpc.nlp.reference import IpoptDubins  # noqa: E402
-from tests.nlp.test_sqp import U_LB, U_UB, N, _instance, _terminal_point_ocp  # noqa: E402
+from tests.nlp.test_sqp import (  # noqa: E402
+    U_LB,
+    U_UB,
+    N,
+    _instance,
+    _terminal_point_ocp,
+    check_matches_ipopt,
+)
 
 DAQP = SQPSettings(backend="daqp")
 
@@ -21,18 +27,7 @@ DAQP = SQPSettings(backend="daqp")
 @pytest.mark.parametrize("seed", range(3))
 def test_daqp_backend_matches_ipopt(seed):
     """The same tolerances as the Clarabel test (tests/nlp/test_sqp.py)."""
-    rng = np.random.default_rng(seed)
-    x0, p, gx, gu = _instance(rng)
-    ocp = quadratic_dubins_ocp(N)
-    b = make_bounds(ocp, u_lb=U_LB, u_ub=U_UB)
-    r = solve_ocp(ocp, x0, {k: jnp.asarray(v) for k, v in p.items()}, b,
-                  Guess(gx, gu, np.zeros(0)), settings=DAQP)
-    assert r.status == NLPStatus.CONVERGED, NLPStatus(int(r.status)).name
-    xi, ui, fi, ok, _ = IpoptDubins(N).solve(x0, p, gx, gu)
-    assert ok
-    assert abs(r.objective - fi) <= 1e-7 * max(1.0, abs(fi))
-    assert np.abs(r.x - xi).max() <= 1e-5
-    assert np.abs(r.u - ui).max() <= 1e-5
+    check_matches_ipopt(seed, DAQP)
 
 
 @pytest.mark.parametrize("limit", [None, 4])
