@@ -28,9 +28,8 @@ import numpy as np
 
 from jlmpc.condensed import Condensed
 from jlmpc.policies._host import FTOCPSolution
-from jlmpc.solvers import Status
+from jlmpc.solvers import DAQP_INF, Status
 
-_DAQP_INF = 1e30
 _TOL = 1e-10
 _PRIMAL_TOL = 1e-9   # relative to |b|_inf, as Clarabel's primal residual (there: 1e-8)
 
@@ -99,7 +98,7 @@ class HostFacetLMPC:
         if self.model is None:
             self.model = daqp.Model()
             self.model.settings = {"primal_tol": 1e-9}
-            flag, _ = self.model.setup(self.Hw, gw, self.M, b, np.full(b.shape, -_DAQP_INF),
+            flag, _ = self.model.setup(self.Hw, gw, self.M, b, np.full(b.shape, -DAQP_INF),
                                        np.zeros(b.shape, np.intc))
             if flag < 0:
                 self.model = None
