@@ -76,25 +76,44 @@ class VelocityModels(NamedTuple):
     neighbours: jax.Array
 
 
-def kth_smallest(d, k: int):
-    """Exact k-th smallest entry along the last axis of d [..., W] (entries >= 0, +inf
-    allowed), by bisection on the IEEE-754 bit pattern (monotone for non-negative floats):
-    64 counting passes, no sort. XLA's CPU top_k/sort at W = 640, k = 80 cost ~1-2 ms here;
-    this ~0.3 ms. -> [...]."""
-    ibits = jnp.int64 if d.dtype == jnp.float64 else jnp.int32
-    nbits = 64 if d.dtype == jnp.float64 else 32
-    bits = jax.lax.bitcast_convert_type(d, ibits)
-    lo = jnp.zeros(d.shape[:-1], ibits)
-    hi = jnp.full(d.shape[:-1], jnp.iinfo(ibits).max, ibits)
+def _bisect_count(w, k, nbits: int, where=None):
+    """The smallest t in [0, 2^nbits - 1] with #{w <= t (and `where`)} >= k, per row of the
+    non-negative integers w [..., W] (k [...] or an int): nbits counting passes."""
+    lo = jnp.zeros(w.shape[:-1], w.dtype)
+    hi = jnp.full(w.shape[:-1], 2 ** nbits - 1, w.dtype)
 
     def body(_, c):
         lo, hi = c
         mid = lo + (hi - lo) // 2
-        big = jnp.sum(bits <= mid[..., None], axis=-1) >= k
+        le = w <= mid[..., None]
+        big = jnp.sum(le if where is None else le & where, axis=-1) >= k
         return jnp.where(big, lo, mid + 1), jnp.where(big, mid, hi)
 
-    lo, _ = jax.lax.fori_loop(0, nbits, body, (lo, hi), unroll=4)
-    return jax.lax.bitcast_convert_type(lo, d.dtype)
+    return jax.lax.fori_loop(0, nbits, body, (lo, hi))[0]
+
+
+def kth_smallest(d, k: int):
+    """Exact k-th smallest entry along the last axis of d [..., W] (entries >= 0, +inf
+    allowed), by bisection on the IEEE-754 bit pattern (monotone for non-negative floats),
+    no sort: float32 in 31 counting passes; float64 in two stages of 32-bit words, the high
+    word's 31 passes, then the low word's 32 among the entries of that high word, skipped when
+    every row has one such entry (typical for distances). XLA's CPU top_k/sort at W = 640,
+    k = 80 cost ~1-2 ms here; the 64 passes over the 64-bit pattern 0.21 ms; this ~0.12 ms.
+    -> [...]."""
+    if d.dtype != jnp.float64:
+        bits = jax.lax.bitcast_convert_type(d, jnp.int32)
+        return jax.lax.bitcast_convert_type(_bisect_count(bits, k, 31), d.dtype)
+    bits = jax.lax.bitcast_convert_type(d, jnp.int64)
+    high = (bits >> 32).astype(jnp.int32)                    # >= 0: the sign bit is 0
+    low = (bits & 0xFFFFFFFF).astype(jnp.uint32)
+    th = _bisect_count(high, k, 31)
+    bucket = high == th[..., None]
+    k_low = k - jnp.sum(high < th[..., None], axis=-1)       # rank inside the bucket, >= 1
+    tl = jax.lax.cond(jnp.all(jnp.sum(bucket, axis=-1) == 1),
+                      lambda: jnp.max(jnp.where(bucket, low, jnp.uint32(0)), axis=-1),
+                      lambda: _bisect_count(low, k_low, 32, bucket))
+    out = (th.astype(jnp.int64) << 32) | tl.astype(jnp.int64)
+    return jax.lax.bitcast_convert_type(out, d.dtype)
 
 
 def spd_solve(G, r):

@@ -31,13 +31,23 @@ def test_epanechnikov():
     np.testing.assert_allclose(epanechnikov(u), np.where(np.abs(u) < 1, 0.75 * (1 - u**2), 0))
 
 
-def test_kth_smallest_matches_sort():
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_kth_smallest_matches_sort(dtype):
     d = RNG.random((7, 300))
     d[0, :5] = np.inf
     d[1, 10:20] = 0.25          # ties
+    d[2] = 1.0 + 2.3e-16 * RNG.integers(0, 40, 300)   # float64: one high 32-bit word
+    d[3] = 0.0
+    d[4, :150] = np.inf         # the k-th may be +inf
+    d = d.astype(dtype)
     for k in (1, 17, 80, 290):
-        np.testing.assert_array_equal(np.asarray(kth_smallest(jnp.asarray(d), k)),
-                                      np.sort(d, axis=-1)[:, k - 1])
+        got = np.asarray(jax.jit(kth_smallest, static_argnums=1)(jnp.asarray(d), k))
+        assert got.dtype == dtype
+        np.testing.assert_array_equal(got, np.sort(d, axis=-1)[:, k - 1])
+    # every row's bucket of one entry: the float64 path that skips the low word's passes
+    e = RNG.random((5, 200)).astype(dtype)
+    np.testing.assert_array_equal(np.asarray(kth_smallest(jnp.asarray(e), 80)),
+                                  np.sort(e, axis=-1)[:, 79])
 
 
 def test_safe_set_against_brute_force():
