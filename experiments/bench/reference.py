@@ -14,6 +14,14 @@ and runs, alternating, `runs` times each:
   (CasADi + IPOPT, 6 iterations) beside `jlmpc run ch4-dubins` (10 iterations, Table 4.1):
   whole command, closed-loop steps, and time per step (theirs: the LMPC solve times the
   script itself stores in storedData/meanTimeLMPC_P_40.txt; ours: step_time_s);
+* `obstacle`: the same `main.py` of the authors (it is Section 5.6.1's time-varying LMPC:
+  `safeSetOption='timeVarying'`, P = 40 data points of the last l = 3 iterations, 6
+  iterations) beside `jlmpc run ch5-obstacle` (the three policies of Figures 5.5-5.6,
+  (P, i) = (8, 1), (10, 2), (40, 3), 8 iterations each): whole command, steps, and time per
+  step (theirs as for `dubins`; ours: the mean over the steps of our P = 40, i = 3 policy,
+  their configuration, from results.json's per-iteration `mean_step_ms` weighted by T^j, as
+  ch5-obstacle stores no per-step times; "steps" are that policy's, the whole command's
+  per-step time divides by the steps of all three);
 * `racing` (needs `--racing`, a clone of https://github.com/urosolia/RacingLMPC): their
   `src/main.py` (PID, MPC, TV-MPC laps, then `--racing-laps` LMPC laps; OSQP) with its
   `LMPC.solve` timed (sys-ID + QP build + solve, one control step) beside
@@ -24,8 +32,10 @@ Edits to the copy (each must apply, else the script stops and names it):
 
 * LinearLMPC/main.py: `matplotlib.use('TkAgg')` -> `'Agg'` (no display); the two timing
   prints (measurement only);
-* the Dubins folder: Python 2 `print x` statements -> `print(x)`; tabs expanded to 8 columns
-  (Python 2's rule, so the indentation means what it meant; Python 3 rejects the mix);
+* the Dubins folder (`dubins` and `obstacle`): Python 2 `print x` statements -> `print(x)`;
+  tabs expanded to 8 columns (Python 2's rule, so the indentation means what it meant;
+  Python 3 rejects the mix); nothing else (its `main.py` sets no matplotlib backend, draws
+  nothing, and times each `lmpc.solve` itself);
 * RacingLMPC's src: a dataclass field default `np.array((n, n))` -> None (Python 3.11
   rejects mutable defaults; the field is always set), NumPy 2's `int()` of a 1-element array
   (`[0]` -> `[0][0]`) and `array == []` (-> `len(...) == 0`); `Laps = 40 + numSS_it` ->
@@ -39,7 +49,7 @@ with an empty JAX compilation cache (cold, reported apart) that the timed runs t
 below 1 is faster.
 
     python -m experiments.bench.reference --lmpc /path/to/LMPC \\
-        --python /path/to/venv-with-cvxpy-ecos-casadi/bin/python [--only clqr dubins]
+        --python /path/to/venv-with-cvxpy-ecos-casadi/bin/python [--only clqr dubins obstacle]
 
 The reference interpreter needs numpy, scipy, matplotlib, cvxpy, ecos, casadi and dill.
 """
@@ -63,6 +73,9 @@ ROOT = Path(__file__).resolve().parents[2]
 
 CLQR_DIR = "LinearLMPC"
 DUBINS_DIR = "NonlinearLMPC/DubinsObstacleAvoidance_SampledSafeSet"
+#: The configuration of the authors' Dubins main.py (LMPC(ftocp, l=3, P=40)): our ch5-obstacle
+#: policy compared with it per step.
+OBSTACLE_POLICY = (40, 3)
 LOOP_TAG = "JLMPC_BENCH loop_s"
 
 CLQR_EDITS = [
@@ -129,7 +142,8 @@ def python3_prints(text: str) -> str:
 
 def prepare(clone: Path, tmp: Path, which: str, racing_laps: int = 3) -> Path:
     """A patched copy of the workload's folder of the clone; returns the folder to run in."""
-    sub = {"clqr": CLQR_DIR, "dubins": DUBINS_DIR, "racing": "src"}[which]
+    sub = {"clqr": CLQR_DIR, "dubins": DUBINS_DIR, "obstacle": DUBINS_DIR,
+           "racing": "src"}[which]
     src = clone / sub
     if not (src / "main.py").is_file():
         repo = "RacingLMPC" if which == "racing" else "LMPC"
@@ -150,7 +164,7 @@ def prepare(clone: Path, tmp: Path, which: str, racing_laps: int = 3) -> Path:
         if old not in text:
             raise EditError(f"{track}: expected {old!r}; is this urosolia/RacingLMPC?")
         track.write_text(text.replace(old, "i = int(np.where(np.squeeze(index))[0][0])"))
-    else:
+    else:                                                # dubins, obstacle
         for f in dst.glob("*.py"):
             f.write_text(python3_prints(f.read_text()))
     return dst
@@ -178,7 +192,7 @@ def reference_run(which: str, folder: Path, python: str, env, timeout) -> dict:
         if m:
             r.update(step_s=float(m.group(1)), mean_step_s=float(m.group(2)),
                      steps=int(m.group(3)))
-    else:
+    else:                                                # dubins, obstacle
         steps = out.count("State trajectory at time")
         rows = [list(map(float, ln.split())) for ln in
                 (folder / "storedData" / "meanTimeLMPC_P_40.txt").read_text().splitlines()
@@ -200,19 +214,48 @@ def ours_run(which: str, out: Path, env, timeout, extra) -> dict:
         return {"wall_s": wall, "step_s": osqp["total"]["median_ms"] / 1e3,
                 "mean_step_s": osqp["total"]["mean_ms"] / 1e3,
                 "steps": osqp["total"]["n"]}
-    name = "ch4-clqr" if which == "clqr" else "ch4-dubins"
+    name = {"clqr": "ch4-clqr", "dubins": "ch4-dubins", "obstacle": "ch5-obstacle"}[which]
     wall, _ = _run([sys.executable, "-m", "experiments.cli", "run", name, "--out", str(out),
                     "--quiet", *extra], ROOT, env, timeout)
     res = json.loads((out / "results.json").read_text())
     r = {"wall_s": wall}
     if which == "clqr":
         r["loop_s"] = res["learning_wall_time_warm_s"]
+    elif which == "obstacle":
+        r.update(tv_steps(res["runs"]))
+        r["wall_per_step_s"] = wall / r["steps_all"] if r["steps_all"] else None
     else:
         st = res["step_time_s"]
         r.update(steps=len(st), durations=res["iteration_durations"],
                  per_step_s=statistics.mean(st), median_step_s=statistics.median(st),
                  wall_per_step_s=wall / len(st))
     return r
+
+
+def _tv_solve_s(run) -> tuple[float, int]:
+    """(seconds of policy evaluation, steps) of one ch5 configuration of results.json: the
+    per-iteration mean step time times T^j (iterations 1..; run["steps"][0] is the first
+    feasible trajectory)."""
+    steps = run["steps"][1:]
+    return sum(m * 1e-3 * T for m, T in zip(run["mean_step_ms"], steps) if m is not None), \
+        sum(steps)
+
+
+def tv_steps(runs) -> dict:
+    """Steps and time per step of ch5-obstacle's results.json `runs`: of the configuration
+    of the authors' main.py (OBSTACLE_POLICY, else the last one), and of all of them."""
+    match = next((r for r in runs if (r["P"], r["i"]) == OBSTACLE_POLICY), runs[-1])
+    solve, steps = _tv_solve_s(match)
+    both = [_tv_solve_s(r) for r in runs]
+    solve_all, steps_all = sum(s for s, _ in both), sum(n for _, n in both)
+    last = match["median_step_ms"][-1] if match["median_step_ms"] else None
+    return {"policy": [match["P"], match["i"]], "steps": steps,
+            "durations": match["steps"][1:], "solve_s": solve,
+            "per_step_s": solve / steps if steps else None,
+            "last_median_step_s": None if last is None else last * 1e-3,
+            "learn_s": match["wall_s"], "steps_all": steps_all,
+            "per_step_all_s": solve_all / steps_all if steps_all else None,
+            "durations_by_policy": {f"P={r['P']} i={r['i']}": r["steps"] for r in runs}}
 
 
 def _median(runs, key):
@@ -234,7 +277,7 @@ def compare(which: str, args, tmp: Path) -> dict:
         for e in (ref_env, ours_env):
             e["OPENBLAS_NUM_THREADS"] = e["OMP_NUM_THREADS"] = "1"
     extra = {"clqr": args.clqr_args, "dubins": args.dubins_args,
-             "racing": args.racing_args}[which]
+             "obstacle": args.obstacle_args, "racing": args.racing_args}[which]
     print(f"[{which}] ours, cold compilation cache ...", flush=True)
     cold = ours_run(which, tmp / f"ours-{which}", ours_env, args.timeout, extra)
     ref, ours = [], []
@@ -245,6 +288,7 @@ def compare(which: str, args, tmp: Path) -> dict:
               f"{ours[-1]['wall_s']:.2f} s", flush=True)
     keys = {"clqr": ["wall_s", "loop_s"],
             "dubins": ["wall_s", "per_step_s", "wall_per_step_s", "steps"],
+            "obstacle": ["wall_s", "per_step_s", "wall_per_step_s", "steps"],
             "racing": ["step_s", "mean_step_s"]}[which]
     summary = {}
     for key in keys:
@@ -273,8 +317,9 @@ def main(argv=None) -> dict:
                    help="LMPC laps of the authors' racing main (theirs: 40)")
     p.add_argument("--racing-args", type=shlex.split, default=[],
                    help="extra arguments of experiments.bench.racing_step, one string")
-    p.add_argument("--only", nargs="+", choices=["clqr", "dubins", "racing"], default=None,
-                   help="default: clqr and dubins, and racing when --racing is given")
+    p.add_argument("--only", nargs="+", choices=["clqr", "dubins", "obstacle", "racing"],
+                   default=None, help="default: clqr, dubins and obstacle, and racing when "
+                                      "--racing is given")
     p.add_argument("--runs", type=int, default=3)
     p.add_argument("--timeout", type=float, default=1800.0, help="seconds per run")
     p.add_argument("--single-thread", action="store_true",
@@ -283,13 +328,16 @@ def main(argv=None) -> dict:
                    help="extra arguments of jlmpc run ch4-clqr, one string")
     p.add_argument("--dubins-args", type=shlex.split, default=[],
                    help="extra arguments of jlmpc run ch4-dubins, one string")
+    p.add_argument("--obstacle-args", type=shlex.split, default=[],
+                   help="extra arguments of jlmpc run ch5-obstacle, one string")
     p.add_argument("--out", type=Path, default=Path("results/bench/reference.json"))
     args = p.parse_args(argv)
     args.lmpc = args.lmpc.expanduser().resolve()
     if args.racing is not None:
         args.racing = args.racing.expanduser().resolve()
     if args.only is None:
-        args.only = ["clqr", "dubins"] + (["racing"] if args.racing is not None else [])
+        args.only = ["clqr", "dubins", "obstacle"] + (["racing"] if args.racing is not None
+                                                      else [])
     from experiments.bench._machine import machine
 
     out = {"machine": machine(), "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
@@ -308,6 +356,10 @@ def main(argv=None) -> dict:
             print(f"{which + ': ' + labels[key]:34s} {_fmt(a):>10s} {_fmt(b):>10s} {_fmt(r):>8s}")
         print(f"{which + ': ours, cold JAX cache (s)':34s} {'':>10s} "
               f"{res['ours_cold_cache']['wall_s']:>10.4g}")
+        if which == "obstacle":
+            a, b = res["authors_runs"][-1], res["ours_runs"][-1]
+            print(f"  T^j, last run: authors {a['durations']}; ours, P={b['policy'][0]} "
+                  f"i={b['policy'][1]}: {b['durations']} (all: {b['durations_by_policy']})")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=2) + "\n")
     print(f"wrote {args.out}")
