@@ -2,7 +2,7 @@
 
 import pytest
 
-from experiments.bench.reference import EditError, prepare, python3_prints
+from experiments.bench.reference import EditError, prepare, python3_prints, tv_steps
 
 
 def test_python3_prints_and_tabs():
@@ -46,3 +46,40 @@ def test_prepare_racing_edits(tmp_path):
     assert "LMPC.solve = _jt_timed" in main and "JLMPC_BENCH lmpc_step_s" in main
     compile(main, "main.py", "exec")
     assert "[0][0])" in (dst / "fnc" / "simulator" / "Track.py").read_text()
+
+
+def test_prepare_obstacle_python3_copy(tmp_path):
+    src = tmp_path / "LMPC" / "NonlinearLMPC" / "DubinsObstacleAvoidance_SampledSafeSet"
+    src.mkdir(parents=True)
+    main = ("import datetime\ndef main():\n\tfor t in range(2):\n"
+            "\t\tprint \"State trajectory at time \", t\n\tprint\n")
+    (src / "main.py").write_text(main)
+    (src / "LMPC.py").write_text("class LMPC(object):\n\tdef solve(self):\n"
+                                 "\t\tprint \"Open Loop Cost:\", 1\n")
+    (src / "readmeFigures").mkdir()
+    (src / "readmeFigures" / "a.png").write_bytes(b"png")
+    dst = prepare(tmp_path / "LMPC", tmp_path / "tmp", "obstacle")
+    assert dst.name == "obstacle" and not (dst / "readmeFigures" / "a.png").exists()
+    for f in ("main.py", "LMPC.py"):
+        text = (dst / f).read_text()
+        assert "\t" not in text and "print \"" not in text
+        compile(text, f, "exec")
+    assert (src / "main.py").read_text() == main                      # the clone untouched
+    with pytest.raises(SystemExit, match="urosolia/LMPC"):
+        prepare(tmp_path / "elsewhere", tmp_path / "tmp2", "obstacle")
+
+
+def test_tv_steps_of_ch5_results():
+    def run(P, i, steps, mean_ms, median_ms):
+        return {"P": P, "i": i, "steps": steps, "mean_step_ms": mean_ms,
+                "median_step_ms": median_ms, "wall_s": 1.0}
+
+    runs = [run(8, 1, [39, 20, 17], [10.0, 10.0], [9.0, 9.0]),
+            run(40, 3, [39, 17, 16], [100.0, 50.0], [90.0, 40.0])]
+    r = tv_steps(runs)
+    assert r["policy"] == [40, 3] and r["steps"] == 33 and r["durations"] == [17, 16]
+    assert r["per_step_s"] == pytest.approx((17 * 0.1 + 16 * 0.05) / 33)
+    assert r["last_median_step_s"] == pytest.approx(0.04)
+    assert r["steps_all"] == 70
+    assert r["per_step_all_s"] == pytest.approx((37 * 0.01 + 17 * 0.1 + 16 * 0.05) / 70)
+    assert tv_steps(runs[:1])["policy"] == [8, 1]             # no P=40, i=3: the last one
