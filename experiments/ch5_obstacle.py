@@ -108,7 +108,10 @@ def run(args) -> dict:
     ua = np.asarray(r["u_final"])[:, 1]
     first_brake = int(np.argmax(ua < 0)) if np.any(ua < 0) else len(ua)
     ratios = [round(q["median_step_ms"][-1] / q["median_step_ms"][0], 2) for q in runs]
-    flat = all(q["problems_per_step"][-1] == q["problems_per_step"][0] for q in runs)
+    # the unmasked candidates of SS_{t+N,P}^{j-1,l} (+ N arrivals) per step: bounded by
+    # N + P i + goal vertices whatever j, and steady once the stored iterations are
+    tail = min(3, iterations)
+    steady = all(len(set(q["problems_per_step"][-tail:])) == 1 for q in runs)
     rows += [
         row("first feasible trajectory (steps)", len(x0) - 1, THESIS["first_steps"], Equal(),
             "a = 1 for 3 steps, heading +-pi/3, a = -1 for the last 3"),
@@ -118,13 +121,17 @@ def run(args) -> dict:
             [q["median_step_ms"][-1] for q in runs],
             note="per configuration (Figure 5.6: grows with P, flat in j); batch of "
                  + ", ".join(f"{q['problems_per_step'][-1]:.0f}" for q in runs)
-                 + " problems per step, one vmapped LM call"),
-        row("problems per step flat in the iteration index", flat,
+                 + " problems per step (mean, last iteration), one vmapped LM call"),
+        row("problems per step steady in the iteration index", steady,
             "converges to a steady value",
-            Holds(flat, "the number of FTOCPs per step (the work of a step) is the same in "
-                        "the last iteration as in the first, per configuration"),
-            f"median step time last / first iteration: {ratios} (wall time, load-dependent)"
-            if flat else "the work per step grows with the iterations"),
+            Holds(steady, f"the number of FTOCPs per step (the work of a step: the N arrivals "
+                          f"and the unmasked terminal candidates) is the same in the last "
+                          f"{tail} iterations, per configuration"),
+            "mean problems per step by iteration: "
+            + "; ".join(f"P={q['P']} i={q['i']}: "
+                        + ", ".join(f"{v:.1f}" for v in q["problems_per_step"]) for q in runs)
+            + f"; median step time last / first iteration: {ratios} (wall time, "
+              "load-dependent)"),
     ]
     return {"comparison": rows, "runs": summary(runs), "progress": progress,
             "thesis": THESIS,

@@ -60,7 +60,7 @@ class TVLMPC:
     tol: float = 1e-8
     sqp: SQPSettings = SQPSettings(max_iter=200, tol_feas=1e-7)
     progress: float = 0.0
-    progress_sqp: SQPSettings = SQPSettings(max_iter=50, tol_feas=1e-10)
+    progress_sqp: SQPSettings = SQPSettings(max_iter=50, tol_feas=1e-10, backend="daqp")
 
     def __post_init__(self):
         p = self.progress
@@ -149,37 +149,51 @@ def refine_plan(policy: TVLMPC, x, u, lo, hi, arrival):
     return (ur if ok else np.asarray(u)), ok, detail
 
 
+def _batch_rows(valid, minimum: int = 8):
+    """The rows of a candidate batch to solve: the valid ones (indices [V]), padded with
+    repeats of the first to a power of two >= V (at least `minimum`, at most the batch), so
+    that the vmapped LM compiles a few batch sizes and solves no masked candidate.
+    -> (valid indices [V], padded indices [S])."""
+    idx = np.flatnonzero(valid)
+    size = min(len(valid), max(minimum, 1 << max(len(idx) - 1, 0).bit_length()))
+    return idx, np.concatenate([idx, np.full(size - len(idx), idx[0], idx.dtype)])
+
+
 def mixed_integer_step(policy: TVLMPC, ss: TVSafeSet, x, u_guess, segment_guess=None) -> Plan:
-    """(5.12): one batched solve of K terminal-point problems + N arrival problems."""
+    """(5.12): one batched solve of the N arrival problems + the valid ones of the K
+    terminal-point problems (the masked slots of SS_{t+N,P}^{j-1,l} are not solved)."""
     pb, N = policy.problem, policy.N
     alo, ahi, aarr, acost = _arrival_batch(policy, x, u_guess)
     K = ss.points.shape[0]
-    lo = jnp.concatenate([alo, ss.points])
-    hi = jnp.concatenate([ahi, ss.points])
-    arrival = jnp.concatenate([aarr, jnp.full((K,), N, jnp.int32)])
-    cost = jnp.concatenate([acost, N + ss.values])
-    valid = jnp.concatenate([jnp.ones((N,), bool), ss.mask])
-    guess = jnp.broadcast_to(jnp.asarray(u_guess), (N + K, N, pb.m))
+    lo = np.concatenate([alo, ss.points])
+    hi = np.concatenate([ahi, ss.points])
+    arrival = np.concatenate([aarr, np.full((K,), N, np.int32)])
+    cost = np.concatenate([acost, N + np.asarray(ss.values)])
+    valid = np.concatenate([np.ones((N,), bool), np.asarray(ss.mask)])
+    guess = np.broadcast_to(np.asarray(u_guess), (N + K, N, pb.m))
     if segment_guess is not None:      # a second warm start per candidate: the stored inputs
                                        # that led into it (x_{k-N}^i .. x_k^i)
-        lo, hi = jnp.concatenate([lo, lo[N:]]), jnp.concatenate([hi, hi[N:]])
-        arrival = jnp.concatenate([arrival, arrival[N:]])
-        cost = jnp.concatenate([cost, cost[N:]])
-        valid = jnp.concatenate([valid, valid[N:]])
-        guess = jnp.concatenate([guess, jnp.asarray(segment_guess)])
-    res = solve_reach(pb, N, jnp.asarray(x), lo, hi, arrival, guess,
+        lo, hi = np.concatenate([lo, lo[N:]]), np.concatenate([hi, hi[N:]])
+        arrival = np.concatenate([arrival, arrival[N:]])
+        cost = np.concatenate([cost, cost[N:]])
+        valid = np.concatenate([valid, valid[N:]])
+        guess = np.concatenate([guess, np.asarray(segment_guess)])
+    idx, rows = _batch_rows(valid)
+    res = solve_reach(pb, N, jnp.asarray(x), jnp.asarray(lo[rows]), jnp.asarray(hi[rows]),
+                      jnp.asarray(arrival[rows]), jnp.asarray(guess[rows]),
                       iters=policy.lm_iters, tol=policy.tol)
-    c = np.where(np.asarray(res.feasible & valid), np.asarray(cost), np.inf)
-    b = int(np.argmin(c))
-    if not np.isfinite(c[b]):
-        return Plan(False, np.asarray(u_guess), np.inf, "none", np.asarray(u_guess), N + K,
-                    f"none of the {N + K} terminal/arrival problems is feasible (best terminal "
-                    f"error {float(np.min(np.asarray(res.terminal_error))):.3g})")
-    u = np.asarray(res.u[b])
+    feasible = np.asarray(res.feasible)[:len(idx)]
+    c = np.where(feasible, cost[idx], np.inf)
+    i = int(np.argmin(c))
+    if not np.isfinite(c[i]):
+        return Plan(False, np.asarray(u_guess), np.inf, "none", np.asarray(u_guess), len(idx),
+                    f"none of the {len(idx)} terminal/arrival problems is feasible (best "
+                    f"terminal error {float(np.min(np.asarray(res.terminal_error))):.3g})")
+    b = int(idx[i])
+    u = np.asarray(res.u[i])
     detail = ""
     if policy.progress > 0:
-        u, _, detail = refine_plan(policy, x, u, np.asarray(lo[b]), np.asarray(hi[b]),
-                                   int(arrival[b]))
+        u, _, detail = refine_plan(policy, x, u, lo[b], hi[b], int(arrival[b]))
         detail = "; " + detail
     if b < N:
         u = _rest_after(u, b + 1)
@@ -189,7 +203,7 @@ def mixed_integer_step(policy: TVLMPC, ss: TVSafeSet, x, u_guess, segment_guess=
         kk = (b - N) % K
         nxt = np.concatenate([u[1:], np.asarray(ss.inputs[kk])[None]])
         kind = "terminal"
-    return Plan(True, u, float(c[b]), kind, nxt, len(c), f"{kind} {b}{detail}")
+    return Plan(True, u, float(c[i]), kind, nxt, len(idx), f"{kind} {b}{detail}")
 
 
 def relaxed_step(policy: TVLMPC, ss: TVSafeSet, x, u_guess) -> Plan:

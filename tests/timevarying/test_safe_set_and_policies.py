@@ -145,3 +145,39 @@ def test_reach_respects_the_obstacle():
     r = solve_reach(p, 6, jnp.asarray(x[10]), inside, inside, jnp.array([6]), jnp.asarray(u[10:16]))
     assert not bool(r.feasible[0])
     assert int(r.status[0]) in (NLPStatus.INFEASIBLE, NLPStatus.MAX_ITER)
+
+
+def test_mixed_integer_step_solves_only_unmasked_candidates():
+    """(5.12) on a batch without the masked slots of SS_{t+N,P}^{j-1,l}: the same argmin,
+    cost and inputs as solving every slot (masked ones included) and masking the costs."""
+    from jlmpc.timevarying import TVLMPC, mixed_integer_step
+    from jlmpc.timevarying.policies import _batch_rows
+
+    idx, rows = _batch_rows(np.array([True, False, True, True, False, False]))
+    assert idx.tolist() == [0, 2, 3] and rows.tolist() == [0, 2, 3, 0, 0, 0]   # min 8, cap 6
+    idx, rows = _batch_rows(np.r_[np.ones(9, bool), np.zeros(40, bool)])
+    assert len(rows) == 16 and set(rows[9:]) == {0}
+    p = dubins_obstacle()
+    x, u = dubins_first_trajectory(p)
+    mem = add_iteration(empty_memory(3, len(x), p.n, p.m), indicator_cost(p.goal), x, u)
+    N, pol = 6, TVLMPC(p, N=6, P=8, num_iterations=2)
+    for t in (0, 30, 36):     # masked: the second iteration's slots (not stored); at 36 the
+        ss = tv_safe_set(mem, t + N, 8, 2, p.goal)   # window past the end (x_T only)
+        if t == 0:                                   # holes before the chosen candidate
+            ss = ss._replace(mask=ss.mask.at[jnp.array([0, 2])].set(False))
+        mask = np.asarray(ss.mask)
+        assert 0 < mask.sum() <= 8
+        guess = np.asarray(u[t:t + N]) if t + N <= len(u) else np.zeros((N, p.m))
+        plan = mixed_integer_step(pol, ss, x[t], guess)
+        assert plan.problems == N + int(mask.sum())
+        lo = jnp.concatenate([jnp.broadcast_to(p.goal.lo, (N, p.n)), ss.points])
+        hi = jnp.concatenate([jnp.broadcast_to(p.goal.hi, (N, p.n)), ss.points])
+        arr = jnp.concatenate([jnp.arange(1, N + 1), jnp.full((len(mask),), N)])
+        r = solve_reach(p, N, jnp.asarray(x[t]), lo, hi, arr, jnp.asarray(guess))
+        cost = np.r_[np.arange(1, N + 1), N + np.asarray(ss.values)]
+        c = np.where(np.asarray(r.feasible) & np.r_[np.ones(N, bool), mask], cost, np.inf)
+        b = int(np.argmin(c))
+        assert plan.feasible and plan.cost == c[b] and plan.detail == f"{plan.kind} {b}"
+        want = np.asarray(r.u[b]) if b >= N else np.where(np.arange(N)[:, None] <= b,
+                                                          np.asarray(r.u[b]), 0.0)
+        np.testing.assert_allclose(plan.u, want, rtol=0, atol=1e-12)
