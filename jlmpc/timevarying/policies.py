@@ -159,9 +159,23 @@ def _batch_rows(valid, minimum: int = 8):
     return idx, np.concatenate([idx, np.full(size - len(idx), idx[0], idx.dtype)])
 
 
-def mixed_integer_step(policy: TVLMPC, ss: TVSafeSet, x, u_guess, segment_guess=None) -> Plan:
-    """(5.12): one batched solve of the N arrival problems + the valid ones of the K
-    terminal-point problems (the masked slots of SS_{t+N,P}^{j-1,l} are not solved)."""
+def _solve_rows(policy: TVLMPC, x, lo, hi, arrival, guess, valid):
+    """The valid rows of one candidate batch, solved as one vmapped LM call (`_batch_rows`):
+    (valid indices [V], feasible [V], the `ReachResult` of the padded rows)."""
+    idx, rows = _batch_rows(valid)
+    res = solve_reach(policy.problem, policy.N, jnp.asarray(x), jnp.asarray(lo[rows]),
+                      jnp.asarray(hi[rows]), jnp.asarray(arrival[rows]),
+                      jnp.asarray(guess[rows]), iters=policy.lm_iters, tol=policy.tol)
+    return idx, np.asarray(res.feasible)[:len(idx)], res
+
+
+def mixed_integer_step(policy: TVLMPC, ss: TVSafeSet, x, u_guess, segment_guess=None,
+                       cost_bound: float = np.inf) -> Plan:
+    """(5.12): the argmin over the N arrival problems and the K terminal-point problems,
+    solved as one batch of the valid ones (the masked slots of SS_{t+N,P}^{j-1,l} are not
+    solved). `cost_bound` (e.g. J^LMPC(x_{t-1}) - 1, which the shifted plan of Theorems 11-13
+    attains): the candidates of cost <= cost_bound are solved first, the others only if none
+    of those is feasible, so the argmin is that of the whole batch whatever the bound."""
     pb, N = policy.problem, policy.N
     alo, ahi, aarr, acost = _arrival_batch(policy, x, u_guess)
     K = ss.points.shape[0]
@@ -178,16 +192,19 @@ def mixed_integer_step(policy: TVLMPC, ss: TVSafeSet, x, u_guess, segment_guess=
         cost = np.concatenate([cost, cost[N:]])
         valid = np.concatenate([valid, valid[N:]])
         guess = np.concatenate([guess, np.asarray(segment_guess)])
-    idx, rows = _batch_rows(valid)
-    res = solve_reach(pb, N, jnp.asarray(x), jnp.asarray(lo[rows]), jnp.asarray(hi[rows]),
-                      jnp.asarray(arrival[rows]), jnp.asarray(guess[rows]),
-                      iters=policy.lm_iters, tol=policy.tol)
-    feasible = np.asarray(res.feasible)[:len(idx)]
+    first = valid & (cost <= cost_bound)
+    if not first.any():
+        first = valid
+    idx, feasible, res = _solve_rows(policy, x, lo, hi, arrival, guess, first)
+    solved = len(idx)
+    if not feasible.any() and (rest := valid & ~first).any():
+        idx, feasible, res = _solve_rows(policy, x, lo, hi, arrival, guess, rest)
+        solved += len(idx)
     c = np.where(feasible, cost[idx], np.inf)
     i = int(np.argmin(c))
     if not np.isfinite(c[i]):
-        return Plan(False, np.asarray(u_guess), np.inf, "none", np.asarray(u_guess), len(idx),
-                    f"none of the {len(idx)} terminal/arrival problems is feasible (best "
+        return Plan(False, np.asarray(u_guess), np.inf, "none", np.asarray(u_guess), solved,
+                    f"none of the {solved} terminal/arrival problems is feasible (best "
                     f"terminal error {float(np.min(np.asarray(res.terminal_error))):.3g})")
     b = int(idx[i])
     u = np.asarray(res.u[i])
@@ -203,7 +220,7 @@ def mixed_integer_step(policy: TVLMPC, ss: TVSafeSet, x, u_guess, segment_guess=
         kk = (b - N) % K
         nxt = np.concatenate([u[1:], np.asarray(ss.inputs[kk])[None]])
         kind = "terminal"
-    return Plan(True, u, float(c[i]), kind, nxt, len(idx), f"{kind} {b}{detail}")
+    return Plan(True, u, float(c[i]), kind, nxt, solved, f"{kind} {b}{detail}")
 
 
 def relaxed_step(policy: TVLMPC, ss: TVSafeSet, x, u_guess) -> Plan:
@@ -274,21 +291,22 @@ def run_tv_iteration(policy: TVLMPC, memory: Memory,
     k = min(N, L - 1)
     u_guess[:k] = np.asarray(memory.u[best, :k])
 
-    def step(u_guess, x, t):
+    def step(state, x, t):          # state: (warm start [N, m], the last plan's cost)
+        u_guess, last_cost = state
         ss = tv_safe_set(memory, t + N, policy.P, n_its, pb.goal)
         if policy.relaxed:
             plan = relaxed_step(policy, ss, x, u_guess)
         else:
             seg = segment_inputs(memory, ss, N) if policy.segment_warm_start else None
-            plan = mixed_integer_step(policy, ss, x, u_guess, seg)
+            plan = mixed_integer_step(policy, ss, x, u_guess, seg, last_cost - 1.0)
         info = StepRecord(plan.cost, plan.kind, plan.problems, plan.detail)
         if not plan.feasible:
-            return None, u_guess, info
-        return plan.u[0], plan.next_guess, info
+            return None, state, info
+        return plan.u[0], (plan.next_guess, plan.cost), info
 
     r = host_rollout(lambda x, u, t: pb.step_np(x, u), step, np.asarray(pb.x_start, float),
-                     max_steps, lambda x: bool(in_goal(pb.goal, jnp.asarray(x))), u_guess,
-                     m=pb.m)
+                     max_steps, lambda x: bool(in_goal(pb.goal, jnp.asarray(x))),
+                     (u_guess, np.inf), m=pb.m)
     ok, message = True, "reached the goal"
     if r.stop == "max_steps":
         ok, message = False, (f"not in the goal after {r.length} steps (T* = {t_star}: "

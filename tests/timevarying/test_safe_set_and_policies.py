@@ -181,3 +181,12 @@ def test_mixed_integer_step_solves_only_unmasked_candidates():
         want = np.asarray(r.u[b]) if b >= N else np.where(np.arange(N)[:, None] <= b,
                                                           np.asarray(r.u[b]), 0.0)
         np.testing.assert_allclose(plan.u, want, rtol=0, atol=1e-12)
+        # a cost bound (Theorems 11-13: J(x_{t-1}) - 1) solves the cheaper candidates first:
+        # the same plan whether the bound is tight, above, or below every feasible cost
+        for bound in (c[b], c[b] + 3.0, c[b] - 0.5, -np.inf):
+            pb_ = mixed_integer_step(pol, ss, x[t], guess, cost_bound=bound)
+            assert (pb_.cost, pb_.detail) == (plan.cost, plan.detail)
+            np.testing.assert_array_equal(pb_.u, plan.u)
+            # below the optimum: the cheaper ones (all infeasible) and then the rest
+            assert pb_.problems == plan.problems if bound < c[b] else \
+                pb_.problems <= plan.problems
