@@ -278,7 +278,8 @@ class TVIterationResult(NamedTuple):
 def run_tv_iteration(policy: TVLMPC, memory: Memory,
                      max_steps: int | None = None) -> TVIterationResult:
     """One closed loop (5.14)/(5.17) from x_S with the safe set of the stored iterations, on
-    `rollouts.host_rollout` (the controller state: the warm start of the inputs)."""
+    `rollouts.host_rollout` (the controller state: the warm start of the inputs and the last
+    plan's cost, the MI LMPC's bound)."""
     pb, N = policy.problem, policy.N
     t_star = int(best_time(memory))
     J = memory.capacity[0]
