@@ -184,8 +184,8 @@ def solve_ocp(ocp: OCP, x0, params=None, bounds: Bounds | None = None,
     """
     bounds = make_bounds(ocp) if bounds is None else bounds
     _check_inputs(ocp, x0, bounds, guess, None, "solve_ocp")
-    one = jax.tree.map(lambda a: jnp.asarray(a)[None], (x0, bounds))
-    g1 = None if guess is None else Guess(*(jnp.asarray(a)[None] for a in guess))
+    one = jax.tree.map(lambda a: np.asarray(a)[None], (x0, bounds))   # host: no eager ops
+    g1 = None if guess is None else Guess(*(np.asarray(a)[None] for a in guess))
     res = _solve(ocp, one[0], params, one[1], g1, settings or SQPSettings(),
                  params_batched=False)
     return SQPResult(*(np.asarray(f)[0] for f in res))

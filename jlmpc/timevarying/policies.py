@@ -125,22 +125,20 @@ def refine_plan(policy: TVLMPC, x, u, lo, hi, arrival):
     feasible plan u [N, m] with progress * sum_k |x_k - proj_goal(x_k)|^2. Returns (u, accepted,
     detail): the refined inputs if their rollout passes the LM certificate, else u."""
     pb, N = policy.problem, policy.N
-    x0 = jnp.asarray(x, float)
+    x0 = np.asarray(x, float)               # host arrays: no eager JAX ops per step
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    _, _, xs = _certificate(pb, N, x0, jnp.asarray(lo), jnp.asarray(hi), arrival,
-                            jnp.asarray(u, float))
+    _, _, xs = _certificate(pb, N, x0, lo, hi, arrival, np.asarray(u, float))
     x_lb = np.broadcast_to(np.asarray(pb.x_lo, float), (N + 1, pb.n)).copy()
     x_ub = np.broadcast_to(np.asarray(pb.x_hi, float), (N + 1, pb.n)).copy()
     x_lb[arrival:], x_ub[arrival:] = lo, hi
     ocp = progress_ocp(pb, N)
     bounds = make_bounds(ocp, x_lb=x_lb, x_ub=x_ub, u_lb=pb.u_lo, u_ub=pb.u_hi)
-    params = {"w": jnp.asarray(float(policy.progress)), "lo": jnp.asarray(pb.goal.lo, float),
-              "hi": jnp.asarray(pb.goal.hi, float)}
+    params = {"w": np.asarray(float(policy.progress)), "lo": np.asarray(pb.goal.lo, float),
+              "hi": np.asarray(pb.goal.hi, float)}
     res = solve_ocp(ocp, x0, params, bounds, Guess(np.asarray(xs), np.asarray(u, float),
                                                    np.zeros((0,))), policy.progress_sqp)
     ur = np.clip(np.asarray(res.u, float), pb.u_lo, pb.u_hi)
-    term, viol, _ = _certificate(pb, N, x0, jnp.asarray(lo), jnp.asarray(hi), arrival,
-                                 jnp.asarray(ur))
+    term, viol, _ = _certificate(pb, N, x0, lo, hi, arrival, ur)
     ok = bool(np.isfinite(ur).all()) and float(term) <= policy.tol and float(viol) <= policy.tol
     st = NLPStatus(int(res.status)).name
     detail = (f"progress re-solve {st} in {int(res.iterations)} SQP iterations, "
@@ -163,9 +161,8 @@ def _solve_rows(policy: TVLMPC, x, lo, hi, arrival, guess, valid):
     """The valid rows of one candidate batch, solved as one vmapped LM call (`_batch_rows`):
     (valid indices [V], feasible [V], the `ReachResult` of the padded rows)."""
     idx, rows = _batch_rows(valid)
-    res = solve_reach(policy.problem, policy.N, jnp.asarray(x), jnp.asarray(lo[rows]),
-                      jnp.asarray(hi[rows]), jnp.asarray(arrival[rows]),
-                      jnp.asarray(guess[rows]), iters=policy.lm_iters, tol=policy.tol)
+    res = solve_reach(policy.problem, policy.N, np.asarray(x, float), lo[rows], hi[rows],
+                      arrival[rows], guess[rows], iters=policy.lm_iters, tol=policy.tol)
     return idx, np.asarray(res.feasible)[:len(idx)], res
 
 
@@ -207,7 +204,7 @@ def mixed_integer_step(policy: TVLMPC, ss: TVSafeSet, x, u_guess, segment_guess=
                     f"none of the {solved} terminal/arrival problems is feasible (best "
                     f"terminal error {float(np.min(np.asarray(res.terminal_error))):.3g})")
     b = int(idx[i])
-    u = np.asarray(res.u[i])
+    u = np.asarray(res.u)[i]
     detail = ""
     if policy.progress > 0:
         u, _, detail = refine_plan(policy, x, u, lo[b], hi[b], int(arrival[b]))
@@ -218,7 +215,7 @@ def mixed_integer_step(policy: TVLMPC, ss: TVSafeSet, x, u_guess, segment_guess=
         kind = "arrival"
     else:
         kk = (b - N) % K
-        nxt = np.concatenate([u[1:], np.asarray(ss.inputs[kk])[None]])
+        nxt = np.concatenate([u[1:], np.asarray(ss.inputs)[kk][None]])
         kind = "terminal"
     return Plan(True, u, float(c[i]), kind, nxt, solved, f"{kind} {b}{detail}")
 
