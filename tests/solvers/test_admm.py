@@ -216,7 +216,7 @@ def test_gradients_match_finite_differences():
             d[2 + 12:] = np.where(fin[2 + 12:], rng.standard_normal(d.size - 14), 0.0)
         other = None
         if name in "lu":
-            other = 3 if name == "l" else 4
+            other = 4 if name == "l" else 3   # the other bound (args: P q A l u)
             d_eq = np.zeros_like(d)
             d_eq[:2] = d[:2]  # x0 rows: l = u move together
 
@@ -224,7 +224,7 @@ def test_gradients_match_finite_differences():
             a = list(args)
             a[k] = v
             if other is not None:  # keep equality rows equal
-                a[other] = a[other] + (v - args[k]) * (np.arange(v.size) < 2)
+                a[other] = a[other] + jnp.where(np.arange(v.size) < 2, v - args[k], 0.0)
             return outs(*a)
 
         num = fd(fun, args[k], d)
