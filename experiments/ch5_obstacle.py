@@ -108,8 +108,9 @@ def run(args) -> dict:
     ua = np.asarray(r["u_final"])[:, 1]
     first_brake = int(np.argmax(ua < 0)) if np.any(ua < 0) else len(ua)
     ratios = [round(q["median_step_ms"][-1] / q["median_step_ms"][0], 2) for q in runs]
-    # the unmasked candidates of SS_{t+N,P}^{j-1,l} (+ N arrivals) per step: bounded by
-    # N + P i + goal vertices whatever j, and steady once the stored iterations are
+    # problems solved per step: the N arrivals and the unmasked candidates of
+    # SS_{t+N,P}^{j-1,l}, at most N + P i + the goal vertices whatever j; the count settles
+    # once the last i stored iterations have the converged length
     tail = min(3, iterations)
     steady = all(len(set(q["problems_per_step"][-tail:])) == 1 for q in runs)
     rows += [

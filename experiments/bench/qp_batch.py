@@ -270,7 +270,8 @@ def main(argv=None):
     ap.add_argument("--eps64", type=float, default=1e-7, help="ADMM eps_abs = eps_rel, f64")
     ap.add_argument("--eps32", type=float, default=1e-4, help="ADMM eps_abs = eps_rel, f32")
     ap.add_argument("--polish", action="store_true", help="polish (slower under vmap)")
-    ap.add_argument("--polish-refine-iter", type=int, default=None,
+    ap.add_argument("--polish-refine-iter", type=int,
+                    default=JaxQPSettings().polish_refine_iter,
                     help="iterative-refinement steps of the polish (default: JaxQPSettings')")
     ap.add_argument("--max-iter", type=int, default=4000)
     ap.add_argument("--calibrate-batch", type=int, default=None,
@@ -327,8 +328,7 @@ def main(argv=None):
         eps = args.eps64 if dtype == np.float64 else args.eps32
         settings = JaxQPSettings(eps_abs=eps, eps_rel=eps, rho_rule=args.rho_rule,
                                  polish=args.polish, max_iter=args.max_iter,
-                                 **({} if args.polish_refine_iter is None else
-                                    {"polish_refine_iter": args.polish_refine_iter}),
+                                 polish_refine_iter=args.polish_refine_iter,
                                  fixed_iter=args.fixed_iter,
                                  calibrate_batch=args.calibrate_batch)
         peak = gemm_flops(dtype)
