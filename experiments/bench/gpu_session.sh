@@ -13,7 +13,7 @@
 #   closed_loop    issue 19: closed_loop_batch.py on a GPU machine without --memory
 #   ch7            issue 15: Chapter 7's batched safe policy and Q-function rebuild
 #   ch8            issue 15: Chapter 8's batched tube LMPC step
-#   ch6_it10, databased_f64: the first job of ch6 / databased alone (a short call)
+#   ch6_it10, ch6_full, databased_f64: one job of ch6 / databased alone (a short call)
 #   ch6            issue 14: one iteration at iteration 10's data (carry .gpu-data: written by
 #                  experiments/bench/ch6_iteration.py --save-data), jax vs 16 host processes
 #                  vs serial OSQP; then the whole `jlmpc run ch6-exploration` (executor auto)
@@ -66,6 +66,9 @@ for j in "$@"; do
     ch6_it10)   # the one-iteration comparison alone (a short call)
         job ch6_it10 240 python3 -m experiments.bench.ch6_iteration --data .gpu-data/ch6_lifted.npz \
             --iteration 10 --host-workers 16 --baseline-loops 5 --out "$OUT/ch6_it10.json" ;;
+    ch6_full)   # the whole `jlmpc run ch6-exploration` alone
+        job ch6_full 400 python3 -m experiments.cli run ch6-exploration \
+            --out "$OUT/ch6-exploration" ;;
     databased_f64)
         job databased_f64 150 python3 -m experiments.bench.databased_step --no-racing \
             --batch 10000 100000 1000000 --out "$OUT/databased_f64.json" ;;

@@ -2,7 +2,8 @@
 the loops that are still running.
 
 Per step t: the states of the unfinished loops (not yet in O, not stopped) are padded to a
-bucket of a power of two (so a handful of batch sizes compile), their LPs (6.12) solved in one
+bucket of a power of `bucket_growth` (4: so a handful of batch sizes compile; on an
+accelerator a batch of 4k costs about what one of k does), their LPs (6.12) solved in one
 jitted `solve_batch` of the JAX interior point (the LP's matrices shared; only the x_0 rows
 differ), the first inputs (6.14) applied, and the loops that reach O leave the batch
 (compaction at arrival: 1000 loops that need 3-4 steps cost 3-4 batched solves, not the 40 of a
@@ -16,8 +17,11 @@ stops when there is none. The result has the host executor's fields and meaning,
 
 The interior point is not warm-started (an interior point starts from its own centred point;
 the shifted solution of the previous step is a vertex, a poor start for it), and the LP is
-padded with free rows to a multiple of `row_multiple` so that the iterations of a learning run,
-whose terminal grows and shrinks, compile a few shapes.
+padded with free rows to `min_rows` times a power of two (`padded_rows`), so that the
+iterations of a learning run, whose terminal grows and shrinks, compile few shapes (each new
+LP shape costs a compilation per batch bucket, seconds on a GPU; at most 2x the rows). The
+solver is set up from the host matrices, so the interior point assembles its normal matrix
+from A's nonzero pairs (`jlmpc.solvers` IPM, `normal_pairs`).
 """
 
 from __future__ import annotations
@@ -52,17 +56,30 @@ class BatchedStats(NamedTuple):
 
 
 @jax.jit
-def _solve(state, Q, L, U):
-    return solve_batch(state, Q, L, U)
+def _solve(state, q, l, u, X):
+    """The LPs (6.12) at the states X [b, n] (their bounds built on the device: only b x n
+    numbers cross to it per step): (x [b, nz], status [b], obj [b], iterations [b])."""
+    L, U = set_initial_state(l, u, X)
+    sol = solve_batch(state, jnp.broadcast_to(q, (X.shape[0], q.size)), L, U)
+    return sol.x, sol.status, sol.obj, sol.stats.iterations
 
 
-def _bucket(k: int, minimum: int) -> int:
-    return max(minimum, 1 << max(0, int(np.ceil(np.log2(max(k, 1))))))
+def _bucket(k: int, minimum: int, growth: int = 4) -> int:
+    """The smallest minimum * growth^i >= k."""
+    b = minimum
+    while b < k:
+        b *= growth
+    return b
+
+
+def padded_rows(m: int, min_rows: int = 512) -> int:
+    """The smallest min_rows * 2^i >= m: the LP's rows after padding with free rows."""
+    return _bucket(m, min_rows, 2)
 
 
 def batched_closed_loops(ctrl, lp, O, x0s, ws, *, settings: IPMSettings = LOOP_IPM,
                          fallback: object = None, tol: float = 1e-9, backup: bool = True,
-                         min_bucket: int = 8, row_multiple: int = 512
+                         min_bucket: int = 16, bucket_growth: int = 4, min_rows: int = 512
                          ) -> tuple[HostLoops, BatchedStats]:
     """Closed loops (6.1), (6.14) from x0s [R, n] (or [n]) under ws [R, T, n] with the LP `lp`
     of `ctrl` (`RobustLMPC.lp`) until each reaches O (module doc). Returns (`HostLoops`
@@ -79,11 +96,12 @@ def batched_closed_loops(ctrl, lp, O, x0s, ws, *, settings: IPMSettings = LOOP_I
     x0s = np.broadcast_to(np.asarray(x0s, dtype=float), (R, n)).copy()
     H_O, h_O = (np.asarray(a, float) for a in as_h(O))
     P, q, A, l, u = (np.asarray(a, dtype=float) for a in lp)
-    extra = (-A.shape[0]) % row_multiple                       # free rows: masked out
+    extra = padded_rows(A.shape[0], min_rows) - A.shape[0]     # free rows: masked out
     Ap = np.vstack([A, np.zeros((extra, A.shape[1]))])
     lp_, up_ = np.concatenate([l, np.full(extra, -INF)]), np.concatenate([u, np.full(extra, INF)])
-    state = init(IPM(settings), jnp.asarray(P), jnp.asarray(Ap))
+    state = init(IPM(settings), P, Ap)             # host matrices: the pair-form normal matrix
     host = init(default_solver() if fallback is None else fallback, P, A)
+    qd, ld, ud = jnp.asarray(q), jnp.asarray(lp_), jnp.asarray(up_)
 
     xs = np.full((R, T + 1, n), np.nan)
     xs[:, 0] = x0s
@@ -93,7 +111,8 @@ def batched_closed_loops(ctrl, lp, O, x0s, ws, *, settings: IPMSettings = LOOP_I
     done = np.zeros((R, T + 1), dtype=bool)
     used_backup = np.zeros((R, T), dtype=bool)
     used_host = np.zeros((R, T), dtype=bool)
-    trees: list = [None] * R             # last solved node inputs, or the advanced backup tree
+    plans = np.full((R, Nu, m), np.nan)   # the node inputs of each loop's last solved LP
+    trees: dict = {}                      # loop -> its advanced backup tree, once one is used
 
     def in_goal(x):
         return np.all(x @ H_O.T <= h_O + tol, axis=-1)
@@ -107,13 +126,12 @@ def batched_closed_loops(ctrl, lp, O, x0s, ws, *, settings: IPMSettings = LOOP_I
         idx = np.nonzero(running)[0]
         if idx.size == 0:
             break
-        b = _bucket(idx.size, min_bucket)
+        b = _bucket(idx.size, min_bucket, bucket_growth)
         rows = np.concatenate([idx, np.full(b - idx.size, idx[0])])
-        L, U = set_initial_state(lp_, up_, xs[rows, t])
         t0 = time.perf_counter()
-        sol = _solve(state, jnp.broadcast_to(jnp.asarray(q), (b, q.size)), L, U)
-        z, s_, f_ = (np.asarray(a)[:idx.size] for a in (sol.x, sol.status, sol.obj))
-        max_it = max(max_it, int(np.max(np.asarray(sol.stats.iterations)[:idx.size])))
+        out = _solve(state, qd, ld, ud, jnp.asarray(xs[rows, t]))
+        z, s_, f_, its = (np.asarray(a)[:idx.size] for a in out)
+        max_it = max(max_it, int(np.max(its)))
         seconds += time.perf_counter() - t0
         solves += 1
         lps += idx.size
@@ -127,19 +145,22 @@ def batched_closed_loops(ctrl, lp, O, x0s, ws, *, settings: IPMSettings = LOOP_I
             s_[k], f_[k] = int(r.status), float(r.obj)
             z[k] = np.asarray(r.x) if usable(r.status) else np.nan
         st[idx, t] = s_
-        ok = np.array([usable(int(v)) for v in s_])
+        ok = np.asarray(usable(s_))
         uk = np.full((idx.size, m), np.nan)
         uk[ok] = z[ok, n:n + m]
         obj[idx[ok], t] = f_[ok]
-        for k in np.nonzero(ok)[0]:
-            trees[idx[k]] = z[k, n:n + Nu * m].reshape(Nu, m) if backup else None
+        plans[idx[ok]] = z[ok, n:n + Nu * m].reshape(-1, Nu, m) if backup else np.nan
+        for r in (idx[ok] if trees else ()):
+            trees.pop(r, None)
         for k in np.nonzero(~ok)[0]:
             r = idx[k]
-            tree = trees[r]
-            if isinstance(tree, np.ndarray):
-                tree = _Backup(tree, N, V, Wv)
+            tree = trees.get(r)
+            if tree is None and np.isfinite(plans[r]).all():
+                tree = _Backup(plans[r], N, V, Wv)
             ut, tree = tree.next_input(ws[r, t - 1]) if tree is not None else (None, None)
-            trees[r] = tree
+            plans[r] = np.nan                      # from now on the advanced tree (or none)
+            if tree is not None:
+                trees[r] = tree
             if ut is not None:
                 uk[k], used_backup[r, t] = ut, True
         applied = np.all(np.isfinite(uk), axis=1)

@@ -45,7 +45,7 @@ from jlmpc.solvers._solver.admm import ADMM, Eliminate, JaxQPSettings, RhoRule
 from jlmpc.solvers._solver.admm_structure import QPStructure, dense_structure, detect_structure
 from jlmpc.solvers._solver.clarabel import Clarabel, ClarabelSettings
 from jlmpc.solvers._solver.daqp import DAQP, DAQPSettings
-from jlmpc.solvers._solver.ipm import IPM, IPMSettings
+from jlmpc.solvers._solver.ipm import IPM, IPMSettings, normal_pairs
 from jlmpc.solvers._solver.osqp import OSQP, OSQPSettings
 from jlmpc.solvers._transforms import eq_elim
 
@@ -145,6 +145,16 @@ def _needs_structure(solver) -> bool:
     """Whether the solver uses the QP structure (every JAX solver but the plain interior
     point); None stands for `backend="jax"`."""
     return not isinstance(solver, IPM)
+
+
+def _with_normal_pairs(solver, structure: QPStructure, A) -> QPStructure:
+    """For the interior point set up on a concrete dense A: the structure with A'A's nonzero
+    pairs (`ipm.normal_pairs`: the sparse normal matrix), else `structure` unchanged. Only at
+    `init` (a state meant for many solves): the pairs are static, so `solve_qp` would compile
+    once per sparsity pattern."""
+    if not isinstance(solver, IPM) or not isinstance(A, (np.ndarray, np.generic)):
+        return structure
+    return dataclasses.replace(structure, normal_pairs=normal_pairs(A))
 
 
 def _is_host_array(a) -> bool:
@@ -260,6 +270,7 @@ def init(backend, P, A, l=None, u=None, q=None, *, settings=None,
             structure = detect_structure(P, A, l0, u0)
         else:
             structure = dense_structure(nz, nc)
+        structure = _with_normal_pairs(solver, structure, A)
     solver = solver if solver is not None else as_solver(backend, settings, structure)
     dt = float_dtype(P, A)
     P, A = jnp.asarray(P, dt), jnp.asarray(A, dt)

@@ -189,3 +189,39 @@ def test_settings_validation():
                  backend="jax-ipm", settings=IPMSettings(max_iter=1))
     assert int(r.status) in (int(Status.MAX_ITER), int(Status.SOLVED),
                              int(Status.SOLVED_INACCURATE))
+
+
+def test_normal_matrix_from_pairs_equals_dense(robust_lp):
+    """A state set up from host matrices assembles A'WA from A's nonzero pairs
+    (`ipm.normal_pairs`); its solves, iterations and gradients equal the dense form's (a state
+    from JAX arrays) and the values Clarabel's."""
+    from jlmpc.ftocp import set_initial_state
+    from jlmpc.solvers import init, solve, solve_batch
+    from jlmpc.solvers._solver.ipm import normal_pairs
+
+    P, q, A, l, u = (np.asarray(a) for a in robust_lp)
+    n = A.shape[1]
+    pairs = normal_pairs(A)
+    assert pairs is not None and len(pairs[0]) <= n * n / 4
+    assert all(p <= c for p, c in zip(*pairs)) and {(i, i) for i in range(n)} <= set(zip(*pairs))
+    assert normal_pairs(np.ones((6, 5))) is None            # dense: the dense product
+    sp, sd = init("jax-ipm", P, A), init("jax-ipm", jnp.asarray(P), jnp.asarray(A))
+    assert sp.data.K is not None and sd.data.K is None
+    X = np.array([[-1.5, 0.0], [-1.0, 0.3], [0.5, -0.2], [2.0, -0.5], [9.0, 5.0]])
+    L, U = set_initial_state(l, u, X)
+    rp, rd = solve_batch(sp, q, L, U), solve_batch(sd, q, L, U)
+    np.testing.assert_array_equal(np.asarray(rp.status), np.asarray(rd.status))
+    np.testing.assert_array_equal(np.asarray(rp.stats.iterations),
+                                  np.asarray(rd.stats.iterations))
+    for b in range(len(X)):
+        ref = clarabel(P, q, A, L[b], U[b])
+        assert int(rp.status[b]) == ref.status
+        if ref.status == SOLVED:
+            assert rel(rp.obj[b], rd.obj[b]) < 1e-10 and rel(rp.obj[b], ref.obj) < 1e-7
+    assert int(rp.status[-1]) == int(Status.PRIMAL_INFEASIBLE)     # outside the domain
+
+    def value(state, q):
+        return solve(state, q, L[0], U[0]).obj
+
+    gp, gd = jax.grad(value, argnums=1)(sp, q), jax.grad(value, argnums=1)(sd, q)
+    np.testing.assert_allclose(np.asarray(gp), np.asarray(gd), rtol=1e-8, atol=1e-10)

@@ -36,7 +36,9 @@ class QPStructure:
     var_perm: variable order [kept | eliminated]; row_perm: row order [general | bound];
     bound_cols: for each bound row (in row_perm order), its column in the permuted variable
     order; n1: number of kept variables; mg: number of general rows; row_kind: per original
-    row 0 inequality / 1 equality / 2 free, or None to classify from l, u when factorising.
+    row 0 inequality / 1 equality / 2 free, or None to classify from l, u when factorising;
+    normal_pairs: for the interior point, the structurally nonzero entries (p <= q) of A'A as
+    ((p, ...), (q, ...)), or None for the dense normal matrix (`ipm.normal_pairs`).
     """
 
     nz: int
@@ -48,6 +50,7 @@ class QPStructure:
     mg: int
     row_kind: tuple | None = None
     eq_full_rank: bool = False
+    normal_pairs: tuple | None = None
 
     @classmethod
     def dense(cls, nz: int, nc: int) -> QPStructure:

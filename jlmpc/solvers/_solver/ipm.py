@@ -28,7 +28,14 @@ few steps of iterative refinement against the unregularised system (rho = delta 
 equality rows enter through the dual regularisation delta (a quasi-definite KKT system), so
 no equality-constrained solve is needed. With A shared across a vmapped batch (in_axes None)
 `A' (d * A)` becomes one large matrix product `[n, m] x [m, B n]` (see `_normal_matrix`),
-which is where almost all the work is (m n^2 per problem and iteration).
+which is where almost all the work is (m n^2 per problem and iteration). Where A is sparse
+(set up from a concrete A whose structurally nonzero pairs (p, q) of A'A are at most a
+quarter of n^2, `normal_pairs`; states from `init` only), the normal matrix is assembled from
+those pairs only: with K [m, pairs] the products A_ip A_iq (zero columns up to a power of
+two, so that LPs of different patterns share compilations), fixed at `init`, it is
+`(E^2 d) K` (one [B, m] x [m, pairs] product for a batch, no [B, m, n] intermediate)
+scattered into n x n; the same matrix up to rounding (the robust LP of Chapter 6: 659 pairs
+instead of 82 x 82).
 
 Scaling: Ruiz equilibration of [[P, A'], [A, 0]] (`jlmpc.solvers._scaling.ruiz`, computed
 from P and A only, so a shared A keeps one shared scaling), then a per-problem cost scale
@@ -63,6 +70,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jlmpc.solvers._iterate import RUNNING, run
 from jlmpc.solvers._linalg import small_chol as _small_chol
@@ -131,6 +139,28 @@ class _Tol(NamedTuple):
     reg_dual: float
 
 
+#: the pair form of the normal matrix is used when its pairs are at most this fraction of
+#: n^2 and K has at most `PAIRS_MAX_ENTRIES` entries (268 MB in float64)
+PAIRS_MAX_FRACTION = 0.25
+PAIRS_MAX_ENTRIES = 1 << 25
+
+
+def normal_pairs(A) -> tuple | None:
+    """The structurally nonzero entries (p <= q) of A'A for a concrete A [m, n], as
+    ((p, ...), (q, ...)) (a static, hashable `QPStructure.normal_pairs`), or None where the
+    dense normal matrix is cheaper (pairs > PAIRS_MAX_FRACTION n^2) or K too large."""
+    nzp = np.asarray(A) != 0
+    m, n = nzp.shape
+    if n == 0:
+        return None
+    G = (nzp.T.astype(np.int64) @ nzp.astype(np.int64)) > 0
+    G |= np.eye(n, dtype=bool)                   # the diagonal carries the regularisation
+    p, q = np.nonzero(np.triu(G))
+    if p.size > PAIRS_MAX_FRACTION * n * n or p.size * m > PAIRS_MAX_ENTRIES:
+        return None
+    return tuple(int(i) for i in p), tuple(int(i) for i in q)
+
+
 class _Data(NamedTuple):
     """One problem in the scaled space plus what is needed to unscale."""
 
@@ -150,6 +180,8 @@ class _Data(NamedTuple):
     D: object   # z = D z~
     E: object   # y = E y~ / cy
     cy: object
+    K: object   # [m, pairs] A_ip A_iq of the normal pairs, or None (dense normal matrix)
+    index: object  # [n, n] position of (p, q) in the pairs (pairs = a zero), or None
 
 
 class _State(NamedTuple):
@@ -169,7 +201,7 @@ def _limit(v):
     return jnp.where(v < 1e-4, 1.0, jnp.minimum(v, 1e4))
 
 
-def _prepare(P, q, A, l, u, scaling_iters) -> _Data:
+def _prepare(P, q, A, l, u, scaling_iters, K=None, index=None) -> _Data:
     dt = P.dtype
     l, u = clip_bounds(l, dt), clip_bounds(u, dt)
     fl, fu = l > -INF, u < INF
@@ -185,14 +217,19 @@ def _prepare(P, q, A, l, u, scaling_iters) -> _Data:
     Ph, qh = cs * Ph, cs * qh
     lh = jnp.where(fl, E * l, 0.0)
     uh = jnp.where(fu, E * u, 0.0)
-    return _Data(P, q, A, l, u, Ph, qh, Ah, lh, uh, mu, ml, me, D, E, c * cs)
+    return _Data(P, q, A, l, u, Ph, qh, Ah, lh, uh, mu, ml, me, D, E, c * cs, K, index)
 
 
-def _normal_matrix(Ah, d):
-    """A~' diag(d) A~ [n, n]. Written as `A'(d * A)` so that under vmap with A~ unbatched and
-    d batched [B, m] it lowers to ONE matrix product [n, m] x [m, B n] (dot_general keeps the
-    batch axis of d as a free dimension), the shared-A fast path."""
-    return Ah.T @ (d[:, None] * Ah)
+def _normal_matrix(dat: _Data, d):
+    """A~' diag(d) A~ [n, n] (A~ = diag(E) A diag(D)). Dense: `A'(d * A)`, so that under vmap
+    with A~ unbatched and d batched [B, m] it lowers to ONE matrix product [n, m] x [m, B n]
+    (dot_general keeps the batch axis of d as a free dimension). Pair form (module doc):
+    D_p D_q sum_i E_i^2 d_i A_ip A_iq for the normal pairs, zero elsewhere."""
+    if dat.K is None:
+        return dat.Ah.T @ (d[:, None] * dat.Ah)
+    h = (dat.E * dat.E * d) @ dat.K
+    h = jnp.concatenate([h, jnp.zeros((1,), h.dtype)])
+    return dat.D[:, None] * h[dat.index] * dat.D[None, :]
 
 
 def _unscale(dat: _Data, z, lu, ll, ye):
@@ -258,7 +295,7 @@ def _initial_point(dat: _Data, tol: _Tol):
     target = jnp.where(dat.me > 0, dat.uh,
                        jnp.where(both > 0, 0.5 * (dat.lh + dat.uh),
                                  jnp.where(dat.mu > 0, dat.uh, dat.lh)))
-    M = dat.Ph + _normal_matrix(dat.Ah, act)
+    M = dat.Ph + _normal_matrix(dat, act)
     reg = tol.reg_primal * (1.0 + jnp.max(jnp.diag(M), initial=0.0)) + 1e-6
     M = M + reg * jnp.eye(n, dtype=dt)
     L = _small_chol.factor(M)
@@ -287,7 +324,7 @@ def _iterate(dat: _Data, tol: _Tol, cfg: IPMSettings, st: _State) -> _State:
     mu = (mu_ @ (su * lu) + ml_ @ (sl * ll)) / n_ineq
     wu = mu_ * lu / su
     wl = ml_ * ll / sl
-    M = Ph + _normal_matrix(Ah, wu + wl + me_ * inv_delta)
+    M = Ph + _normal_matrix(dat, wu + wl + me_ * inv_delta)
     # primal regularisation: absolute + proportional to the inequality part of the diagonal
     # (not to the 1/delta of the equality rows, which would swamp it)
     d_ineq = jnp.diag(Ph) + (Ah * Ah).T @ (wu + wl)
@@ -364,14 +401,18 @@ def _check(dat: _Data, tol: _Tol, st: _State) -> _State:
     return st._replace(status=status.astype(jnp.int32), res=jnp.where(finite, res, jnp.inf))
 
 
-@functools.partial(jax.tree_util.register_dataclass, data_fields=["P", "A"], meta_fields=[])
+@functools.partial(jax.tree_util.register_dataclass, data_fields=["P", "A", "K", "index"],
+                   meta_fields=[])
 @dataclass(frozen=True)
 class IPMState:
     """What `IPM.init` keeps: the raw P [nz, nz], A [nc, nz] (scaling is computed from them
-    inside each solve; with P, A unbatched under `vmap` it is computed once)."""
+    inside each solve; with P, A unbatched under `vmap` it is computed once) and, where the
+    structure gives `normal_pairs`, K [nc, pairs] and index [nz, nz] (`_normal_matrix`)."""
 
     P: object
     A: object
+    K: object = None
+    index: object = None
 
 
 def active_masks(A, x, y, l, u):
@@ -393,7 +434,16 @@ class IPM:
 
     def init(self, P, A, L, U, Q, structure) -> IPMState:
         dt = float_dtype(P, A)
-        return IPMState(jnp.asarray(P, dt), jnp.asarray(A, dt))
+        P, A = jnp.asarray(P, dt), jnp.asarray(A, dt)
+        pairs = None if structure is None else structure.normal_pairs
+        if pairs is None:
+            return IPMState(P, A)
+        p, q = (np.asarray(v, np.int32) for v in pairs)
+        width = max(64, 1 << (p.size - 1).bit_length())    # zero columns: few K shapes compile
+        index = np.full((A.shape[1], A.shape[1]), width, np.int32)
+        index[p, q] = index[q, p] = np.arange(p.size, dtype=np.int32)
+        K = jnp.zeros((A.shape[0], width), dt).at[:, :p.size].set(A[:, p] * A[:, q])
+        return IPMState(P, A, K, jnp.asarray(index))
 
     @highest
     def solve(self, s: IPMState, q, l, u, x0=None, y0=None):
@@ -406,7 +456,8 @@ class IPM:
         P, q, A = (jnp.asarray(a, dt) for a in (P, q, A))
         l, u = jnp.asarray(l, dt), jnp.asarray(u, dt)
         tol = cfg.resolved(dt)
-        dat = _prepare(P, q, A, l, u, cfg.scaling_iters)
+        K = None if s.K is None else jnp.asarray(s.K, dt)
+        dat = _prepare(P, q, A, l, u, cfg.scaling_iters, K, s.index)
         z, su, sl, lu, ll, ye = _initial_point(dat, tol)
         st = _State(z, su, sl, lu, ll, ye, jnp.zeros_like(z), jnp.int32(0), jnp.int32(RUNNING),
                     jnp.full((3,), jnp.inf, dt))
