@@ -26,6 +26,7 @@ Ratios: host / jax (warm), OSQP extrapolated / jax, and the same for the whole i
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import time
 from pathlib import Path
@@ -38,7 +39,7 @@ jax.config.update("jax_enable_x64", True)
 from experiments import _robust  # noqa: E402
 from experiments._output import write_json  # noqa: E402
 from experiments.bench._machine import machine  # noqa: E402
-from jlmpc.robust.batched_loops import batched_closed_loops  # noqa: E402
+from jlmpc.robust.batched_loops import LOOP_IPM, batched_closed_loops  # noqa: E402
 from jlmpc.robust.host_loops import host_closed_loops  # noqa: E402
 from jlmpc.robust.iteration import (  # noqa: E402
     learn_robust,
@@ -122,6 +123,10 @@ def main(argv=None):
     p.add_argument("--skip-baselines", action="store_true")
     p.add_argument("--no-host", action="store_true", help="skip the host executor")
     p.add_argument("--no-jax", action="store_true", help="skip the batched engine")
+    p.add_argument("--ipm-compact", action="store_true",
+                   help="the batched engine's interior point with compaction (IPMSettings)")
+    p.add_argument("--ipm-refine", type=int, default=LOOP_IPM.refine_iters,
+                   help="its refinement steps per Newton solve")
     p.add_argument("--out", type=Path, default=Path("results/bench/ch6_iteration.json"))
     args = p.parse_args(argv)
     prob = _robust.problem(args)
@@ -148,10 +153,15 @@ def main(argv=None):
            "x0": x0}
     ref = None
     if not args.no_jax:
-        (jl, js), first = _timed(lambda: batched_closed_loops(prob.ctrl, lp, prob.O, x0, ws))
-        (jl, js), warm = _timed(lambda: batched_closed_loops(prob.ctrl, lp, prob.O, x0, ws))
+        settings = dataclasses.replace(LOOP_IPM, compact=args.ipm_compact,
+                                       refine_iters=args.ipm_refine)
+        (jl, js), first = _timed(lambda: batched_closed_loops(prob.ctrl, lp, prob.O, x0, ws,
+                                                              settings=settings))
+        (jl, js), warm = _timed(lambda: batched_closed_loops(prob.ctrl, lp, prob.O, x0, ws,
+                                                             settings=settings))
         ref = jl
-        out["jax"] = {"first_call_s": first, "warm_s": warm, "lps": js.lps,
+        out["jax"] = {"settings": repr(settings), "first_call_s": first, "warm_s": warm,
+                      "lps": js.lps,
                       "batched_solves": js.batched_solves, "solve_s": js.solve_seconds,
                       "fallbacks": js.fallbacks, "device_failures": js.device_failures,
                       "max_ipm_iterations": js.max_iterations,

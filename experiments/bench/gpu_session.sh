@@ -14,6 +14,8 @@
 #   ch7            issue 15: Chapter 7's batched safe policy and Q-function rebuild
 #   ch8            issue 15: Chapter 8's batched tube LMPC step
 #   ch6_it10, ch6_full, databased_f64: one job of ch6 / databased alone (a short call)
+#   ch6_variants   the batched engine of ch6_it10 alone with IPMSettings(compact=True) and
+#                  with refine_iters=1
 #   ch6            issue 14: one iteration at iteration 10's data (carry .gpu-data: written by
 #                  experiments/bench/ch6_iteration.py --save-data), jax vs 16 host processes
 #                  vs serial OSQP; then the whole `jlmpc run ch6-exploration` (executor auto)
@@ -66,6 +68,11 @@ for j in "$@"; do
     ch6_it10)   # the one-iteration comparison alone (a short call)
         job ch6_it10 240 python3 -m experiments.bench.ch6_iteration --data .gpu-data/ch6_lifted.npz \
             --iteration 10 --host-workers 16 --baseline-loops 5 --out "$OUT/ch6_it10.json" ;;
+    ch6_variants)   # the batched engine alone with the compacted / less refined IPM
+        job ch6_compact 150 python3 -m experiments.bench.ch6_iteration --data .gpu-data/ch6_lifted.npz \
+            --iteration 10 --no-host --skip-baselines --ipm-compact --out "$OUT/ch6_compact.json"
+        job ch6_refine1 150 python3 -m experiments.bench.ch6_iteration --data .gpu-data/ch6_lifted.npz \
+            --iteration 10 --no-host --skip-baselines --ipm-refine 1 --out "$OUT/ch6_refine1.json" ;;
     ch6_full)   # the whole `jlmpc run ch6-exploration` alone
         job ch6_full 400 python3 -m experiments.cli run ch6-exploration \
             --out "$OUT/ch6-exploration" ;;

@@ -56,20 +56,31 @@ def level_sizes(B: int) -> tuple:
     return tuple(sizes)
 
 
-def _cols(tree, idx):
+def _cols(tree, idx, axis=-1):
+    if axis == 0:
+        return jax.tree_util.tree_map(lambda a: a[idx], tree)
     return jax.tree_util.tree_map(lambda a: a[..., idx], tree)
 
 
-def _put(tree, put, sub):
+def _put(tree, put, sub, axis=-1):
+    if axis == 0:
+        return jax.tree_util.tree_map(lambda a, b: a.at[put].set(b, mode="drop"), tree, sub)
     return jax.tree_util.tree_map(lambda a, b: a.at[..., put].set(b, mode="drop"), tree, sub)
 
 
-def run_compacted(interval: Callable, data, state, max_iter: int):
-    """`run` for a batch-last batch with compaction (module docstring).
+def _select(act, new, old, axis):
+    if axis == 0:
+        return jnp.where(act.reshape(act.shape + (1,) * (new.ndim - 1)), new, old)
+    return jnp.where(act, new, old)
 
-    interval(data, state) -> state on batch-last pytrees (every leaf of `data` and `state`
-    has the batch along its LAST axis; k and status are [B]). Problems that are no longer
-    RUNNING keep their state (updates are selected per column)."""
+
+def run_compacted(interval: Callable, data, state, max_iter: int, axis: int = -1):
+    """`run` for a batch with compaction (module docstring).
+
+    interval(data, state) -> state on batched pytrees (every leaf of `data` and `state`
+    has the batch along its LAST axis, or its first with axis=0; k and status are [B]).
+    Problems that are no longer RUNNING keep their state (updates are selected per
+    problem)."""
     B = state.status.shape[-1]
 
     def open_(s):
@@ -78,8 +89,8 @@ def run_compacted(interval: Callable, data, state, max_iter: int):
     def run_level(d, s, stop_at):
         def body(s):
             new = interval(d, s)
-            act = running(s)
-            return jax.tree_util.tree_map(lambda n, o: jnp.where(act, n, o), new, s)
+            act = open_(s)    # as `run`: a problem at max_iter stops, whatever the others do
+            return jax.tree_util.tree_map(lambda n, o: _select(act, n, o, axis), new, s)
 
         return lax.while_loop(lambda s: jnp.sum(open_(s)) > stop_at, body, s)
 
@@ -91,9 +102,9 @@ def run_compacted(interval: Callable, data, state, max_iter: int):
         o = open_(s)
         idx = jnp.nonzero(o, size=b, fill_value=0)[0]
         valid = jnp.arange(b) < jnp.sum(o)
-        sub = _cols(s, idx)
+        sub = _cols(s, idx, axis)
         sub = sub._replace(status=jnp.where(valid, sub.status, jnp.int32(Status.SOLVED)))
-        sub = run_level(_cols(data, idx), sub, stop_at)
+        sub = run_level(_cols(data, idx, axis), sub, stop_at)
         put = jnp.where(valid, idx, B)  # invalid slots write out of range: dropped
-        s = _put(s, put, sub)
+        s = _put(s, put, sub, axis)
     return s

@@ -225,3 +225,25 @@ def test_normal_matrix_from_pairs_equals_dense(robust_lp):
 
     gp, gd = jax.grad(value, argnums=1)(sp, q), jax.grad(value, argnums=1)(sd, q)
     np.testing.assert_allclose(np.asarray(gp), np.asarray(gd), rtol=1e-8, atol=1e-10)
+
+
+def test_compacted_batch_equals_vmap(robust_lp):
+    """`IPMSettings(compact=True)`: the batch in levels gives each problem the iterations,
+    status and solution of the plain vmap (some problems infeasible, so they stop early)."""
+    from jlmpc.ftocp import set_initial_state
+    from jlmpc.solvers import IPM, init, solve_batch
+
+    P, q, A, l, u = (np.asarray(a) for a in robust_lp)
+    rng = np.random.default_rng(5)
+    X = rng.uniform([-4.0, -2.0], [4.0, 2.0], (40, 2))
+    L, U = set_initial_state(l, u, X)
+    plain = solve_batch(init(IPM(IPMSettings()), P, A), q, L, U)
+    comp = solve_batch(init(IPM(IPMSettings(compact=True)), P, A), q, L, U)
+    st = np.asarray(plain.status)
+    assert len(set(st.tolist())) > 1 and len(set(np.asarray(plain.stats.iterations))) > 2
+    np.testing.assert_array_equal(np.asarray(comp.status), st)
+    np.testing.assert_array_equal(np.asarray(comp.stats.iterations),
+                                  np.asarray(plain.stats.iterations))
+    ok = st == SOLVED
+    np.testing.assert_allclose(np.asarray(comp.x)[ok], np.asarray(plain.x)[ok], rtol=0,
+                               atol=1e-12)

@@ -72,7 +72,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jlmpc.solvers._iterate import RUNNING, run
+from jlmpc.solvers._iterate import RUNNING, run, run_compacted
 from jlmpc.solvers._linalg import small_chol as _small_chol
 from jlmpc.solvers._linalg.precision import highest
 from jlmpc.solvers._qp import INF, clip_bounds, float_dtype
@@ -92,7 +92,9 @@ class IPMSettings:
       reg_dual        1e-9 / 1e-4   delta of the equality rows (relative to the scaled rows)
     max_iter: iterations (each one Cholesky factorisation); refine_iters: iterative
     refinement steps per solve (removes the bias of rho and delta); step_fraction: fraction
-    of the step to the boundary; scaling_iters: Ruiz passes (0 = none).
+    of the step to the boundary; scaling_iters: Ruiz passes (0 = none); compact:
+    `solve_batch` with compaction (the slow problems go on as smaller batches; the same
+    iterations problem by problem, one compiled loop per level: compiles ~2.5x longer).
     """
 
     max_iter: int = 50
@@ -104,6 +106,7 @@ class IPMSettings:
     refine_iters: int = 2
     step_fraction: float = 0.99
     scaling_iters: int = 10
+    compact: bool = False
 
     def __post_init__(self):
         if int(self.max_iter) < 1:
@@ -201,23 +204,56 @@ def _limit(v):
     return jnp.where(v < 1e-4, 1.0, jnp.minimum(v, 1e4))
 
 
-def _prepare(P, q, A, l, u, scaling_iters, K=None, index=None) -> _Data:
-    dt = P.dtype
+class _Shared(NamedTuple):
+    """What every problem of a batch with the same P, A shares: the raw and scaled matrices,
+    the Ruiz scaling and the normal pairs."""
+
+    P: object
+    A: object
+    Ph: object  # scaled P, before the per-problem cost scale
+    Ah: object
+    D: object
+    E: object
+    c: object
+    K: object
+    index: object
+
+
+#: the fields of `_Data` that differ between the problems of a batch sharing P, A
+_PER_PROBLEM = ("q", "l", "u", "Ph", "qh", "lh", "uh", "mu", "ml", "me", "cy")
+
+
+def _scaled(P, A, scaling_iters, K=None, index=None) -> _Shared:
+    Ph, Ah, (D, E, c) = ruiz(P, A, scaling_iters)
+    return _Shared(P, A, Ph, Ah, D, E, c, K, index)
+
+
+def _prepare_problem(sh: _Shared, q, l, u) -> _Data:
+    dt = sh.P.dtype
     l, u = clip_bounds(l, dt), clip_bounds(u, dt)
     fl, fu = l > -INF, u < INF
     eq = fl & fu & (l == u)
     mu = (fu & ~eq).astype(dt)
     ml = (fl & ~eq).astype(dt)
     me = eq.astype(dt)
-    Ph, Ah, sc = ruiz(P, A, scaling_iters)
-    D, E, c = sc
-    qh = c * D * q
+    qh = sh.c * sh.D * q
     cs = 1.0 / _limit(jnp.maximum(jnp.max(jnp.abs(qh), initial=0.0),
-                                  jnp.max(jnp.abs(Ph), initial=0.0)))
-    Ph, qh = cs * Ph, cs * qh
-    lh = jnp.where(fl, E * l, 0.0)
-    uh = jnp.where(fu, E * u, 0.0)
-    return _Data(P, q, A, l, u, Ph, qh, Ah, lh, uh, mu, ml, me, D, E, c * cs, K, index)
+                                  jnp.max(jnp.abs(sh.Ph), initial=0.0)))
+    Ph, qh = cs * sh.Ph, cs * qh
+    lh = jnp.where(fl, sh.E * l, 0.0)
+    uh = jnp.where(fu, sh.E * u, 0.0)
+    return _Data(sh.P, q, sh.A, l, u, Ph, qh, sh.Ah, lh, uh, mu, ml, me, sh.D, sh.E,
+                 sh.c * cs, sh.K, sh.index)
+
+
+def _prepare(P, q, A, l, u, scaling_iters, K=None, index=None) -> _Data:
+    return _prepare_problem(_scaled(P, A, scaling_iters, K, index), q, l, u)
+
+
+def _join(sh: _Shared, per: dict) -> _Data:
+    return _Data(sh.P, per["q"], sh.A, per["l"], per["u"], per["Ph"], per["qh"], sh.Ah,
+                 per["lh"], per["uh"], per["mu"], per["ml"], per["me"], sh.D, sh.E, per["cy"],
+                 sh.K, sh.index)
 
 
 def _normal_matrix(dat: _Data, d):
@@ -445,35 +481,64 @@ class IPM:
         K = jnp.zeros((A.shape[0], width), dt).at[:, :p.size].set(A[:, p] * A[:, q])
         return IPMState(P, A, K, jnp.asarray(index))
 
-    @highest
-    def solve(self, s: IPMState, q, l, u, x0=None, y0=None):
-        """One problem: q [nz], l, u [nc]; returns (Solution, active masks)."""
-        cfg = self.settings
+    def _inputs(self, s: IPMState, q, l, u):
         P, A = s.P, s.A
         dt = jnp.result_type(P, q, A, l, u)
         if not jnp.issubdtype(dt, jnp.floating):
             dt = jnp.result_type(float)
-        P, q, A = (jnp.asarray(a, dt) for a in (P, q, A))
-        l, u = jnp.asarray(l, dt), jnp.asarray(u, dt)
-        tol = cfg.resolved(dt)
+        P, q, A, l, u = (jnp.asarray(a, dt) for a in (P, q, A, l, u))
         K = None if s.K is None else jnp.asarray(s.K, dt)
-        dat = _prepare(P, q, A, l, u, cfg.scaling_iters, K, s.index)
+        return _scaled(P, A, self.settings.scaling_iters, K, s.index), q, l, u, \
+            self.settings.resolved(dt)
+
+    @staticmethod
+    def _start(dat: _Data, tol: _Tol) -> _State:
         z, su, sl, lu, ll, ye = _initial_point(dat, tol)
-        st = _State(z, su, sl, lu, ll, ye, jnp.zeros_like(z), jnp.int32(0), jnp.int32(RUNNING),
-                    jnp.full((3,), jnp.inf, dt))
-        st = run(functools.partial(_iterate, dat, tol, cfg), st, cfg.max_iter)
+        return _State(z, su, sl, lu, ll, ye, jnp.zeros_like(z), jnp.int32(0),
+                      jnp.int32(RUNNING), jnp.full((3,), jnp.inf, z.dtype))
+
+    @staticmethod
+    def _finish(dat: _Data, st: _State, tol: _Tol, l, u):
         status = jnp.where(st.status != RUNNING, st.status,
                            jnp.where(jnp.all(st.res <= tol.eps_inaccurate),
                                      int(Status.SOLVED_INACCURATE), int(Status.MAX_ITER)))
         x, y, *_ = _unscale(dat, st.z, st.lu, st.ll, st.ye)
         ok = (status == int(Status.SOLVED)) | (status == int(Status.SOLVED_INACCURATE))
-        obj = 0.5 * x @ (P @ x) + q @ x
-        nan = jnp.asarray(jnp.nan, dt)
-        masks = active_masks(A, x, y, l, u)
+        obj = 0.5 * x @ (dat.P @ x) + dat.q @ x
+        nan = jnp.asarray(jnp.nan, x.dtype)
+        masks = active_masks(dat.A, x, y, l, u)
         stats = Stats(st.k.astype(jnp.int32), st.res[0], st.res[1], st.res[2])
         return Solution(jnp.where(ok, x, nan), jnp.where(ok, y, nan), jnp.where(ok, obj, nan),
                         status.astype(jnp.int32), stats), masks
 
+    @highest
+    def solve(self, s: IPMState, q, l, u, x0=None, y0=None):
+        """One problem: q [nz], l, u [nc]; returns (Solution, active masks)."""
+        sh, q, l, u, tol = self._inputs(s, q, l, u)
+        dat = _prepare_problem(sh, q, l, u)
+        st = run(functools.partial(_iterate, dat, tol, self.settings), self._start(dat, tol),
+                 self.settings.max_iter)
+        return self._finish(dat, st, tol, l, u)
+
+    @highest
     def solve_batch(self, s: IPMState, Q, L, U, X0, Y0):
-        """vmap of `solve` (P, A shared: one matrix product per iteration for the batch)."""
-        return jax.vmap(self.solve, in_axes=(None, 0, 0, 0, 0, 0))(s, Q, L, U, X0, Y0)
+        """`solve` for a batch Q [B, nz], L, U [B, nc] sharing P, A (one matrix product per
+        iteration for the batch): vmap of `solve`, or with `settings.compact` compaction
+        (`_iterate.run_compacted`, batch-first): once half the problems have stopped the
+        others go on as a batch of half the size, so the batch does not cost B x its slowest
+        problem's iterations. Problem by problem the iterations are `solve`'s (tested)."""
+        if not self.settings.compact:
+            return jax.vmap(self.solve, in_axes=(None, 0, 0, 0, 0, 0))(s, Q, L, U, X0, Y0)
+        sh, Q, L, U, tol = self._inputs(s, Q, L, U)
+
+        def start(q, l, u):
+            dat = _prepare_problem(sh, q, l, u)
+            return {f: getattr(dat, f) for f in _PER_PROBLEM}, self._start(dat, tol)
+
+        def interval(per, st):
+            return jax.vmap(lambda p, x: _iterate(_join(sh, p), tol, self.settings, x))(per, st)
+
+        per, st = jax.vmap(start)(Q, L, U)
+        st = run_compacted(interval, per, st, self.settings.max_iter, axis=0)
+        return jax.vmap(lambda p, x, l, u: self._finish(_join(sh, p), x, tol, l, u))(
+            per, st, L, U)
