@@ -67,7 +67,7 @@ for j in "$@"; do
             --out "$OUT/ch6-exploration" ;;
     ch6_it10)   # the one-iteration comparison alone (a short call)
         job ch6_it10 240 python3 -m experiments.bench.ch6_iteration --data .gpu-data/ch6_lifted.npz \
-            --iteration 10 --host-workers 16 --baseline-loops 5 --out "$OUT/ch6_it10.json" ;;
+            --iteration 10 --host-workers 16 --baseline-loops 2 --out "$OUT/ch6_it10.json" ;;
     ch6_variants)   # the batched engine alone with the compacted / less refined IPM
         job ch6_compact 150 python3 -m experiments.bench.ch6_iteration --data .gpu-data/ch6_lifted.npz \
             --iteration 10 --no-host --skip-baselines --ipm-compact --out "$OUT/ch6_compact.json"
