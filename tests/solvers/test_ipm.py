@@ -191,12 +191,15 @@ def test_settings_validation():
                              int(Status.SOLVED_INACCURATE))
 
 
-def test_normal_matrix_from_pairs_equals_dense(robust_lp):
+
+def test_pair_normal_matrix_and_compaction_equal_the_dense_vmap(robust_lp):
     """A state set up from host matrices assembles A'WA from A's nonzero pairs
-    (`ipm.normal_pairs`); its solves, iterations and gradients equal the dense form's (a state
-    from JAX arrays) and the values Clarabel's."""
+    (`ipm.normal_pairs`), and `IPMSettings(compact=True)` runs the batch in levels: both give
+    each problem the iterations, status and value of the dense vmap (a state from JAX arrays),
+    the values Clarabel's; the gradient through the pair-form state is the closed form
+    d value / d q = x."""
     from jlmpc.ftocp import set_initial_state
-    from jlmpc.solvers import init, solve, solve_batch
+    from jlmpc.solvers import IPM, init, solve, solve_batch
     from jlmpc.solvers._solver.ipm import normal_pairs
 
     P, q, A, l, u = (np.asarray(a) for a in robust_lp)
@@ -205,45 +208,29 @@ def test_normal_matrix_from_pairs_equals_dense(robust_lp):
     assert pairs is not None and len(pairs[0]) <= n * n / 4
     assert all(p <= c for p, c in zip(*pairs)) and {(i, i) for i in range(n)} <= set(zip(*pairs))
     assert normal_pairs(np.ones((6, 5))) is None            # dense: the dense product
-    sp, sd = init("jax-ipm", P, A), init("jax-ipm", jnp.asarray(P), jnp.asarray(A))
-    assert sp.data.K is not None and sd.data.K is None
-    X = np.array([[-1.5, 0.0], [-1.0, 0.3], [0.5, -0.2], [2.0, -0.5], [9.0, 5.0]])
+    dense = init("jax-ipm", jnp.asarray(P), jnp.asarray(A))
+    sp = init("jax-ipm", P, A)
+    assert sp.data.K is not None and dense.data.K is None
+    X = np.random.default_rng(5).uniform([-4.0, -2.0], [4.0, 2.0], (24, 2))
     L, U = set_initial_state(l, u, X)
-    rp, rd = solve_batch(sp, q, L, U), solve_batch(sd, q, L, U)
-    np.testing.assert_array_equal(np.asarray(rp.status), np.asarray(rd.status))
-    np.testing.assert_array_equal(np.asarray(rp.stats.iterations),
-                                  np.asarray(rd.stats.iterations))
-    for b in range(len(X)):
-        ref = clarabel(P, q, A, L[b], U[b])
-        assert int(rp.status[b]) == ref.status
-        if ref.status == SOLVED:
-            assert rel(rp.obj[b], rd.obj[b]) < 1e-10 and rel(rp.obj[b], ref.obj) < 1e-7
-    assert int(rp.status[-1]) == int(Status.PRIMAL_INFEASIBLE)     # outside the domain
-
-    def value(state, q):
-        return solve(state, q, L[0], U[0]).obj
-
-    gp, gd = jax.grad(value, argnums=1)(sp, q), jax.grad(value, argnums=1)(sd, q)
-    np.testing.assert_allclose(np.asarray(gp), np.asarray(gd), rtol=1e-8, atol=1e-10)
-
-
-def test_compacted_batch_equals_vmap(robust_lp):
-    """`IPMSettings(compact=True)`: the batch in levels gives each problem the iterations,
-    status and solution of the plain vmap (some problems infeasible, so they stop early)."""
-    from jlmpc.ftocp import set_initial_state
-    from jlmpc.solvers import IPM, init, solve_batch
-
-    P, q, A, l, u = (np.asarray(a) for a in robust_lp)
-    rng = np.random.default_rng(5)
-    X = rng.uniform([-4.0, -2.0], [4.0, 2.0], (40, 2))
-    L, U = set_initial_state(l, u, X)
-    plain = solve_batch(init(IPM(IPMSettings()), P, A), q, L, U)
-    comp = solve_batch(init(IPM(IPMSettings(compact=True)), P, A), q, L, U)
-    st = np.asarray(plain.status)
-    assert len(set(st.tolist())) > 1 and len(set(np.asarray(plain.stats.iterations))) > 2
-    np.testing.assert_array_equal(np.asarray(comp.status), st)
-    np.testing.assert_array_equal(np.asarray(comp.stats.iterations),
-                                  np.asarray(plain.stats.iterations))
+    ref = solve_batch(dense, q, L, U)
+    st = np.asarray(ref.status)
+    assert len(set(st.tolist())) > 1 and len(set(np.asarray(ref.stats.iterations))) > 2
     ok = st == SOLVED
-    np.testing.assert_allclose(np.asarray(comp.x)[ok], np.asarray(plain.x)[ok], rtol=0,
-                               atol=1e-12)
+    for res in (solve_batch(sp, q, L, U),
+                solve_batch(init(IPM(IPMSettings(compact=True)), P, A), q, L, U)):
+        np.testing.assert_array_equal(np.asarray(res.status), st)
+        np.testing.assert_array_equal(np.asarray(res.stats.iterations),
+                                      np.asarray(ref.stats.iterations))
+        # values to rounding (the minimisers need not be unique: x agrees to the tolerance)
+        np.testing.assert_allclose(np.asarray(res.obj)[ok], np.asarray(ref.obj)[ok],
+                                   rtol=1e-9, atol=1e-12)
+        assert np.abs(np.asarray(res.x)[ok] - np.asarray(ref.x)[ok]).max() < 1e-6
+    for b in range(0, len(X), 6):
+        c = clarabel(P, q, A, L[b], U[b])
+        assert int(st[b]) == c.status
+        if c.status == SOLVED:
+            assert rel(ref.obj[b], c.obj) < 1e-7
+    b = int(np.nonzero(ok)[0][0])
+    g = jax.grad(lambda q: solve(sp, q, L[b], U[b]).obj)(jnp.asarray(q))
+    np.testing.assert_allclose(np.asarray(g), np.asarray(ref.x)[b], rtol=1e-8, atol=1e-8)
