@@ -68,6 +68,9 @@ for j in "$@"; do
     ch6_it10)   # the one-iteration comparison alone (a short call)
         job ch6_it10 240 python3 -m experiments.bench.ch6_iteration --data .gpu-data/ch6_lifted.npz \
             --iteration 10 --host-workers 16 --baseline-loops 2 --out "$OUT/ch6_it10.json" ;;
+    ch6_ratio)   # ch6_it10 without the one-by-one baselines: the engine against the host
+        job ch6_ratio 150 python3 -m experiments.bench.ch6_iteration --data .gpu-data/ch6_lifted.npz \
+            --iteration 10 --host-workers 16 --skip-baselines --out "$OUT/ch6_ratio.json" ;;
     ch6_variants)   # the batched engine alone with the compacted / less refined IPM
         job ch6_compact 150 python3 -m experiments.bench.ch6_iteration --data .gpu-data/ch6_lifted.npz \
             --iteration 10 --no-host --skip-baselines --ipm-compact --out "$OUT/ch6_compact.json"
