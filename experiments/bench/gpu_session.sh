@@ -14,6 +14,8 @@
 #   ch7            issue 15: Chapter 7's batched safe policy and Q-function rebuild
 #   ch8            issue 15: Chapter 8's batched tube LMPC step
 #   ch6_it10, ch6_full, databased_f64: one job of ch6 / databased alone (a short call)
+#   ch6_ratio      ch6_it10 without the one-by-one baselines (the engine against the host)
+#   ipm_forms      issue 14: the interior point's normal-matrix forms at B = 1024
 #   ch6_variants   the batched engine of ch6_it10 alone with IPMSettings(compact=True) and
 #                  with refine_iters=1
 #   ch6            issue 14: one iteration at iteration 10's data (carry .gpu-data: written by
@@ -71,6 +73,9 @@ for j in "$@"; do
     ch6_ratio)   # ch6_it10 without the one-by-one baselines: the engine against the host
         job ch6_ratio 150 python3 -m experiments.bench.ch6_iteration --data .gpu-data/ch6_lifted.npz \
             --iteration 10 --host-workers 16 --skip-baselines --out "$OUT/ch6_ratio.json" ;;
+    ipm_forms)   # the IPM's dense / pair-form / compacted normal matrix on the Chapter 6 LP
+        job ipm_forms 200 python3 -m experiments.bench.ipm_forms --data .gpu-data/ch6_lifted.npz \
+            --iteration 10 --batch-sizes 1024 --out "$OUT/ipm_forms.json" ;;
     ch6_variants)   # the batched engine alone with the compacted / less refined IPM
         job ch6_compact 150 python3 -m experiments.bench.ch6_iteration --data .gpu-data/ch6_lifted.npz \
             --iteration 10 --no-host --skip-baselines --ipm-compact --out "$OUT/ch6_compact.json"
