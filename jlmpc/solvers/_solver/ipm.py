@@ -246,10 +246,6 @@ def _prepare_problem(sh: _Shared, q, l, u) -> _Data:
                  sh.c * cs, sh.K, sh.index)
 
 
-def _prepare(P, q, A, l, u, scaling_iters, K=None, index=None) -> _Data:
-    return _prepare_problem(_scaled(P, A, scaling_iters, K, index), q, l, u)
-
-
 def _join(sh: _Shared, per: dict) -> _Data:
     return _Data(sh.P, per["q"], sh.A, per["l"], per["u"], per["Ph"], per["qh"], sh.Ah,
                  per["lh"], per["uh"], per["mu"], per["ml"], per["me"], sh.D, sh.E, per["cy"],
