@@ -75,6 +75,16 @@ def serial_loops(backend, ctrl, lp, O, x0, ws):
     return time.perf_counter() - t0, seen
 
 
+def add_lp_arguments(p, iteration: int) -> None:
+    """The arguments of the measured LP (this bench, `ch6_lp_solvers.py`, `ipm_forms.py`): the
+    problem's (`_robust`), the iteration j and where its stored points come from (--data from
+    --save-data, --from-checkpoint, else a learning run)."""
+    _robust.add_common_arguments(p, R=1000)
+    p.add_argument("--iteration", type=int, default=iteration, help="the measured iteration j")
+    p.add_argument("--data", type=Path, default=None)
+    p.add_argument("--from-checkpoint", type=Path, default=None)
+
+
 def load_lifted(args, prob, box):
     """The lifted points of iterations 1..iteration-1 (see the module doc)."""
     j = args.iteration - 1
@@ -92,7 +102,8 @@ def load_lifted(args, prob, box):
     else:
         out = learn_robust(prob, j, jax.random.PRNGKey(args.seed),
                            lambda k: box_uniform(k, *box, (args.R, args.T)),
-                           direction=[-1.0, 0.0], margin=1e-6, workers=args.host_workers,
+                           direction=[-1.0, 0.0], margin=1e-6,
+                           workers=getattr(args, "host_workers", None),
                            envelope_rtol=args.envelope_rtol)
         lifted = list(out.lifted)
     if len(lifted) < j:
@@ -113,10 +124,7 @@ def _arrival(done):
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    _robust.add_common_arguments(p, R=1000)
-    p.add_argument("--iteration", type=int, default=1, help="the measured iteration j")
-    p.add_argument("--data", type=Path, default=None)
-    p.add_argument("--from-checkpoint", type=Path, default=None)
+    add_lp_arguments(p, iteration=1)
     p.add_argument("--save-data", type=Path, default=None)
     p.add_argument("--host-workers", type=int, default=os.cpu_count())
     p.add_argument("--baseline-loops", type=int, default=20)

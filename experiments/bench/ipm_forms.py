@@ -27,7 +27,7 @@ jax.config.update("jax_enable_x64", True)
 from experiments import _robust  # noqa: E402
 from experiments._output import write_json  # noqa: E402
 from experiments.bench._machine import machine  # noqa: E402
-from experiments.bench.ch6_iteration import load_lifted  # noqa: E402
+from experiments.bench.ch6_iteration import add_lp_arguments, load_lifted  # noqa: E402
 from jlmpc.ftocp import set_initial_state  # noqa: E402
 from jlmpc.robust.batched_loops import LOOP_IPM, padded_rows  # noqa: E402
 from jlmpc.robust.iteration import reduced_terminal  # noqa: E402
@@ -36,10 +36,7 @@ from jlmpc.solvers import INF, IPM, init, solve_batch  # noqa: E402
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    _robust.add_common_arguments(p, R=1000)
-    p.add_argument("--iteration", type=int, default=10)
-    p.add_argument("--data", type=Path, required=True)
-    p.add_argument("--from-checkpoint", type=Path, default=None)
+    add_lp_arguments(p, iteration=10)
     p.add_argument("--batch-sizes", type=int, nargs="+", default=[64])
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--out", type=Path, default=Path("results/bench/ipm_forms.json"))
