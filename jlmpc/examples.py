@@ -17,13 +17,15 @@ Chapter 6, Section 6.6.1:
 
 from __future__ import annotations
 
+from functools import partial
+
 import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
 
 from jlmpc.costs import quadratic_cost
 from jlmpc.learning import LinearProblem, Trajectory, run_closed_loop
-from jlmpc.nlp.dubins import dubins_step, ellipse_violation
+from jlmpc.nlp.dubins import dubins_reachable, dubins_step, ellipse_violation
 from jlmpc.policies import MPC
 from jlmpc.policies.local_lmpc import NonlinearTask
 from jlmpc.robust.iteration import RobustProblem, robust_problem
@@ -158,7 +160,8 @@ def dubins_task(goal_tol: float = 1e-6, reg: float = 0.0,
         u_lb=np.array([-DUBINS_THETA_MAX, -DUBINS_A_MAX]),
         u_ub=np.array([DUBINS_THETA_MAX, DUBINS_A_MAX]),
         state_ineq=lambda x, p: ellipse_violation(x, obs), minimum_time=True,
-        goal_tol=goal_tol, reg=reg, progress=progress)
+        goal_tol=goal_tol, reg=reg, progress=progress,
+        reachable=partial(dubins_reachable, a_lb=-DUBINS_A_MAX, a_ub=DUBINS_A_MAX))
 
 
 def dubins_first_trajectory(steps: int = 39, ramp: int = 3):

@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 from jlmpc.nlp.ocp import OCP
 
@@ -21,6 +22,27 @@ def ellipse_violation(x, obstacle):
     obstacle = [z_o, y_o, a_e, b_e]."""
     zo, yo, ae, be = obstacle[0], obstacle[1], obstacle[2], obstacle[3]
     return jnp.atleast_1d(1.0 - ((x[0] - zo) / ae) ** 2 - ((x[1] - yo) / be) ** 2)
+
+
+def dubins_reachable(x, point, steps: int, a_lb: float, a_ub: float,
+                     rtol: float = 1e-4) -> bool:
+    """A necessary condition for (4.26b) to reach `point` [z, y, v] from x [z, y, v] in `steps`
+    steps with a in [a_lb, a_ub] and any heading: the speed must change by at most
+    steps * a_bound, and the distance must be at most sum_k max |v_k| over the speed profiles
+    that end at the point's speed (v_k in [v_0 + k a_lb, v_0 + k a_ub] and in
+    [v_N - (N - k) a_ub, v_N - (N - k) a_lb]). False rules the point out (margin rtol
+    (1 + bound), far above the SQP's feasibility tolerance); True decides nothing (the
+    obstacle and the heading limits are ignored)."""
+    x, point = np.asarray(x, float), np.asarray(point, float)
+    v0, vN = x[2], point[2]
+    k = np.arange(steps)
+    lo = np.maximum(v0 + k * a_lb, vN - (steps - k) * a_ub)
+    hi = np.minimum(v0 + k * a_ub, vN - (steps - k) * a_lb)
+    gap = np.max(lo - hi, initial=-np.inf)                 # an empty speed interval
+    if gap > rtol * (1.0 + abs(v0) + abs(vN)):
+        return False
+    reach = float(np.sum(np.maximum(np.abs(lo), np.abs(hi))))
+    return bool(np.hypot(point[0] - x[0], point[1] - x[1]) <= reach + rtol * (1.0 + reach))
 
 
 def quadratic_dubins_ocp(N: int) -> OCP:

@@ -48,7 +48,11 @@ class NonlinearTask:
     chosen candidate is applied: after the exact search (unchanged verdicts and costs), that
     candidate is re-solved from its plan with the objective progress * sum_{k<N}
     |x_k - x_F|^2 (the plan that advances towards x_F earliest); with 1e-2 ch4-dubins
-    converges to the thesis' 16 steps instead of 17, see docs/NLP.md."""
+    converges to the thesis' 16 steps instead of 17, see docs/NLP.md. `reachable(x, point,
+    steps) -> bool` (optional): a necessary condition for reaching `point` from x in `steps`
+    steps within U and the boxes; a candidate it rules out is infeasible for (4.21), so the
+    search skips it unsolved (the same argmin: it only removes infeasible problems, e.g.
+    `jlmpc.nlp.dubins.dubins_reachable`)."""
 
     dynamics: Callable
     n: int
@@ -65,6 +69,7 @@ class NonlinearTask:
     goal_tol: float = 1e-6
     reg: float = 0.0
     progress: float = 0.0
+    reachable: Callable | None = None
 
     def __post_init__(self):
         if not (np.isfinite(self.progress) and self.progress >= 0):
@@ -261,6 +266,9 @@ class LocalLMPC:
         start = time.perf_counter()
         x = np.asarray(x, float)
         cands = self.candidates(state)
+        if self.task.reachable is not None:     # certainly infeasible candidates: unsolved
+            cands = [c for c in cands
+                     if self.task.reachable(x, c.point, self.N if c.arrival == 0 else c.arrival)]
         chunk = len(cands) if (self.batch_size is None or not self.task.minimum_time) \
             else self.batch_size
         best, solved, sqp_its = None, 0, 0

@@ -157,3 +157,47 @@ def test_progress_tie_breaker_reaches_16_steps():
     with pytest.raises(ValueError, match=r"argument 'progress' must be a number >= 0"):
         NonlinearTask(dynamics=dubins_step, n=3, m=2, goal=GOAL, u_lb=base.u_lb,
                       u_ub=base.u_ub, progress=-1.0)
+
+
+def test_dubins_reachable_never_rules_out_a_reached_point():
+    """`dubins_reachable` is a necessary condition: every point that random admissible input
+    sequences (a in [-1, 1], |theta| <= pi/2, and full acceleration along a line, the extreme
+    case) reach in k steps is kept; points beyond the speed or distance bound are ruled out."""
+    from jlmpc.examples import DUBINS_A_MAX, DUBINS_THETA_MAX
+    from jlmpc.nlp.dubins import dubins_reachable, dubins_step
+
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        x0 = rng.uniform([-5.0, -5.0, -3.0], [5.0, 5.0, 3.0])
+        k = int(rng.integers(1, 8))
+        a = rng.choice([-1.0, 1.0], k) if rng.random() < 0.3 else rng.uniform(-1.0, 1.0, k)
+        th = rng.uniform(-DUBINS_THETA_MAX, DUBINS_THETA_MAX, k)
+        x = x0
+        for t in range(k):
+            x = np.asarray(dubins_step(x, np.array([th[t], DUBINS_A_MAX * a[t]])))
+        assert dubins_reachable(x0, x, k, -DUBINS_A_MAX, DUBINS_A_MAX)
+    x0 = np.array([0.0, 0.0, 1.0])
+    # 3 steps from speed 1 with |a| <= 1: speeds 1, 2, 3 at most, so a distance of 6
+    assert dubins_reachable(x0, np.array([6.0, 0.0, 4.0]), 3, -1.0, 1.0)
+    assert not dubins_reachable(x0, np.array([6.1, 0.0, 4.0]), 3, -1.0, 1.0)
+    assert not dubins_reachable(x0, np.array([1.0, 0.0, 4.5]), 3, -1.0, 1.0)   # speed
+
+
+def test_reachability_pruning_keeps_the_step():
+    """With the task's `reachable` the search skips certainly infeasible candidates: the
+    same input, cost and next state as without it, with fewer FTOCPs solved."""
+    task = _task()
+    x0, u0 = _slow_feasible(task)
+    mem = add_iteration(empty_memory(2, 60, 3, 2), task.cost, x0, u0)
+    plain = dataclasses.replace(task, reachable=None)
+    out = []
+    for t in (task, plain):
+        pol = LocalLMPC(t, N=6, K=10, num_iterations=2, batch_size=4)
+        s = pol.init(mem)
+        for x in (np.zeros(3), x0[5]):
+            out.append(pol.step(s, x))
+    for (u1, s1, i1), (u2, s2, i2) in zip(out[:2], out[2:]):
+        np.testing.assert_array_equal(u1, u2)
+        np.testing.assert_array_equal(s1.z, s2.z)
+        assert i1.cost == i2.cost and i1.solved <= i2.solved
+    assert sum(i.solved for _, _, i in out[:2]) < sum(i.solved for _, _, i in out[2:])
