@@ -141,7 +141,8 @@ def run(args) -> dict:
         row("FTOCPs solved per step (mean)", float(np.mean(solved)) if solved else None,
             THESIS["K"] * THESIS["num_iterations"], AtMost(),
             "K = 10 candidates from each of the last 2 iterations; ours are solved cheapest "
-            "first and the search stops at the first feasible one"),
+            "first, those a reachability bound rules out are skipped, and the search stops "
+            "at the first feasible one (docs/NLP.md)"),
     ]
     if failures:
         comparison.append(row("FAILURE", "; ".join(failures), True,
