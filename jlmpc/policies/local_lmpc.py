@@ -269,8 +269,8 @@ class LocalLMPC:
         if self.task.reachable is not None:     # certainly infeasible candidates: unsolved
             cands = [c for c in cands
                      if self.task.reachable(x, c.point, self.N if c.arrival == 0 else c.arrival)]
-        chunk = len(cands) if (self.batch_size is None or not self.task.minimum_time) \
-            else self.batch_size
+        chunk = max(1, len(cands)) if (self.batch_size is None or not self.task.minimum_time) \
+            else self.batch_size                 # none left: no FTOCP, no feasible candidate
         best, solved, sqp_its = None, 0, 0
         for s in range(0, len(cands), chunk):
             part = cands[s:s + chunk]

@@ -201,3 +201,8 @@ def test_reachability_pruning_keeps_the_step():
         np.testing.assert_array_equal(s1.z, s2.z)
         assert i1.cost == i2.cost and i1.solved <= i2.solved
     assert sum(i.solved for _, _, i in out[:2]) < sum(i.solved for _, _, i in out[2:])
+    # every candidate ruled out: no FTOCP is solved and the step has no input
+    none = LocalLMPC(dataclasses.replace(task, reachable=lambda x, p, k: False), N=6, K=10,
+                     num_iterations=2)
+    u, _, info = none.step(none.init(mem), np.zeros(3))
+    assert u is None and info.solved == 0
