@@ -32,6 +32,7 @@ from jlmpc.ftocp import set_initial_state  # noqa: E402
 from jlmpc.robust.batched_loops import LOOP_IPM, padded_rows  # noqa: E402
 from jlmpc.robust.iteration import reduced_terminal  # noqa: E402
 from jlmpc.solvers import INF, IPM, init, solve_batch  # noqa: E402
+from jlmpc.solvers._solver.ipm import normal_pairs  # noqa: E402
 
 
 def main(argv=None):
@@ -58,7 +59,7 @@ def main(argv=None):
     out = {"benchmark": "ipm_forms", "machine": machine(),
            "lp": {"rows": int(A.shape[0]), "padded_rows": int(Ap.shape[0]),
                   "variables": int(A.shape[1]),
-                  "pairs": int(np.count_nonzero(np.asarray(forms["pairs"].data.K).any(0)))},
+                  "pairs": len(normal_pairs(Ap)[0])},
            "runs": []}
     for B in args.batch_sizes:
         rng = np.random.default_rng(0)
