@@ -28,6 +28,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -88,6 +89,30 @@ class NonlinearTask:
         if not np.allclose(nxt, self.goal, atol=1e-9):
             raise ValueError(f"NonlinearTask: the goal {np.asarray(self.goal)} is not an "
                              f"equilibrium with u_rest: f(x_F, u_rest) = {nxt}")
+
+    @functools.cached_property
+    def _host_functions(self):
+        # compiled once per task: jnp called eagerly from a host loop dispatches op by op
+        # (~1 ms a Dubins step against ~20 us compiled)
+        f = jax.jit(jax.vmap(lambda x, u: self.dynamics(x, u, None)))
+        h = None if self.state_ineq is None else jax.jit(
+            jax.vmap(lambda x: jnp.atleast_1d(self.state_ineq(x, None))))
+        return f, h
+
+    def step_host(self, x, u) -> np.ndarray:
+        """f(x [n], u [m]) -> [n] as NumPy, for host loops."""
+        f, _ = self._host_functions
+        return np.asarray(f(np.asarray(x, float)[None], np.asarray(u, float)[None])[0])
+
+    def dynamics_host(self, x, u) -> np.ndarray:
+        """f along a trajectory: x [L, n], u [L, m] -> [L, n] (NumPy)."""
+        f, _ = self._host_functions
+        return np.asarray(f(np.asarray(x, float), np.asarray(u, float)))
+
+    def state_ineq_host(self, x) -> np.ndarray | None:
+        """h at each state of x [L, n] -> [L, q] (NumPy), or None without state_ineq."""
+        _, h = self._host_functions
+        return None if h is None else np.asarray(h(np.asarray(x, float)))
 
     def at_goal(self, x) -> bool:
         return float(np.linalg.norm(np.asarray(x) - np.asarray(self.goal))) <= self.goal_tol
@@ -363,16 +388,21 @@ def trajectory_violation(task: NonlinearTask, x, u, x_start, tol: float = 1e-7) 
     first violation, as a message."""
     if not np.allclose(x[0], x_start):
         return f"does not start at x_S = {np.asarray(x_start)}: {x[0]}"
-    for t in range(len(u)):
-        nxt = np.asarray(task.dynamics(jnp.asarray(x[t]), jnp.asarray(u[t]), None))
-        if np.abs(nxt - x[t + 1]).max() > tol:
-            return f"dynamics violated at t = {t}"
-        if np.any(u[t] < task.u_lb - tol) or np.any(u[t] > task.u_ub + tol):
-            return f"input bound violated at t = {t}: {u[t]}"
-    for t in range(len(x)):
-        if task.state_ineq is not None and float(
-                np.max(task.state_ineq(jnp.asarray(x[t]), None))) > tol:
-            return f"state constraint violated at t = {t}: {x[t]}"
+    x, u = np.asarray(x, float), np.asarray(u, float)
+    if len(u):
+        err = np.abs(task.dynamics_host(x[:-1], u) - x[1:]).max(axis=1)
+        bad_u = np.any((u < task.u_lb - tol) | (u > task.u_ub + tol), axis=1)
+        for t in range(len(u)):
+            if err[t] > tol:
+                return f"dynamics violated at t = {t}"
+            if bad_u[t]:
+                return f"input bound violated at t = {t}: {u[t]}"
+    h = task.state_ineq_host(x)
+    if h is not None:
+        worst = h.max(axis=1)
+        for t in range(len(x)):
+            if worst[t] > tol:
+                return f"state constraint violated at t = {t}: {x[t]}"
     if not task.at_goal(x[-1]):
         return f"does not reach x_F: {x[-1]}"
     return None
@@ -384,7 +414,7 @@ def run_local_iteration(policy: LocalLMPC, memory: Memory, x_start,
     goal_tol), on `rollouts.host_rollout`. Stops with a message naming the step and state if
     no candidate is feasible."""
     task = policy.task
-    r = host_rollout(lambda x, u, t: task.dynamics(jnp.asarray(x), jnp.asarray(u), None),
+    r = host_rollout(lambda x, u, t: task.step_host(x, u),
                      lambda s, x, t: policy.step(s, x), np.asarray(x_start, float), max_steps,
                      task.at_goal, policy.init(memory), m=task.m)
     failure = None

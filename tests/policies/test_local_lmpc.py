@@ -206,3 +206,27 @@ def test_reachability_pruning_keeps_the_step():
                      num_iterations=2)
     u, _, info = none.step(none.init(mem), np.zeros(3))
     assert u is None and info.solved == 0
+
+
+def test_trajectory_violation_names_the_first_violated_step():
+    task = _task()
+    x, u = dubins_first_trajectory(39)
+    xb = x.copy()
+    xb[5, 0] += 1e-3                                     # x_5 no longer f(x_4, u_4)
+    assert trajectory_violation(task, xb, u, np.zeros(3)) == "dynamics violated at t = 4"
+    ub = u.copy()
+    ub[7, 1] = 1.5                                       # |a| <= 1
+    got = trajectory_violation(task, x, ub, np.zeros(3))
+    assert got == "dynamics violated at t = 7"           # the state after it no longer follows
+    # an input out of bounds whose successor is consistent: rebuild the states after it
+    xs = [x[0]]
+    for t in range(len(ub)):
+        xs.append(np.asarray(dubins_step(xs[-1], ub[t])))
+    got = trajectory_violation(task, np.array(xs), ub, np.zeros(3))
+    assert got.startswith("input bound violated at t = 7")
+    # a state inside the obstacle ellipse
+    xo = np.tile(np.asarray(OBS[:2].tolist() + [0.0]), (3, 1))
+    uo = np.zeros((2, 2))
+    bad = trajectory_violation(task, xo, uo, xo[0])
+    assert bad.startswith("state constraint violated at t = 0")
+    np.testing.assert_allclose(task.dynamics_host(x[:-1], u), x[1:], atol=1e-12)
