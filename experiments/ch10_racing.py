@@ -58,6 +58,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mu", type=positive_float, default=0.8, help="friction")
     parser.add_argument("--ay-margin", type=positive_float, default=0.9,
                         help="the LMPC's soft limit |v_x w_z| <= margin mu g (as ch9)")
+    parser.add_argument("--lmpc-plan", choices=("lap", "data"), default="lap",
+                        help="the candidate plan of an LMPC step after data-based steps: the "
+                             "last lap's stored states from the nearest in s, or the data's "
+                             "own prediction (the last multipliers on the stored successors)")
     parser.add_argument("--seed", type=nonneg_int, default=0)
 
 
@@ -207,10 +211,13 @@ def run_track(args, name: str) -> dict:
     n_path = 2
     n_lmpc = max(8 - n_path, 1) if args.quick else args.laps
     n_data = 2 if args.quick else args.data_laps
+    lmpc_plan = getattr(args, "lmpc_plan", "lap")
     variants = {
-        "exact LP (10.11)": DataBasedConfig(laps=args.M, points=args.K, max_residual=1e-6),
+        "exact LP (10.11)": DataBasedConfig(laps=args.M, points=args.K, max_residual=1e-6,
+                                            lmpc_plan=lmpc_plan),
         "relaxed LP": DataBasedConfig(laps=args.M, points=args.K, penalty=(args.penalty,) * 6,
-                                      max_residual=_residual(args.max_residual)),
+                                      max_residual=_residual(args.max_residual),
+                                      lmpc_plan=lmpc_plan),
     }
     f = _plant("mjx", track, args.mu)
     f(np.zeros(6), np.zeros(2))

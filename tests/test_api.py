@@ -66,7 +66,7 @@ PUBLIC = {
     "jlmpc.databased": {
         "DataStep", "Envelope", "HostDataPolicy", "PolicyData", "data_policy",
         "data_policy_batch", "envelope", "envelope_cost", "envelope_lp", "envelope_policy",
-        "local_data", "local_data_host", "policy_data",
+        "local_data", "local_data_host", "local_indices_host", "policy_data",
     },
     "jlmpc.racing": {
         "ATVModel", "DataBasedConfig", "DataBasedRacer", "LocalConvexSafeSet", "QPLayout",

@@ -12,6 +12,7 @@
 from jlmpc.databased._data import PolicyData as PolicyData
 from jlmpc.databased._data import local_data as local_data
 from jlmpc.databased._data import local_data_host as local_data_host
+from jlmpc.databased._data import local_indices_host as local_indices_host
 from jlmpc.databased._data import policy_data as policy_data
 from jlmpc.databased._envelope import Envelope as Envelope
 from jlmpc.databased._envelope import envelope as envelope
@@ -26,5 +27,5 @@ from jlmpc.databased._policy import envelope_lp as envelope_lp
 __all__ = [
     "DataStep", "Envelope", "HostDataPolicy", "PolicyData", "data_policy", "data_policy_batch",
     "envelope", "envelope_cost", "envelope_lp", "envelope_policy", "local_data",
-    "local_data_host", "policy_data",
+    "local_data_host", "local_indices_host", "policy_data",
 ]

@@ -78,9 +78,11 @@ def local_data(x: Float[Arr, " n"], states: Float[Arr, "I T n"], inputs: Float[A
                       jnp.where(mask, take(cost), 0.0).reshape(I * K), mask.reshape(I * K))
 
 
-def local_data_host(x, states, inputs, cost, length, K: int, weight) -> PolicyData:
-    """`local_data` in NumPy (the same selection; for per-step host loops, where a JAX
-    dispatch would cost more than the selection)."""
+def local_indices_host(x, states, length, K: int, weight):
+    """K^j(x) of (10.11) as indices: for each of the I stored trajectories (states [I, T, n],
+    valid lengths [I]) its K states nearest to x in ||.||_D^2, nearest first. -> (flat
+    indices into states.reshape(I * T, n) [I * K], mask [I * K]: False where a trajectory
+    has fewer than K states)."""
     states = np.asarray(states)
     I, T, n = states.shape
     w = np.asarray(weight, np.float64) + 1e-9
@@ -91,7 +93,15 @@ def local_data_host(x, states, inputs, cost, length, K: int, weight) -> PolicyDa
     rows = np.arange(I)[:, None]
     idx = idx[rows, np.argsort(d[rows, idx], axis=1, kind="stable")]
     mask = (idx < np.asarray(length)[:, None]).reshape(I * K)
-    flat = (idx + T * rows).reshape(I * K)
+    return (idx + T * rows).reshape(I * K), mask
+
+
+def local_data_host(x, states, inputs, cost, length, K: int, weight) -> PolicyData:
+    """`local_data` in NumPy (the same selection; for per-step host loops, where a JAX
+    dispatch would cost more than the selection)."""
+    states = np.asarray(states)
+    I, T, _ = states.shape
+    flat, mask = local_indices_host(x, states, length, K, weight)
     take = lambda a: np.asarray(a).reshape(I * T, *np.shape(a)[2:])[flat]   # noqa: E731
     pts, us, c = take(states), take(inputs), take(cost)
     if not mask.all():

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from jlmpc.databased import DataStep, HostDataPolicy, PolicyData, local_data_host
+from jlmpc.databased import DataStep, HostDataPolicy, PolicyData, local_indices_host
 
 
 @dataclass(frozen=True)
@@ -33,7 +33,10 @@ class DataBasedConfig:
     which moves a state just outside the hull of the selected states to its nearest point
     (each step's `residual` says how far); max_residual: a step whose residual is larger (one
     number: the largest coordinate; 6 numbers: per coordinate) counts as outside the safe set,
-    and the racing loop takes the LMPC's step instead."""
+    and the racing loop takes the LMPC's step instead. lmpc_plan: the candidate plan (9.10)
+    of an LMPC step that follows data-based steps: "lap" the N + 1 stored states of the last
+    lap from the one nearest in s, "data" the data's own prediction (`DataBasedRacer.plan`:
+    the last step's multipliers applied to the selected states' successors)."""
 
     laps: int = 8
     points: int = 10
@@ -42,8 +45,12 @@ class DataBasedConfig:
     backend: str = "daqp"
     penalty: tuple | None = None
     max_residual: float | tuple = 1e-6
+    lmpc_plan: str = "lap"
 
     def __post_init__(self):
+        if self.lmpc_plan not in ("lap", "data"):
+            raise ValueError(f"DataBasedConfig: argument 'lmpc_plan' must be 'lap' or 'data', "
+                             f"got {self.lmpc_plan!r}")
         for name in ("laps", "points", "history"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < (0 if name == "history" else 1):
@@ -132,7 +139,8 @@ class DataBasedRacer:
         """K^j(x) (10.11) over the stacked laps: the samples of `local_data_host` (tested: the
         same set per lap), found in a certified window of 2K states per lap (`start_lap`)."""
         if self._s is None:
-            return local_data_host(x_loc, *self._stack, self.config.points, self.config.weight)
+            return self._take(*local_indices_host(x_loc, self._stack[0], self._stack[3],
+                                                  self.config.points, self.config.weight))
         S, U, C = self._flat
         s_lap, s_pad, row, last, window, offset, laps, w, mask = self._s
         K = window.shape[1] // 2
@@ -147,9 +155,36 @@ class DataBasedRacer:
         below = s - s_pad[row[:, 0] + start[:, 0]]                   # s - s_{start-1}
         above = s_pad[row[:, 0] + start[:, 0] + 2 * K + 1] - s       # s_{start+2K} - s
         if not np.all(w[4] * np.minimum(below, above) ** 2 > dk):
-            return local_data_host(x_loc, *self._stack, K, self.config.weight)
-        flat = cand.reshape(-1, 2 * K)[laps, pick].ravel()
-        return PolicyData(S[flat], U[flat], C[flat], mask)
+            return self._take(*local_indices_host(x_loc, self._stack[0], self._stack[3], K,
+                                                  self.config.weight))
+        return self._take(cand.reshape(-1, 2 * K)[laps, pick].ravel(), mask)
+
+    def _take(self, flat, mask) -> PolicyData:
+        """The samples at flat indices [I * K] of the stacked laps (masked ones zeroed, as
+        `local_data_host`); remembered for `plan`."""
+        S, U, C = self._flat
+        self._selected = (flat, mask)
+        if mask.all():
+            return PolicyData(S[flat], U[flat], C[flat], mask)
+        m = mask.astype(float)
+        return PolicyData(S[flat] * m[:, None], U[flat] * m[:, None], C[flat] * m, mask)
+
+    def plan(self, lam, N: int):
+        """The data's own prediction after the last `step`: sum_k lam_k (x_{k+1}, ..,
+        x_{k+N+1}) and sum_k lam_k (u_{k+1}, .., u_{k+N}) over the selected stored states'
+        successors in their laps (lap coordinates; the last stored state repeats at a lap's
+        end). The convex combination that gave the input (10.12), one step on: the racing
+        loop's candidate plan for an LMPC step after a data-based one. -> (x [N+1, 6],
+        u [N, 2])."""
+        states, inputs, _, length = self._stack
+        T = states.shape[1]
+        flat, mask = self._selected
+        lap, t = np.divmod(flat, T)
+        k = np.minimum(t[:, None] + 1 + np.arange(N + 1)[None, :], length[lap][:, None] - 1)
+        w = np.where(mask, np.asarray(lam, float), 0.0)
+        w = w / w.sum()
+        return (np.einsum("k,kij->ij", w, states[lap[:, None], k]),
+                np.einsum("k,kij->ij", w, inputs[lap[:, None], k[:, :N]]))
 
     def step(self, x_loc) -> tuple[DataStep, float, float]:
         if self._stack is None:

@@ -120,3 +120,42 @@ def test_direct_daqp_path_equals_the_solver_layer(race):
                     np.abs(x - a.lam @ data.x).max())
         bad = fast(np.full(6, np.nan))
         assert int(bad.status) == Status.INVALID_INPUT and np.isnan(bad.u).all()
+
+
+def test_plan_is_the_multipliers_on_the_stored_successors(race):
+    """`DataBasedRacer.plan`: the last step's multipliers on the selected states' successors.
+    With a unit multiplier it is that stored state's own next N + 1 states and N inputs in its
+    lap; for a usable step it is a convex combination whose first state is that of the
+    stored successors (and its value at the current state is the step's input's state)."""
+    r = _racer(race)
+    N = 12
+    x = race[3][40]
+    r.select(x)
+    flat, mask = r._selected
+    states, inputs, _, length = r._stack
+    T = states.shape[1]
+    for k in (0, len(flat) - 1):
+        lam = np.zeros(len(flat))
+        lam[k] = 1.0
+        xp, up = r.plan(lam, N)
+        lap, t = divmod(int(flat[k]), T)
+        idx = np.minimum(np.arange(t + 1, t + N + 2), length[lap] - 1)
+        np.testing.assert_array_equal(xp, states[lap, idx])
+        np.testing.assert_array_equal(up, inputs[lap, idx[:N]])
+    stored = r._stack[0][-1, 30:120:9]
+    seen = 0
+    for x in stored:
+        step, _, _ = r.step(x)
+        if not usable(step.status):
+            continue
+        seen += 1
+        xp, up = r.plan(step.lam, N)
+        data = r._last[0]
+        flat, _ = r._selected
+        assert xp.shape == (N + 1, 6) and up.shape == (N, 2)
+        np.testing.assert_allclose(step.lam @ data.x, x, atol=1e-6)      # the hull's point
+        succ = states.reshape(-1, 6)[np.minimum(flat + 1, flat - flat % T + length[flat // T]
+                                                - 1)]
+        w = np.asarray(step.lam) / np.sum(step.lam)            # plan normalises sum lam = 1
+        np.testing.assert_allclose(xp[0], w @ succ, rtol=1e-12, atol=1e-12)
+    assert seen > 0
