@@ -16,6 +16,7 @@
 #   ch6_it10, ch6_full, databased_f64: one job of ch6 / databased alone (a short call)
 #   ch6_ratio      ch6_it10 without the one-by-one baselines (the engine against the host)
 #   ipm_forms      issue 14: the interior point's normal-matrix forms at B = 1024
+#   ipm_parts      issue 14: an interior-point iteration's operations timed alone, B = 256, 1024
 #   ch6_variants   the batched engine of ch6_it10 alone with IPMSettings(compact=True) and
 #                  with refine_iters=1
 #   ch6            issue 14: one iteration at iteration 10's data (carry .gpu-data: written by
@@ -76,6 +77,9 @@ for j in "$@"; do
     ipm_forms)   # the IPM's dense / pair-form / compacted normal matrix on the Chapter 6 LP
         job ipm_forms 200 python3 -m experiments.bench.ipm_forms --data .gpu-data/ch6_lifted.npz \
             --iteration 10 --batch-sizes 1024 --out "$OUT/ipm_forms.json" ;;
+    ipm_parts)   # where an interior-point iteration's time goes (each operation kind alone)
+        job ipm_parts 200 python3 -m experiments.bench.ipm_parts --data .gpu-data/ch6_lifted.npz \
+            --iteration 10 --batch-sizes 256 1024 --out "$OUT/ipm_parts.json" ;;
     ch6_variants)   # the batched engine alone with the compacted / less refined IPM
         job ch6_compact 150 python3 -m experiments.bench.ch6_iteration --data .gpu-data/ch6_lifted.npz \
             --iteration 10 --no-host --skip-baselines --ipm-compact --out "$OUT/ch6_compact.json"
