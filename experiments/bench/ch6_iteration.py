@@ -135,6 +135,9 @@ def main(argv=None):
                    help="the batched engine's interior point with compaction (IPMSettings)")
     p.add_argument("--ipm-refine", type=int, default=LOOP_IPM.refine_iters,
                    help="its refinement steps per Newton solve")
+    p.add_argument("--ipm-inverse", action="store_true",
+                   help="its Newton solves by the inverted Cholesky factor "
+                        "(IPMSettings(inverse_factor=True))")
     p.add_argument("--out", type=Path, default=Path("results/bench/ch6_iteration.json"))
     args = p.parse_args(argv)
     prob = _robust.problem(args)
@@ -162,7 +165,8 @@ def main(argv=None):
     ref = None
     if not args.no_jax:
         settings = dataclasses.replace(LOOP_IPM, compact=args.ipm_compact,
-                                       refine_iters=args.ipm_refine)
+                                       refine_iters=args.ipm_refine,
+                                       inverse_factor=args.ipm_inverse)
         (jl, js), first = _timed(lambda: batched_closed_loops(prob.ctrl, lp, prob.O, x0, ws,
                                                               settings=settings))
         (jl, js), warm = _timed(lambda: batched_closed_loops(prob.ctrl, lp, prob.O, x0, ws,

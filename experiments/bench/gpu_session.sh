@@ -17,8 +17,8 @@
 #   ch6_ratio      ch6_it10 without the one-by-one baselines (the engine against the host)
 #   ipm_forms      issue 14: the interior point's normal-matrix forms at B = 1024
 #   ipm_parts      issue 14: an interior-point iteration's operations timed alone, B = 256, 1024
-#   ch6_variants   the batched engine of ch6_it10 alone with IPMSettings(compact=True) and
-#                  with refine_iters=1
+#   ch6_variants   the batched engine of ch6_it10 alone with IPMSettings(inverse_factor=True),
+#                  with refine_iters=1 and with compact=True
 #   ch6            issue 14: one iteration at iteration 10's data (carry .gpu-data: written by
 #                  experiments/bench/ch6_iteration.py --save-data), jax vs 16 host processes
 #                  vs serial OSQP; then the whole `jlmpc run ch6-exploration` (executor auto)
@@ -80,11 +80,13 @@ for j in "$@"; do
     ipm_parts)   # where an interior-point iteration's time goes (each operation kind alone)
         job ipm_parts 200 python3 -m experiments.bench.ipm_parts --data .gpu-data/ch6_lifted.npz \
             --iteration 10 --batch-sizes 256 1024 --out "$OUT/ipm_parts.json" ;;
-    ch6_variants)   # the batched engine alone with the compacted / less refined IPM
-        job ch6_compact 150 python3 -m experiments.bench.ch6_iteration --data .gpu-data/ch6_lifted.npz \
-            --iteration 10 --no-host --skip-baselines --ipm-compact --out "$OUT/ch6_compact.json"
+    ch6_variants)   # the batched engine alone with the inverted factor / less refined / compacted IPM
+        job ch6_inverse 150 python3 -m experiments.bench.ch6_iteration --data .gpu-data/ch6_lifted.npz \
+            --iteration 10 --no-host --skip-baselines --ipm-inverse --out "$OUT/ch6_inverse.json"
         job ch6_refine1 150 python3 -m experiments.bench.ch6_iteration --data .gpu-data/ch6_lifted.npz \
-            --iteration 10 --no-host --skip-baselines --ipm-refine 1 --out "$OUT/ch6_refine1.json" ;;
+            --iteration 10 --no-host --skip-baselines --ipm-refine 1 --out "$OUT/ch6_refine1.json"
+        job ch6_compact 150 python3 -m experiments.bench.ch6_iteration --data .gpu-data/ch6_lifted.npz \
+            --iteration 10 --no-host --skip-baselines --ipm-compact --out "$OUT/ch6_compact.json" ;;
     ch6_full)   # the whole `jlmpc run ch6-exploration` alone
         job ch6_full 400 python3 -m experiments.cli run ch6-exploration \
             --out "$OUT/ch6-exploration" ;;

@@ -1,6 +1,7 @@
 """The JAX interior point's normal-matrix forms on the Chapter 6 robust LP, in one process:
 the dense `A'(d * A)` (a state set up from JAX arrays), the pair form (a state from host
-matrices: `ipm.normal_pairs`) and the pair form with compaction (`IPMSettings(compact=True)`),
+matrices: `ipm.normal_pairs`), the pair form with compaction (`IPMSettings(compact=True)`)
+and with the inverted Cholesky factor (`IPMSettings(inverse_factor=True)`),
 each on the same batch of initial states around the LP's explored x0; compile time, warm
 time (best of --repeats), iterations and whether statuses, iterations and values agree.
 
@@ -54,7 +55,9 @@ def main(argv=None):
     up_ = np.concatenate([u, np.full(extra, INF)])
     forms = {"dense": init(IPM(LOOP_IPM), jnp.asarray(P), jnp.asarray(Ap)),
              "pairs": init(IPM(LOOP_IPM), P, Ap),
-             "pairs_compact": init(IPM(dataclasses.replace(LOOP_IPM, compact=True)), P, Ap)}
+             "pairs_compact": init(IPM(dataclasses.replace(LOOP_IPM, compact=True)), P, Ap),
+             "pairs_inverse": init(IPM(dataclasses.replace(LOOP_IPM, inverse_factor=True)),
+                                   P, Ap)}
     f = jax.jit(lambda s, Q, L, U: solve_batch(s, Q, L, U))
     out = {"benchmark": "ipm_forms", "machine": machine(),
            "lp": {"rows": int(A.shape[0]), "padded_rows": int(Ap.shape[0]),
@@ -85,7 +88,7 @@ def main(argv=None):
                   f"iterations mean {it.mean():.1f} max {it.max()}", flush=True)
         ref = res["dense"]
         ok = np.asarray(ref.status) == 0
-        for name in ("pairs", "pairs_compact"):
+        for name in ("pairs", "pairs_compact", "pairs_inverse"):
             r = res[name]
             row[name]["same_status_and_iterations_as_dense"] = bool(
                 np.array_equal(np.asarray(r.status), np.asarray(ref.status))

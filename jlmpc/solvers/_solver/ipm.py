@@ -71,6 +71,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.scipy.linalg import solve_triangular
 
 from jlmpc.solvers._iterate import RUNNING, run, run_compacted
 from jlmpc.solvers._linalg import small_chol as _small_chol
@@ -94,7 +95,12 @@ class IPMSettings:
     refinement steps per solve (removes the bias of rho and delta); step_fraction: fraction
     of the step to the boundary; scaling_iters: Ruiz passes (0 = none); compact:
     `solve_batch` with compaction (the slow problems go on as smaller batches; the same
-    iterations problem by problem, one compiled loop per level: compiles ~2.5x longer).
+    iterations problem by problem, one compiled loop per level: compiles ~2.5x longer);
+    inverse_factor: each iteration inverts its Cholesky factor once (one triangular solve
+    with n right-hand sides) and applies the 2 (1 + refine_iters) solves as products by the
+    inverse, instead of as 4 (1 + refine_iters) triangular solves (for accelerators, where a
+    batched triangular solve is many small kernels; refinement absorbs the inverse's
+    rounding).
     """
 
     max_iter: int = 50
@@ -107,6 +113,7 @@ class IPMSettings:
     step_fraction: float = 0.99
     scaling_iters: int = 10
     compact: bool = False
+    inverse_factor: bool = False
 
     def __post_init__(self):
         if int(self.max_iter) < 1:
@@ -362,10 +369,18 @@ def _iterate(dat: _Data, tol: _Tol, cfg: IPMSettings, st: _State) -> _State:
     d_ineq = jnp.diag(Ph) + (Ah * Ah).T @ (wu + wl)
     rho = tol.reg_primal + jnp.finfo(dt).eps * jnp.max(d_ineq, initial=0.0)
     L = _small_chol.factor(M + rho * jnp.eye(n, dtype=dt))
+    if cfg.inverse_factor:
+        Li = solve_triangular(L, jnp.eye(n, dtype=dt), lower=True)
+
+        def chol_solve(b):
+            return Li.T @ (Li @ b)
+    else:
+        def chol_solve(b):
+            return _small_chol.solve(L, b)
 
     def core(rd_, gu, gl, re_):
         rhs = -rd_ - Ah.T @ (gu - gl + me_ * re_ * inv_delta)
-        dz = _small_chol.solve(L, rhs)
+        dz = chol_solve(rhs)
         Adz = Ah @ dz
         return dz, wu * Adz + gu, -wl * Adz + gl, me_ * (Adz + re_) * inv_delta
 
