@@ -234,3 +234,21 @@ def test_pair_normal_matrix_and_compaction_equal_the_dense_vmap(robust_lp):
     b = int(np.nonzero(ok)[0][0])
     g = jax.grad(lambda q: solve(sp, q, L[b], U[b]).obj)(jnp.asarray(q))
     np.testing.assert_allclose(np.asarray(g), np.asarray(ref.x)[b], rtol=1e-8, atol=1e-8)
+
+
+def test_inverse_factor_equals_the_triangular_solves(robust_lp):
+    """IPMSettings(inverse_factor=True) (the Newton solves by the inverted Cholesky factor):
+    the same statuses and iteration counts as the triangular solves, values to 1e-10 and to
+    Clarabel's to 1e-7, on the robust LMPC LP at three states (float64)."""
+    from jlmpc.solvers import IPM
+
+    inv = IPM(IPMSettings(inverse_factor=True))
+    qps = [[np.asarray(a) for a in with_initial_state(robust_lp, jnp.asarray(x))]
+           for x in ([-1.5, 0.0], [0.5, -0.2], [2.0, -0.5])]
+    for qp in qps:
+        ref = clarabel(*qp)
+        a = solve_qp(*qp, backend="jax-ipm")
+        b = solve_qp(*qp, backend=inv)
+        assert int(a.status) == int(b.status) == SOLVED == ref.status
+        assert int(a.iterations) == int(b.iterations)
+        assert rel(b.obj, a.obj) < 1e-10 and rel(b.obj, ref.obj) < 1e-7
