@@ -194,7 +194,8 @@ def test_settings_validation():
 
 def test_pair_normal_matrix_and_compaction_equal_the_dense_vmap(robust_lp):
     """A state set up from host matrices assembles A'WA from A's nonzero pairs
-    (`ipm.normal_pairs`), and `IPMSettings(compact=True)` runs the batch in levels: both give
+    (`ipm.normal_pairs`), `IPMSettings(compact=True)` runs the batch in levels and
+    `IPMSettings(inverse_factor=True)` solves by the inverted Cholesky factor: each gives
     each problem the iterations, status and value of the dense vmap (a state from JAX arrays),
     the values Clarabel's; the gradient through the pair-form state is the closed form
     d value / d q = x."""
@@ -218,7 +219,8 @@ def test_pair_normal_matrix_and_compaction_equal_the_dense_vmap(robust_lp):
     assert len(set(st.tolist())) > 1 and len(set(np.asarray(ref.stats.iterations))) > 2
     ok = st == SOLVED
     for res in (solve_batch(sp, q, L, U),
-                solve_batch(init(IPM(IPMSettings(compact=True)), P, A), q, L, U)):
+                solve_batch(init(IPM(IPMSettings(compact=True)), P, A), q, L, U),
+                solve_batch(init(IPM(IPMSettings(inverse_factor=True)), P, A), q, L, U)):
         np.testing.assert_array_equal(np.asarray(res.status), st)
         np.testing.assert_array_equal(np.asarray(res.stats.iterations),
                                       np.asarray(ref.stats.iterations))
@@ -235,20 +237,3 @@ def test_pair_normal_matrix_and_compaction_equal_the_dense_vmap(robust_lp):
     g = jax.grad(lambda q: solve(sp, q, L[b], U[b]).obj)(jnp.asarray(q))
     np.testing.assert_allclose(np.asarray(g), np.asarray(ref.x)[b], rtol=1e-8, atol=1e-8)
 
-
-def test_inverse_factor_equals_the_triangular_solves(robust_lp):
-    """IPMSettings(inverse_factor=True) (the Newton solves by the inverted Cholesky factor):
-    the same statuses and iteration counts as the triangular solves, values to 1e-10 and to
-    Clarabel's to 1e-7, on the robust LMPC LP at three states (float64)."""
-    from jlmpc.solvers import IPM
-
-    inv = IPM(IPMSettings(inverse_factor=True))
-    qps = [[np.asarray(a) for a in with_initial_state(robust_lp, jnp.asarray(x))]
-           for x in ([-1.5, 0.0], [0.5, -0.2], [2.0, -0.5])]
-    for qp in qps:
-        ref = clarabel(*qp)
-        a = solve_qp(*qp, backend="jax-ipm")
-        b = solve_qp(*qp, backend=inv)
-        assert int(a.status) == int(b.status) == SOLVED == ref.status
-        assert int(a.iterations) == int(b.iterations)
-        assert rel(b.obj, a.obj) < 1e-10 and rel(b.obj, ref.obj) < 1e-7
