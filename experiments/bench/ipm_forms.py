@@ -36,13 +36,9 @@ from jlmpc.solvers import INF, IPM, init, solve_batch  # noqa: E402
 from jlmpc.solvers._solver.ipm import normal_pairs  # noqa: E402
 
 
-def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    add_lp_arguments(p, iteration=10)
-    p.add_argument("--batch-sizes", type=int, nargs="+", default=[64])
-    p.add_argument("--repeats", type=int, default=2)
-    p.add_argument("--out", type=Path, default=Path("results/bench/ipm_forms.json"))
-    args = p.parse_args(argv)
+def padded_lp(args):
+    """The Chapter 6 LP of `args` (`add_lp_arguments`) as the batched closed loops pad it:
+    (P, q, A [m, n], Ap [padded_rows(m), n], l, u padded, the explored x0)."""
     prob = _robust.problem(args)
     box = ([-_robust.W_BOUND] * 2, [_robust.W_BOUND] * 2)
     terminal, _ = reduced_terminal(load_lifted(args, prob, box), args.envelope_rtol)
@@ -53,6 +49,17 @@ def main(argv=None):
     Ap = np.vstack([A, np.zeros((extra, A.shape[1]))])
     lp_ = np.concatenate([l, np.full(extra, -INF)])
     up_ = np.concatenate([u, np.full(extra, INF)])
+    return P, q, A, Ap, lp_, up_, x0
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_lp_arguments(p, iteration=10)
+    p.add_argument("--batch-sizes", type=int, nargs="+", default=[64])
+    p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--out", type=Path, default=Path("results/bench/ipm_forms.json"))
+    args = p.parse_args(argv)
+    P, q, A, Ap, lp_, up_, x0 = padded_lp(args)
     forms = {"dense": init(IPM(LOOP_IPM), jnp.asarray(P), jnp.asarray(Ap)),
              "pairs": init(IPM(LOOP_IPM), P, Ap),
              "pairs_compact": init(IPM(dataclasses.replace(LOOP_IPM, compact=True)), P, Ap),

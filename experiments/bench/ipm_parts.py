@@ -25,14 +25,13 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-from experiments import _robust  # noqa: E402
 from experiments._output import write_json  # noqa: E402
 from experiments.bench._machine import machine  # noqa: E402
-from experiments.bench.ch6_iteration import add_lp_arguments, load_lifted  # noqa: E402
+from experiments.bench.ch6_iteration import add_lp_arguments  # noqa: E402
+from experiments.bench.ipm_forms import padded_lp  # noqa: E402
 from jlmpc.ftocp import set_initial_state  # noqa: E402
-from jlmpc.robust.batched_loops import LOOP_IPM, padded_rows  # noqa: E402
-from jlmpc.robust.iteration import reduced_terminal  # noqa: E402
-from jlmpc.solvers import INF, IPM, init, solve_batch  # noqa: E402
+from jlmpc.robust.batched_loops import LOOP_IPM  # noqa: E402
+from jlmpc.solvers import IPM, init, solve_batch  # noqa: E402
 from jlmpc.solvers._solver.ipm import normal_pairs  # noqa: E402
 
 
@@ -94,16 +93,7 @@ def main(argv=None):
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--out", type=Path, default=Path("results/bench/ipm_parts.json"))
     args = p.parse_args(argv)
-    prob = _robust.problem(args)
-    box = ([-_robust.W_BOUND] * 2, [_robust.W_BOUND] * 2)
-    terminal, _ = reduced_terminal(load_lifted(args, prob, box), args.envelope_rtol)
-    lp = prob.ctrl.lp(terminal)
-    x0, _ = prob.ctrl.explore(lp, [-1.0, 0.0], 1e-6)
-    P, q, A, l, u = (np.asarray(a, dtype=float) for a in lp)
-    extra = padded_rows(A.shape[0]) - A.shape[0]
-    Ap = np.vstack([A, np.zeros((extra, A.shape[1]))])
-    lp_ = np.concatenate([l, np.full(extra, -INF)])
-    up_ = np.concatenate([u, np.full(extra, INF)])
+    P, q, A, Ap, lp_, up_, x0 = padded_lp(args)
     st = init(IPM(LOOP_IPM), P, Ap)
     if st.data.K is None:
         raise SystemExit("ipm_parts: the LP's state has no pair-form normal matrix")
