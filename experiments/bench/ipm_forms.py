@@ -52,14 +52,20 @@ def padded_lp(args):
     return P, q, A, Ap, lp_, up_, x0
 
 
-def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def lp_bench_arguments(argv, doc: str, name: str, repeats: int):
+    """The command line of a benchmark on the padded Chapter 6 LP (`add_lp_arguments`,
+    --batch-sizes, --repeats, --out results/bench/NAME.json): (args, `padded_lp(args)`)."""
+    p = argparse.ArgumentParser(description=doc.splitlines()[0])
     add_lp_arguments(p, iteration=10)
     p.add_argument("--batch-sizes", type=int, nargs="+", default=[64])
-    p.add_argument("--repeats", type=int, default=2)
-    p.add_argument("--out", type=Path, default=Path("results/bench/ipm_forms.json"))
+    p.add_argument("--repeats", type=int, default=repeats)
+    p.add_argument("--out", type=Path, default=Path(f"results/bench/{name}.json"))
     args = p.parse_args(argv)
-    P, q, A, Ap, lp_, up_, x0 = padded_lp(args)
+    return args, padded_lp(args)
+
+
+def main(argv=None):
+    args, (P, q, A, Ap, lp_, up_, x0) = lp_bench_arguments(argv, __doc__, "ipm_forms", 2)
     forms = {"dense": init(IPM(LOOP_IPM), jnp.asarray(P), jnp.asarray(Ap)),
              "pairs": init(IPM(LOOP_IPM), P, Ap),
              "pairs_compact": init(IPM(dataclasses.replace(LOOP_IPM, compact=True)), P, Ap),

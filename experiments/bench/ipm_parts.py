@@ -15,9 +15,7 @@ largest iteration count: a batch runs until its slowest problem stops).
 
 from __future__ import annotations
 
-import argparse
 import time
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -27,8 +25,7 @@ jax.config.update("jax_enable_x64", True)
 
 from experiments._output import write_json  # noqa: E402
 from experiments.bench._machine import machine  # noqa: E402
-from experiments.bench.ch6_iteration import add_lp_arguments  # noqa: E402
-from experiments.bench.ipm_forms import padded_lp  # noqa: E402
+from experiments.bench.ipm_forms import lp_bench_arguments  # noqa: E402
 from jlmpc.ftocp import set_initial_state  # noqa: E402
 from jlmpc.robust.batched_loops import LOOP_IPM  # noqa: E402
 from jlmpc.solvers import IPM, init, solve_batch  # noqa: E402
@@ -87,13 +84,7 @@ def parts(Ah, K, index, B: int, repeats: int, rng) -> dict:
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    add_lp_arguments(p, iteration=10)
-    p.add_argument("--batch-sizes", type=int, nargs="+", default=[64])
-    p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--out", type=Path, default=Path("results/bench/ipm_parts.json"))
-    args = p.parse_args(argv)
-    P, q, A, Ap, lp_, up_, x0 = padded_lp(args)
+    args, (P, q, A, Ap, lp_, up_, x0) = lp_bench_arguments(argv, __doc__, "ipm_parts", 3)
     st = init(IPM(LOOP_IPM), P, Ap)
     if st.data.K is None:
         raise SystemExit("ipm_parts: the LP's state has no pair-form normal matrix")
