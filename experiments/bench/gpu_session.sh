@@ -16,6 +16,7 @@
 #   ch6_it10, ch6_full, databased_f64: one job of ch6 / databased alone (a short call)
 #   ch6_ratio      ch6_it10 without the one-by-one baselines (the engine against the host)
 #   ipm_forms      issue 14: the interior point's normal-matrix forms at B = 1024
+#   ch6_inverse    the first of ch6_variants alone
 #   ipm_parts      issue 14: an interior-point iteration's operations timed alone, B = 256, 1024
 #   ch6_variants   the batched engine of ch6_it10 alone with IPMSettings(inverse_factor=True),
 #                  with refine_iters=1 and with compact=True
@@ -80,6 +81,9 @@ for j in "$@"; do
     ipm_parts)   # where an interior-point iteration's time goes (each operation kind alone)
         job ipm_parts 200 python3 -m experiments.bench.ipm_parts --data .gpu-data/ch6_lifted.npz \
             --iteration 10 --batch-sizes 256 1024 --out "$OUT/ipm_parts.json" ;;
+    ch6_inverse)   # the batched engine alone with IPMSettings(inverse_factor=True)
+        job ch6_inverse 150 python3 -m experiments.bench.ch6_iteration --data .gpu-data/ch6_lifted.npz \
+            --iteration 10 --no-host --skip-baselines --ipm-inverse --out "$OUT/ch6_inverse.json" ;;
     ch6_variants)   # the batched engine alone with the inverted factor / less refined / compacted IPM
         job ch6_inverse 150 python3 -m experiments.bench.ch6_iteration --data .gpu-data/ch6_lifted.npz \
             --iteration 10 --no-host --skip-baselines --ipm-inverse --out "$OUT/ch6_inverse.json"
