@@ -37,9 +37,12 @@ from jlmpc.ftocp import set_initial_state
 from jlmpc.robust.host_loops import HostLoops, _Backup, default_solver
 from jlmpc.solvers import INF, IPM, IPMSettings, Status, init, solve, solve_batch, usable
 
-#: the interior point's iteration cap in the closed loops: the LPs of (6.12) take 19-26
-#: iterations (docs/ROBUST.md); the few that do not finish go to the host fallback
-LOOP_IPM = IPMSettings(max_iter=100)
+#: the interior point in the closed loops: an iteration cap of 100 (the LPs of (6.12) take
+#: 19-34 iterations, docs/ROBUST.md; the few that do not finish go to the host fallback) and
+#: one refinement step per Newton solve instead of two: at iteration 10's data the same 7,129
+#: LPs, all SOLVED, and the same arrivals, 1.27x faster on an H200 and 1.0-1.33x on the
+#: 2-core CPU (docs/BENCHMARKS.md, 2026-12-17)
+LOOP_IPM = IPMSettings(max_iter=100, refine_iters=1)
 
 
 class BatchedStats(NamedTuple):
