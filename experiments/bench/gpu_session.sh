@@ -19,7 +19,7 @@
 #   ch6_inverse    the first of ch6_variants alone
 #   ipm_parts      issue 14: an interior-point iteration's operations timed alone, B = 256, 1024
 #   ch6_variants   the batched engine of ch6_it10 alone with IPMSettings(inverse_factor=True),
-#                  with refine_iters=1 and with compact=True
+#                  with refine_iters=2 (the default until 2026-12-17, now 1) and with compact=True
 #   ch6            issue 14: one iteration at iteration 10's data (carry .gpu-data: written by
 #                  experiments/bench/ch6_iteration.py --save-data), jax vs 16 host processes
 #                  vs serial OSQP; then the whole `jlmpc run ch6-exploration` (executor auto)
@@ -41,6 +41,12 @@ job() {  # job NAME LIMIT_S COMMAND...
     local rc=$?
     echo "rc=$rc after $((SECONDS - t0))s"
     tail -n 25 "$OUT/$name.log"
+}
+
+engine() {  # engine NAME FLAGS...: the batched engine alone at iteration 10's data (ch6_iteration)
+    local name=$1; shift
+    job "$name" 150 python3 -m experiments.bench.ch6_iteration --data .gpu-data/ch6_lifted.npz \
+        --iteration 10 --no-host --skip-baselines "$@" --out "$OUT/$name.json"
 }
 
 for j in "$@"; do
@@ -82,15 +88,11 @@ for j in "$@"; do
         job ipm_parts 200 python3 -m experiments.bench.ipm_parts --data .gpu-data/ch6_lifted.npz \
             --iteration 10 --batch-sizes 256 1024 --out "$OUT/ipm_parts.json" ;;
     ch6_inverse)   # the batched engine alone with IPMSettings(inverse_factor=True)
-        job ch6_inverse 150 python3 -m experiments.bench.ch6_iteration --data .gpu-data/ch6_lifted.npz \
-            --iteration 10 --no-host --skip-baselines --ipm-inverse --out "$OUT/ch6_inverse.json" ;;
-    ch6_variants)   # the batched engine alone with the inverted factor / less refined / compacted IPM
-        job ch6_inverse 150 python3 -m experiments.bench.ch6_iteration --data .gpu-data/ch6_lifted.npz \
-            --iteration 10 --no-host --skip-baselines --ipm-inverse --out "$OUT/ch6_inverse.json"
-        job ch6_refine1 150 python3 -m experiments.bench.ch6_iteration --data .gpu-data/ch6_lifted.npz \
-            --iteration 10 --no-host --skip-baselines --ipm-refine 1 --out "$OUT/ch6_refine1.json"
-        job ch6_compact 150 python3 -m experiments.bench.ch6_iteration --data .gpu-data/ch6_lifted.npz \
-            --iteration 10 --no-host --skip-baselines --ipm-compact --out "$OUT/ch6_compact.json" ;;
+        engine ch6_inverse --ipm-inverse ;;
+    ch6_variants)   # the batched engine alone with the inverted factor / two refinement steps / compaction
+        engine ch6_inverse --ipm-inverse
+        engine ch6_refine2 --ipm-refine 2
+        engine ch6_compact --ipm-compact ;;
     ch6_full)   # the whole `jlmpc run ch6-exploration` alone
         job ch6_full 400 python3 -m experiments.cli run ch6-exploration \
             --out "$OUT/ch6-exploration" ;;

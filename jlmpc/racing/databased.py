@@ -169,16 +169,21 @@ class DataBasedRacer:
         m = mask.astype(float)
         return PolicyData(S[flat] * m[:, None], U[flat] * m[:, None], C[flat] * m, mask)
 
-    def plan(self, lam, N: int):
-        """The data's own prediction after the last `step`: sum_k lam_k (x_{k+1}, ..,
-        x_{k+N+1}) and sum_k lam_k (u_{k+1}, .., u_{k+N}) over the selected stored states'
-        successors in their laps (lap coordinates; the last stored state repeats at a lap's
-        end). The convex combination that gave the input (10.12), one step on: the racing
-        loop's candidate plan for an LMPC step after a data-based one. -> (x [N+1, 6],
-        u [N, 2])."""
+    @property
+    def selected(self):
+        """The last selection K^j(x): (flat indices [I * K] into the stacked laps, mask)."""
+        return self._selected
+
+    def plan(self, lam, N: int, selected=None):
+        """The data's own prediction after a step: sum_k lam_k (x_{k+1}, .., x_{k+N+1}) and
+        sum_k lam_k (u_{k+1}, .., u_{k+N}) over the selected stored states' successors in
+        their laps (lap coordinates; the last stored state repeats at a lap's end), for the
+        step's multipliers lam and its `selected` (default: the last step's). The convex
+        combination that gave the input (10.12), one step on: the racing loop's candidate
+        plan for an LMPC step after a data-based one. -> (x [N+1, 6], u [N, 2])."""
         states, inputs, _, length = self._stack
         T = states.shape[1]
-        flat, mask = self._selected
+        flat, mask = self._selected if selected is None else selected
         lap, t = np.divmod(flat, T)
         k = np.minimum(t[:, None] + 1 + np.arange(N + 1)[None, :], length[lap][:, None] - 1)
         w = np.where(mask, np.asarray(lam, float), 0.0)

@@ -350,7 +350,7 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
     for j in range(len(lap_kind), j0 + n_lmpc_laps + n_data_laps):
         racer.start_lap(hist.x[: hist.n], hist.u[: hist.n - 1], lap_starts, j, L, t_cap)
         points_used.append(data_config.laps * data_config.points)
-        data_plan = None                    # the data's prediction after a data-based step
+        last_data = None                    # (multipliers, selection) of the last data step
         k = 0
         while not lap_done(j):
             t_start = time.perf_counter()
@@ -362,15 +362,15 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
             if ok:
                 u = np.clip(s.u, [-config.steer_max, config.accel_min],
                             [config.steer_max, config.accel_max])
-                data_plan = racer.plan(s.lam, N) if data_config.lmpc_plan == "data" else None
+                last_data = (s.lam, racer.selected)   # for the plan at the hand-over
             else:                           # no data-based input: the LMPC's step
                 if not lmpc_last:           # after data-based steps: a candidate from data
-                    if data_plan is not None:
-                        plan, plan_u = data_plan
+                    if data_config.lmpc_plan == "data" and last_data is not None:
+                        plan, plan_u = racer.plan(last_data[0], N, last_data[1])
                     else:
                         plan, plan_u = _plan_from_lap(hist, lap_starts, j - 1, L, x_loc, N)
                     ctrl.reset_warm_start()
-                data_plan = None
+                last_data = None
                 u = lmpc_step(j, k, x)
                 if u is None:
                     return stop()
