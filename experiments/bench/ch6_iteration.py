@@ -138,6 +138,8 @@ def main(argv=None):
     p.add_argument("--ipm-inverse", action="store_true",
                    help="its Newton solves by the inverted Cholesky factor "
                         "(IPMSettings(inverse_factor=True))")
+    p.add_argument("--ipm-blocked", action="store_true",
+                   help="its factor inverse by 8 x 8 blocks (IPMSettings(blocked_factor=True))")
     p.add_argument("--out", type=Path, default=Path("results/bench/ch6_iteration.json"))
     args = p.parse_args(argv)
     prob = _robust.problem(args)
@@ -166,7 +168,8 @@ def main(argv=None):
     if not args.no_jax:
         settings = dataclasses.replace(LOOP_IPM, compact=args.ipm_compact,
                                        refine_iters=args.ipm_refine,
-                                       inverse_factor=args.ipm_inverse)
+                                       inverse_factor=args.ipm_inverse,
+                                       blocked_factor=args.ipm_blocked)
         (jl, js), first = _timed(lambda: batched_closed_loops(prob.ctrl, lp, prob.O, x0, ws,
                                                               settings=settings))
         (jl, js), warm = _timed(lambda: batched_closed_loops(prob.ctrl, lp, prob.O, x0, ws,

@@ -7,7 +7,7 @@ B, best of --repeats), beside the whole batched solve's time per iteration, in o
 
 Per iteration the interior point (jlmpc/solvers/_solver/ipm.py, `_iterate` and `_check`)
 assembles one normal matrix, factors it once, and solves with the factor 2 (1 + refine_iters)
-times, with about 2 (3 + 2 refine_iters) + 4 products by A or A' and a few dozen elementwise
+times, with about 2 (2 + 3 refine_iters) + 3 products by A or A' and a few dozen elementwise
 passes over the m rows. The parts are timed as such calls; `per_iteration_estimate_s` adds
 them with those counts, to set against `solve_per_iteration_s` (the whole solve's time / its
 largest iteration count: a batch runs until its slowest problem stops).
@@ -72,7 +72,7 @@ def parts(Ah, K, index, B: int, repeats: int, rng) -> dict:
                                                       axis=1), (d, Y), repeats),
     }
     r = LOOP_IPM.refine_iters
-    solves, products = 2 * (1 + r), 2 * (3 + 2 * r) + 4
+    solves, products = 2 * (1 + r), 2 * (2 + 3 * r) + 3
     out["counts_per_iteration"] = {"normal": 1, "cholesky": 1, "cho_solve": solves,
                                    "products": products, "elementwise_passes": 40,
                                    "row_reductions": 12}

@@ -195,7 +195,8 @@ def test_settings_validation():
 def test_pair_normal_matrix_and_compaction_equal_the_dense_vmap(robust_lp):
     """A state set up from host matrices assembles A'WA from A's nonzero pairs
     (`ipm.normal_pairs`), `IPMSettings(compact=True)` runs the batch in levels and
-    `IPMSettings(inverse_factor=True)` solves by the inverted Cholesky factor: each gives
+    `IPMSettings(inverse_factor=True)` solves by the inverted Cholesky factor and
+    `IPMSettings(blocked_factor=True)` by the inverse from 8 x 8 blocks: each gives
     each problem the iterations, status and value of the dense vmap (a state from JAX arrays),
     the values Clarabel's; the gradient through the pair-form state is the closed form
     d value / d q = x."""
@@ -220,7 +221,8 @@ def test_pair_normal_matrix_and_compaction_equal_the_dense_vmap(robust_lp):
     ok = st == SOLVED
     for res in (solve_batch(sp, q, L, U),
                 solve_batch(init(IPM(IPMSettings(compact=True)), P, A), q, L, U),
-                solve_batch(init(IPM(IPMSettings(inverse_factor=True)), P, A), q, L, U)):
+                solve_batch(init(IPM(IPMSettings(inverse_factor=True)), P, A), q, L, U),
+                solve_batch(init(IPM(IPMSettings(blocked_factor=True)), P, A), q, L, U)):
         np.testing.assert_array_equal(np.asarray(res.status), st)
         np.testing.assert_array_equal(np.asarray(res.stats.iterations),
                                       np.asarray(ref.stats.iterations))
@@ -237,3 +239,24 @@ def test_pair_normal_matrix_and_compaction_equal_the_dense_vmap(robust_lp):
     g = jax.grad(lambda q: solve(sp, q, L[b], U[b]).obj)(jnp.asarray(q))
     np.testing.assert_allclose(np.asarray(g), np.asarray(ref.x)[b], rtol=1e-8, atol=1e-8)
 
+
+
+@pytest.mark.parametrize("n", [3, 8, 13, 30])
+def test_blocked_factor_inverse_equals_the_library_cholesky(n):
+    """`_linalg.blocked_chol.factor_inverse`: L = numpy's Cholesky, L^{-1} L = I, both lower
+    triangular, batched = one at a time, NaN on a matrix that is not positive definite."""
+    from jlmpc.solvers._linalg.blocked_chol import factor_inverse
+
+    rng = np.random.default_rng(n)
+    G = rng.normal(size=(4, n, n))
+    M = G @ np.swapaxes(G, 1, 2) + 1e-2 * np.eye(n)
+    L, Li = jax.jit(jax.vmap(factor_inverse))(jnp.asarray(M))
+    Lr = np.linalg.cholesky(M)
+    np.testing.assert_allclose(np.asarray(L), Lr, rtol=0, atol=1e-12 * np.abs(Lr).max())
+    for b in range(4):
+        np.testing.assert_allclose(np.asarray(Li[b]) @ Lr[b], np.eye(n), atol=1e-9)
+        one = factor_inverse(jnp.asarray(M[b]))[1]
+        np.testing.assert_allclose(np.asarray(one), np.asarray(Li[b]), rtol=1e-12, atol=1e-12)
+    assert np.all(np.triu(np.asarray(Li), 1) == 0) and np.all(np.triu(np.asarray(L), 1) == 0)
+    bad = -np.eye(n)
+    assert np.isnan(np.asarray(factor_inverse(jnp.asarray(bad))[1])).any()

@@ -74,6 +74,7 @@ import numpy as np
 from jax.scipy.linalg import solve_triangular
 
 from jlmpc.solvers._iterate import RUNNING, run, run_compacted
+from jlmpc.solvers._linalg import blocked_chol as _blocked_chol
 from jlmpc.solvers._linalg import small_chol as _small_chol
 from jlmpc.solvers._linalg.precision import highest
 from jlmpc.solvers._qp import INF, clip_bounds, float_dtype
@@ -100,7 +101,10 @@ class IPMSettings:
     with n right-hand sides) and applies the 2 (1 + refine_iters) solves as products by the
     inverse, instead of as 4 (1 + refine_iters) triangular solves (for accelerators, where a
     batched triangular solve is many small kernels; refinement absorbs the inverse's
-    rounding).
+    rounding); blocked_factor: the factor's inverse by 8 x 8 blocks in plain batched products
+    (`_linalg.blocked_chol`) instead of the library's Cholesky and triangular solve, the
+    solves as with inverse_factor (for accelerators, where the library's batched Cholesky of
+    a medium matrix is not one fused kernel).
     """
 
     max_iter: int = 50
@@ -114,6 +118,7 @@ class IPMSettings:
     scaling_iters: int = 10
     compact: bool = False
     inverse_factor: bool = False
+    blocked_factor: bool = False
 
     def __post_init__(self):
         if int(self.max_iter) < 1:
@@ -205,6 +210,9 @@ class _State(NamedTuple):
     k: object
     status: object
     res: object  # [3] primal, dual, gap (relative measures, unscaled)
+    Az: object   # A~ z and A~' y~ of this iterate (y~ = mu lu - ml ll + me ye), from `_check`
+    Aty: object  # (or `_start`): the next iteration's residuals and the measures share them
+    Adz: object  # A~ dz of the last direction (the dual-infeasibility certificate)
 
 
 def _limit(v):
@@ -277,18 +285,19 @@ def _unscale(dat: _Data, z, lu, ll, ye):
         dat.E * ye / dat.cy
 
 
-def _measures(dat: _Data, z, lu, ll, ye):
-    """Relative primal, dual and gap measures of the unscaled iterate (see module doc)."""
+def _measures(dat: _Data, z, lu, ll, ye, Az, Aty):
+    """Relative primal, dual and gap measures of the unscaled iterate (see module doc), from
+    the scaled products Az = A~ z, Aty = A~' y~ (A x = A~ z / E, A' y = A~' y~ / (D cy))."""
     x, y, yu, yl, yeq = _unscale(dat, z, lu, ll, ye)
     act = (dat.mu + dat.ml + dat.me) > 0
-    Ax = dat.A @ x
+    Ax = Az / dat.E
     viol = jnp.maximum(dat.mu * jnp.maximum(Ax - dat.u, 0.0),
                        dat.ml * jnp.maximum(dat.l - Ax, 0.0))
     viol = jnp.maximum(viol, dat.me * jnp.abs(Ax - dat.u))
     rp = jnp.max(viol, initial=0.0) / (1.0 + jnp.max(jnp.where(act, jnp.abs(Ax), 0.0),
                                                       initial=0.0))
     Px = dat.P @ x
-    Aty = dat.A.T @ y
+    Aty = Aty / (dat.D * dat.cy)
     rd = jnp.max(jnp.abs(Px + dat.q + Aty), initial=0.0) / (
         1.0 + jnp.maximum(jnp.max(jnp.abs(Px), initial=0.0),
                           jnp.maximum(jnp.max(jnp.abs(dat.q), initial=0.0),
@@ -302,17 +311,16 @@ def _measures(dat: _Data, z, lu, ll, ye):
     return jnp.stack([rp, rd, gap])
 
 
-def _certificates(dat: _Data, lu, ll, ye, dz, eps_inf):
-    """(primal infeasible, dual infeasible) from the scaled multipliers and last direction."""
+def _certificates(dat: _Data, lu, ll, ye, dz, Aty, Ad, eps_inf):
+    """(primal infeasible, dual infeasible) from the scaled multipliers y~ (Aty = A~' y~) and
+    the last direction dz (Ad = A~ dz)."""
     y = dat.mu * lu - dat.ml * ll + dat.me * ye
     ny = jnp.max(jnp.abs(y), initial=0.0)
-    Aty = dat.Ah.T @ y
     supp = dat.uh @ jnp.where((dat.mu + dat.me) > 0, jnp.maximum(y, 0.0), 0.0) + \
         dat.lh @ jnp.where((dat.ml + dat.me) > 0, jnp.minimum(y, 0.0), 0.0)
     pinf = (ny > 0) & (jnp.max(jnp.abs(Aty), initial=0.0) <= eps_inf * ny) & \
         (supp < -eps_inf * ny)
     nd = jnp.max(jnp.abs(dz), initial=0.0)
-    Ad = dat.Ah @ dz
     tol = eps_inf * nd
     cone = jnp.all(jnp.where(dat.mu > 0, Ad <= tol, True) & jnp.where(dat.ml > 0, Ad >= -tol, True)
                    & jnp.where(dat.me > 0, jnp.abs(Ad) <= tol, True))
@@ -353,9 +361,8 @@ def _iterate(dat: _Data, tol: _Tol, cfg: IPMSettings, st: _State) -> _State:
     z, su, sl, lu, ll, ye = st.z, st.su, st.sl, st.lu, st.ll, st.ye
     Ah, Ph = dat.Ah, dat.Ph
     inv_delta = 1.0 / tol.reg_dual
-    Az = Ah @ z
-    y = mu_ * lu - ml_ * ll + me_ * ye
-    rd = Ph @ z + dat.qh + Ah.T @ y
+    Az = st.Az
+    rd = Ph @ z + dat.qh + st.Aty
     ru = mu_ * (Az + su - dat.uh)
     rl = ml_ * (-Az + sl + dat.lh)
     re = me_ * (Az - dat.uh)
@@ -368,13 +375,20 @@ def _iterate(dat: _Data, tol: _Tol, cfg: IPMSettings, st: _State) -> _State:
     # (not to the 1/delta of the equality rows, which would swamp it)
     d_ineq = jnp.diag(Ph) + (Ah * Ah).T @ (wu + wl)
     rho = tol.reg_primal + jnp.finfo(dt).eps * jnp.max(d_ineq, initial=0.0)
-    L = _small_chol.factor(M + rho * jnp.eye(n, dtype=dt))
-    if cfg.inverse_factor:
+    if cfg.blocked_factor:
+        _, Li = _blocked_chol.factor_inverse(M + rho * jnp.eye(n, dtype=dt))
+
+        def chol_solve(b):
+            return Li.T @ (Li @ b)
+    elif cfg.inverse_factor:
+        L = _small_chol.factor(M + rho * jnp.eye(n, dtype=dt))
         Li = solve_triangular(L, jnp.eye(n, dtype=dt), lower=True)
 
         def chol_solve(b):
             return Li.T @ (Li @ b)
     else:
+        L = _small_chol.factor(M + rho * jnp.eye(n, dtype=dt))
+
         def chol_solve(b):
             return _small_chol.solve(L, b)
 
@@ -382,25 +396,25 @@ def _iterate(dat: _Data, tol: _Tol, cfg: IPMSettings, st: _State) -> _State:
         rhs = -rd_ - Ah.T @ (gu - gl + me_ * re_ * inv_delta)
         dz = chol_solve(rhs)
         Adz = Ah @ dz
-        return dz, wu * Adz + gu, -wl * Adz + gl, me_ * (Adz + re_) * inv_delta
+        return dz, Adz, wu * Adz + gu, -wl * Adz + gl, me_ * (Adz + re_) * inv_delta
 
     def newton(rcu, rcl):
         gu = mu_ * (lu * ru - rcu) / su
         gl = ml_ * (ll * rl - rcl) / sl
-        dz, dlu, dll, dye = core(rd, gu, gl, re)
+        dz, Adz, dlu, dll, dye = core(rd, gu, gl, re)
         for _ in range(cfg.refine_iters):  # against rho = delta = 0
-            Adz = Ah @ dz
             e1 = -rd - (Ph @ dz + Ah.T @ (mu_ * dlu - ml_ * dll + me_ * dye))
             e2 = -re - me_ * Adz
             # the inequality rows are exact given dz: dl = w (+-A dz) + g
-            c_dz, c_lu, c_ll, c_ye = core(-e1, jnp.zeros_like(gu), jnp.zeros_like(gl), -e2)
-            dz, dlu, dll, dye = dz + c_dz, dlu + c_lu, dll + c_ll, dye + c_ye
-        Adz = Ah @ dz
+            c_dz, c_Adz, c_lu, c_ll, c_ye = core(-e1, jnp.zeros_like(gu), jnp.zeros_like(gl),
+                                                 -e2)
+            # A~ dz by linearity (A~ (dz + c) = A~ dz + A~ c): no product of its own
+            dz, Adz, dlu, dll, dye = dz + c_dz, Adz + c_Adz, dlu + c_lu, dll + c_ll, dye + c_ye
         dlu = wu * Adz + gu   # consistent with the refined dz
         dll = -wl * Adz + gl
         dsu = mu_ * (-ru - Adz)
         dsl = ml_ * (-rl + Adz)
-        return dz, dsu, dsl, dlu, dll, dye
+        return dz, Adz, dsu, dsl, dlu, dll, dye
 
     def step_len(dsu, dsl, dlu, dll):
         a = jnp.minimum(jnp.minimum(_max_step(su, dsu, mu_), _max_step(sl, dsl, ml_)),
@@ -408,7 +422,7 @@ def _iterate(dat: _Data, tol: _Tol, cfg: IPMSettings, st: _State) -> _State:
         return a
 
     # predictor (affine scaling)
-    dz_a, dsu_a, dsl_a, dlu_a, dll_a, _ = newton(mu_ * su * lu, ml_ * sl * ll)
+    dz_a, _, dsu_a, dsl_a, dlu_a, dll_a, _ = newton(mu_ * su * lu, ml_ * sl * ll)
     a_aff = jnp.minimum(1.0, step_len(dsu_a, dsl_a, dlu_a, dll_a))
     mu_aff = (mu_ @ ((su + a_aff * dsu_a) * (lu + a_aff * dlu_a))
               + ml_ @ ((sl + a_aff * dsl_a) * (ll + a_aff * dll_a))) / n_ineq
@@ -422,7 +436,7 @@ def _iterate(dat: _Data, tol: _Tol, cfg: IPMSettings, st: _State) -> _State:
     target = jnp.maximum(sigma * mu, floor)
     rcu = mu_ * (su * lu + dsu_a * dlu_a - target)
     rcl = ml_ * (sl * ll + dsl_a * dll_a - target)
-    dz, dsu, dsl, dlu, dll, dye = newton(rcu, rcl)
+    dz, Adz, dsu, dsl, dlu, dll, dye = newton(rcu, rcl)
     a = jnp.minimum(1.0, cfg.step_fraction * step_len(dsu, dsl, dlu, dll))
     one = jnp.ones_like(su)
     z = z + a * dz
@@ -431,12 +445,19 @@ def _iterate(dat: _Data, tol: _Tol, cfg: IPMSettings, st: _State) -> _State:
     lu = jnp.where(mu_ > 0, lu + a * dlu, one)
     ll = jnp.where(ml_ > 0, ll + a * dll, one)
     ye = me_ * (ye + a * dye)
-    return _check(dat, tol, _State(z, su, sl, lu, ll, ye, dz, st.k + 1, st.status, st.res))
+    return _check(dat, tol, st._replace(z=z, su=su, sl=sl, lu=lu, ll=ll, ye=ye, dz=dz,
+                                        k=st.k + 1, Adz=Adz))
+
+
+def _products(dat: _Data, z, lu, ll, ye):
+    """(A~ z, A~' y~) of an iterate: the two products by A~ it needs before the next step."""
+    return dat.Ah @ z, dat.Ah.T @ (dat.mu * lu - dat.ml * ll + dat.me * ye)
 
 
 def _check(dat: _Data, tol: _Tol, st: _State) -> _State:
-    res = _measures(dat, st.z, st.lu, st.ll, st.ye)
-    pinf, dinf = _certificates(dat, st.lu, st.ll, st.ye, st.dz, tol.eps_inf)
+    Az, Aty = _products(dat, st.z, st.lu, st.ll, st.ye)
+    res = _measures(dat, st.z, st.lu, st.ll, st.ye, Az, Aty)
+    pinf, dinf = _certificates(dat, st.lu, st.ll, st.ye, st.dz, Aty, st.Adz, tol.eps_inf)
     finite = jnp.all(jnp.isfinite(st.z)) & jnp.all(jnp.isfinite(st.lu)) & \
         jnp.all(jnp.isfinite(st.ll)) & jnp.all(jnp.isfinite(st.ye))
     solved = jnp.all(res <= tol.eps)
@@ -445,7 +466,8 @@ def _check(dat: _Data, tol: _Tol, st: _State) -> _State:
                                  jnp.where(pinf, int(Status.PRIMAL_INFEASIBLE),
                                            jnp.where(dinf, int(Status.DUAL_INFEASIBLE),
                                                      RUNNING))))
-    return st._replace(status=status.astype(jnp.int32), res=jnp.where(finite, res, jnp.inf))
+    return st._replace(status=status.astype(jnp.int32), res=jnp.where(finite, res, jnp.inf),
+                       Az=Az, Aty=Aty)
 
 
 @functools.partial(jax.tree_util.register_dataclass, data_fields=["P", "A", "K", "index"],
@@ -505,8 +527,10 @@ class IPM:
     @staticmethod
     def _start(dat: _Data, tol: _Tol) -> _State:
         z, su, sl, lu, ll, ye = _initial_point(dat, tol)
+        Az, Aty = _products(dat, z, lu, ll, ye)
         return _State(z, su, sl, lu, ll, ye, jnp.zeros_like(z), jnp.int32(0),
-                      jnp.int32(RUNNING), jnp.full((3,), jnp.inf, z.dtype))
+                      jnp.int32(RUNNING), jnp.full((3,), jnp.inf, z.dtype), Az, Aty,
+                      jnp.zeros_like(Az))
 
     @staticmethod
     def _finish(dat: _Data, st: _State, tol: _Tol, l, u):
