@@ -17,6 +17,8 @@
 #   ch6_ratio      ch6_it10 without the one-by-one baselines (the engine against the host)
 #   ipm_forms      issue 14: the interior point's normal-matrix forms at B = 1024
 #   ch6_inverse    the first of ch6_variants alone
+#   ch6_blocked    the batched engine alone with IPMSettings(blocked_factor=True)
+#   ipm_profile    issue 14: the batched interior point's device time by kernel (profiler)
 #   ipm_parts      issue 14: an interior-point iteration's operations timed alone, B = 256, 1024
 #   ch6_variants   the batched engine of ch6_it10 alone with IPMSettings(inverse_factor=True),
 #                  with refine_iters=2 (the default until 2026-12-17, now 1) and with compact=True
@@ -87,8 +89,13 @@ for j in "$@"; do
     ipm_parts)   # where an interior-point iteration's time goes (each operation kind alone)
         job ipm_parts 200 python3 -m experiments.bench.ipm_parts --data .gpu-data/ch6_lifted.npz \
             --iteration 10 --batch-sizes 256 1024 --out "$OUT/ipm_parts.json" ;;
+    ipm_profile)   # the profiler's device time per kernel of the batched interior point
+        job ipm_profile 240 python3 -m experiments.bench.ipm_profile --data .gpu-data/ch6_lifted.npz \
+            --iteration 10 --batch-sizes 1024 --out "$OUT/ipm_profile.json" ;;
     ch6_inverse)   # the batched engine alone with IPMSettings(inverse_factor=True)
         engine ch6_inverse --ipm-inverse ;;
+    ch6_blocked)   # the batched engine alone with IPMSettings(blocked_factor=True)
+        engine ch6_blocked --ipm-blocked ;;
     ch6_variants)   # the batched engine alone with the inverted factor / two refinement steps / compaction
         engine ch6_inverse --ipm-inverse
         engine ch6_refine2 --ipm-refine 2
