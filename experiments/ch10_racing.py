@@ -62,6 +62,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the candidate plan of an LMPC step after data-based steps: the "
                              "last lap's stored states from the nearest in s, or the data's "
                              "own prediction (the last multipliers on the stored successors)")
+    parser.add_argument("--lmpc-backend", choices=("osqp", "clarabel"), default=None,
+                        help="the QP solver of the LMPC's steps in the data-based laps (default: "
+                             "the LMPC laps' warm-started OSQP; clarabel: an interior point, "
+                             "independent of the warm start a hand-over resets)")
     parser.add_argument("--seed", type=nonneg_int, default=0)
 
 
@@ -212,12 +216,13 @@ def run_track(args, name: str) -> dict:
     n_lmpc = max(8 - n_path, 1) if args.quick else args.laps
     n_data = 2 if args.quick else args.data_laps
     lmpc_plan = getattr(args, "lmpc_plan", "lap")
+    lmpc_backend = getattr(args, "lmpc_backend", None)
     variants = {
         "exact LP (10.11)": DataBasedConfig(laps=args.M, points=args.K, max_residual=1e-6,
-                                            lmpc_plan=lmpc_plan),
+                                            lmpc_plan=lmpc_plan, lmpc_backend=lmpc_backend),
         "relaxed LP": DataBasedConfig(laps=args.M, points=args.K, penalty=(args.penalty,) * 6,
                                       max_residual=_residual(args.max_residual),
-                                      lmpc_plan=lmpc_plan),
+                                      lmpc_plan=lmpc_plan, lmpc_backend=lmpc_backend),
     }
     f = _plant("mjx", track, args.mu)
     f(np.zeros(6), np.zeros(2))

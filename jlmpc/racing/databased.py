@@ -36,7 +36,11 @@ class DataBasedConfig:
     and the racing loop takes the LMPC's step instead. lmpc_plan: the candidate plan (9.10)
     of an LMPC step that follows data-based steps: "lap" the N + 1 stored states of the last
     lap from the one nearest in s, "data" the data's own prediction (`DataBasedRacer.plan`:
-    the last step's multipliers applied to the selected states' successors)."""
+    the last step's multipliers applied to the selected states' successors). lmpc_backend:
+    the QP solver of the LMPC's steps in the data-based laps: None (default) the race's
+    controller (OSQP, warm-started, eps 1e-3), or a `RacingLMPC` backend, e.g. "clarabel"
+    (interior point, no warm start): its step depends on the state and the stored data alone,
+    not on the solver's history, which every hand-over from data-based steps resets."""
 
     laps: int = 8
     points: int = 10
@@ -46,8 +50,12 @@ class DataBasedConfig:
     penalty: tuple | None = None
     max_residual: float | tuple = 1e-6
     lmpc_plan: str = "lap"
+    lmpc_backend: str | None = None
 
     def __post_init__(self):
+        if self.lmpc_backend not in (None, "osqp", "clarabel", "jax"):
+            raise ValueError(f"DataBasedConfig: argument 'lmpc_backend' must be None, 'osqp', "
+                             f"'clarabel' or 'jax', got {self.lmpc_backend!r}")
         if self.lmpc_plan not in ("lap", "data"):
             raise ValueError(f"DataBasedConfig: argument 'lmpc_plan' must be 'lap' or 'data', "
                              f"got {self.lmpc_plan!r}")

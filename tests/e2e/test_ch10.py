@@ -43,8 +43,10 @@ def test_ch10_double_integrator_quick(tmp_path):
 
 
 @pytest.mark.slow   # 23 s idle, ~90 s loaded: 8 racing-LMPC laps on the MJX car, 2 data-based
-def test_ch10_racing_oval_quick(tmp_path):
-    res = _run("ch10-racing-oval", tmp_path, timeout=1200)
+@pytest.mark.parametrize("extra", [(), ("--lmpc-plan", "data", "--lmpc-backend", "clarabel")],
+                         ids=["default", "data-plan-clarabel"])
+def test_ch10_racing_oval_quick(tmp_path, extra):
+    res = _run("ch10-racing-oval", tmp_path, *extra, timeout=1200)
     assert set(res["summary"]) == {"exact", "relaxed"}
     for s in res["summary"].values():
         kinds = [lap["kind"] for lap in s["lap_times"]]

@@ -159,3 +159,13 @@ def test_plan_is_the_multipliers_on_the_stored_successors(race):
         w = np.asarray(step.lam) / np.sum(step.lam)            # plan normalises sum lam = 1
         np.testing.assert_allclose(xp[0], w @ succ, rtol=1e-12, atol=1e-12)
     assert seen > 0
+
+
+def test_config_rejects_unknown_plan_and_backend():
+    from jlmpc.racing import DataBasedConfig
+
+    with pytest.raises(ValueError, match="lmpc_plan"):
+        DataBasedConfig(lmpc_plan="shifted")
+    with pytest.raises(ValueError, match="lmpc_backend"):
+        DataBasedConfig(lmpc_backend="gurobi")
+    assert DataBasedConfig(lmpc_backend="clarabel").lmpc_backend == "clarabel"
