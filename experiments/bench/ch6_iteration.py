@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import os
 import time
 from pathlib import Path
@@ -118,6 +119,11 @@ def _timed(fn):
     return out, time.perf_counter() - t0
 
 
+#: the batched engine's settings that --engine-variants measures beside LOOP_IPM's
+VARIANTS = {"blocked": {"blocked_factor": True}, "inverse": {"inverse_factor": True},
+            "refine2": {"refine_iters": 2}}
+
+
 def _arrival(done):
     return np.where(done.any(1), np.argmax(done, 1), -1)
 
@@ -140,6 +146,9 @@ def main(argv=None):
                         "(IPMSettings(inverse_factor=True))")
     p.add_argument("--ipm-blocked", action="store_true",
                    help="its factor inverse by 8 x 8 blocks (IPMSettings(blocked_factor=True))")
+    p.add_argument("--engine-variants", nargs="*", default=[], choices=sorted(VARIANTS),
+                   help="more batched-engine settings measured in the same process, each "
+                        "against the same host run")
     p.add_argument("--out", type=Path, default=Path("results/bench/ch6_iteration.json"))
     args = p.parse_args(argv)
     prob = _robust.problem(args)
@@ -184,6 +193,20 @@ def main(argv=None):
                       "arrived": int(np.sum(_arrival(jl.done) >= 0))}
         print(f"jax: first {first:.2f} s, warm {warm:.2f} s, {js.lps} LPs in "
               f"{js.batched_solves} batched solves, {js.fallbacks} host fallbacks", flush=True)
+        out["jax_variants"] = {}
+        for name in args.engine_variants:
+            s_ = dataclasses.replace(settings, **VARIANTS[name])
+            run_ = functools.partial(batched_closed_loops, prob.ctrl, lp, prob.O, x0, ws,
+                                     settings=s_)
+            (vl, vs), vfirst = _timed(run_)
+            (vl, vs), vwarm = _timed(run_)
+            out["jax_variants"][name] = {
+                "settings": repr(s_), "first_call_s": vfirst, "warm_s": vwarm, "lps": vs.lps,
+                "solve_s": vs.solve_seconds, "fallbacks": vs.fallbacks,
+                "statuses": _counts(vl.status), "backup_steps": int(vl.backup.sum()),
+                "same_arrival_as_jax": int(np.sum(_arrival(vl.done) == _arrival(jl.done)))}
+            print(f"jax {name}: first {vfirst:.2f} s, warm {vwarm:.2f} s, {vs.lps} LPs",
+                  flush=True)
     if not args.no_host:
         hl, ht = _timed(lambda: host_closed_loops(prob.ctrl, lp, prob.O, x0, ws,
                                                   args.host_workers))
@@ -198,6 +221,8 @@ def main(argv=None):
                                     np.abs(ref.obj[:, 0] - hl.obj[:, 0])
                                     / np.maximum(1.0, np.abs(hl.obj[:, 0]))))}
             out["speedup_jax_vs_host"] = ht / out["jax"]["warm_s"]
+            for v in out.get("jax_variants", {}).values():
+                v["speedup_vs_host"] = ht / v["warm_s"]
         ref = ref if ref is not None else hl
     # the rebuild of CS~/Q~ with this iteration's loops (what closes the iteration)
     arr = _arrival(ref.done)
