@@ -59,6 +59,9 @@ def run_configs(problem, first_x, first_u, configs, N, relaxed, iterations, log=
                             for r in its],
             "problems_per_step": [float(np.mean(r.problems)) if len(r.problems) else None
                                   for r in its],
+            "candidates_per_step": [float(np.mean(r.candidates))
+                                    if r.candidates is not None and len(r.candidates) else None
+                                    for r in its],
             "x_final": its[-1].x if its else first_x, "u_final": its[-1].u if its else first_u,
             "iterations_x": [r.x for r in its], "iterations_u": [r.u for r in its],
         })
@@ -69,7 +72,7 @@ def summary(runs):
     """The JSON-friendly part of run_configs' output."""
     keep = ("P", "i", "steps", "monotone", "failures", "wall_s", "converged_steps",
             "first_iteration_at_final", "median_step_ms", "mean_step_ms", "max_step_ms",
-            "problems_per_step", "x_final", "u_final")
+            "problems_per_step", "candidates_per_step", "x_final", "u_final")
     return [{k: r[k] for k in keep} for r in runs]
 
 

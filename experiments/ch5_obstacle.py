@@ -108,11 +108,12 @@ def run(args) -> dict:
     ua = np.asarray(r["u_final"])[:, 1]
     first_brake = int(np.argmax(ua < 0)) if np.any(ua < 0) else len(ua)
     ratios = [round(q["median_step_ms"][-1] / q["median_step_ms"][0], 2) for q in runs]
-    # problems solved per step: the N arrivals and the unmasked candidates of
+    # the candidates of a step: the N arrivals and the unmasked candidates of
     # SS_{t+N,P}^{j-1,l}, at most N + P i + the goal vertices whatever j; the count settles
-    # once the last i stored iterations have the converged length
+    # once the last i stored iterations have the converged length (the FTOCPs solved are
+    # fewer: the reachability bound of (4.26b) leaves the unreachable ones unsolved)
     tail = min(3, iterations)
-    steady = all(len(set(q["problems_per_step"][-tail:])) == 1 for q in runs)
+    steady = all(len(set(q["candidates_per_step"][-tail:])) == 1 for q in runs)
     rows += [
         row("first feasible trajectory (steps)", len(x0) - 1, THESIS["first_steps"], Equal(),
             "a = 1 for 3 steps, heading +-pi/3, a = -1 for the last 3"),
@@ -120,17 +121,22 @@ def run(args) -> dict:
             THESIS["steps_before_braking"], Equal(), "Figure 5.8"),
         row("median time per closed-loop step, last iteration (ms)",
             [q["median_step_ms"][-1] for q in runs],
-            note="per configuration (Figure 5.6: grows with P, flat in j); batch of "
-                 + ", ".join(f"{q['problems_per_step'][-1]:.0f}" for q in runs)
-                 + " problems per step (mean, last iteration), one vmapped LM call"),
-        row("problems per step steady in the iteration index", steady,
+            note="per configuration (Figure 5.6: grows with P, flat in j); "
+                 + ", ".join(f"{q['candidates_per_step'][-1]:.0f}" for q in runs)
+                 + " candidates per step, of which "
+                 + ", ".join(f"{q['problems_per_step'][-1]:.1f}" for q in runs)
+                 + " solved (mean, last iteration), one vmapped LM call"),
+        row("candidates per step steady in the iteration index", steady,
             "converges to a steady value",
-            Holds(steady, f"the number of FTOCPs per step (the work of a step: the N arrivals "
-                          f"and the unmasked terminal candidates) is the same in the last "
-                          f"{tail} iterations, per configuration"),
-            "mean problems per step by iteration: "
+            Holds(steady, f"the number of candidates per step (the size of (5.12): the N "
+                          f"arrivals and the unmasked terminal candidates) is the same in the "
+                          f"last {tail} iterations, per configuration"),
+            "mean candidates / FTOCPs solved per step by iteration (the others are ruled out "
+            "by the reachability bound or by the cost bound J(x_{t-1}) - 1): "
             + "; ".join(f"P={q['P']} i={q['i']}: "
-                        + ", ".join(f"{v:.1f}" for v in q["problems_per_step"]) for q in runs)
+                        + ", ".join(f"{c:.1f}/{v:.1f}" for c, v in
+                                    zip(q["candidates_per_step"], q["problems_per_step"]))
+                        for q in runs)
             + f"; median step time last / first iteration: {ratios} (wall time, "
               "load-dependent)"),
     ]

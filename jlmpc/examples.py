@@ -25,7 +25,12 @@ import scipy.linalg
 
 from jlmpc.costs import quadratic_cost
 from jlmpc.learning import LinearProblem, Trajectory, run_closed_loop
-from jlmpc.nlp.dubins import dubins_reachable, dubins_step, ellipse_violation
+from jlmpc.nlp.dubins import (
+    dubins_reachable,
+    dubins_reachable_many,
+    dubins_step,
+    ellipse_violation,
+)
 from jlmpc.policies import MPC
 from jlmpc.policies.local_lmpc import NonlinearTask
 from jlmpc.robust.iteration import RobustProblem, robust_problem
@@ -203,11 +208,13 @@ def _outside_ellipse(x):
 def dubins_obstacle() -> MinTimeProblem:
     """Section 5.6.1 (and 4.6.2): the Dubins car (4.26b) of `jlmpc.nlp.dubins` with the
     obstacle (4.26c), as a minimum-time problem: x = [x, y, v], u = [theta, a], unit time
-    step, |theta| <= pi/2, |a| <= 1, x_F = [54, 0, 0]."""
+    step, |theta| <= pi/2, |a| <= 1, x_F = [54, 0, 0]; the reachability bound of (4.26b)
+    (`dubins_reachable_many`) rules out the terminal candidates no input sequence reaches."""
     return MinTimeProblem(f=dubins_step, n=3, m=2, u_lo=(-np.pi / 2, -1.0), u_hi=(np.pi / 2, 1.0),
                           x_lo=(-INF, -INF, -INF), x_hi=(INF, INF, INF),
                           goal=point_goal(jnp.asarray(DUBINS_GOAL)), x_start=(0.0, 0.0, 0.0),
-                          ineq=_outside_ellipse, name="dubins-obstacle")
+                          ineq=_outside_ellipse, name="dubins-obstacle",
+                          reachable=partial(dubins_reachable_many, a_lb=-1.0, a_ub=1.0))
 
 
 def tv_dubins_first_trajectory(problem: MinTimeProblem, steps: int = 39,

@@ -33,16 +33,27 @@ def dubins_reachable(x, point, steps: int, a_lb: float, a_ub: float,
     [v_N - (N - k) a_ub, v_N - (N - k) a_lb]). False rules the point out (margin rtol
     (1 + bound), far above the SQP's feasibility tolerance); True decides nothing (the
     obstacle and the heading limits are ignored)."""
-    x, point = np.asarray(x, float), np.asarray(point, float)
-    v0, vN = x[2], point[2]
-    k = np.arange(steps)
-    lo = np.maximum(v0 + k * a_lb, vN - (steps - k) * a_ub)
-    hi = np.minimum(v0 + k * a_ub, vN - (steps - k) * a_lb)
-    gap = np.max(lo - hi, initial=-np.inf)                 # an empty speed interval
-    if gap > rtol * (1.0 + abs(v0) + abs(vN)):
-        return False
-    reach = float(np.sum(np.maximum(np.abs(lo), np.abs(hi))))
-    return bool(np.hypot(point[0] - x[0], point[1] - x[1]) <= reach + rtol * (1.0 + reach))
+    return bool(dubins_reachable_many(x, np.asarray(point, float)[None], [steps], a_lb, a_ub,
+                                      rtol)[0])
+
+
+def dubins_reachable_many(x, points, steps, a_lb: float, a_ub: float,
+                          rtol: float = 1e-4) -> np.ndarray:
+    """`dubins_reachable` for many targets at once: points [K, 3], steps [K] (ints >= 1)
+    -> bool [K] (the same test row by row, vectorised over a [K, max steps] mask)."""
+    x, points = np.asarray(x, float), np.atleast_2d(np.asarray(points, float))
+    steps = np.asarray(steps, np.int64).reshape(-1)
+    v0, vN = x[2], points[:, 2:3]
+    k = np.arange(int(steps.max(initial=1)))[None, :]
+    used = k < steps[:, None]
+    n = steps[:, None]
+    lo = np.maximum(v0 + k * a_lb, vN - (n - k) * a_ub)
+    hi = np.minimum(v0 + k * a_ub, vN - (n - k) * a_lb)
+    gap = np.max(np.where(used, lo - hi, -np.inf), axis=1)    # an empty speed interval
+    ok = gap <= rtol * (1.0 + abs(v0) + np.abs(vN[:, 0]))
+    reach = np.sum(np.where(used, np.maximum(np.abs(lo), np.abs(hi)), 0.0), axis=1)
+    dist = np.hypot(points[:, 0] - x[0], points[:, 1] - x[1])
+    return ok & (dist <= reach + rtol * (1.0 + reach))
 
 
 def quadratic_dubins_ocp(N: int) -> OCP:

@@ -76,6 +76,7 @@ class Plan(NamedTuple):
     next_guess: np.ndarray  # [N, m] the shifted solution, a warm start for t + 1
     problems: int           # FTOCPs solved at this step
     detail: str
+    candidates: int = 0     # the candidates (5.12) ranges over (before `problem.reachable`)
 
 
 def _arrival_batch(policy: TVLMPC, x, u_guess):
@@ -172,7 +173,9 @@ def mixed_integer_step(policy: TVLMPC, ss: TVSafeSet, x, u_guess, segment_guess=
     solved as one batch of the valid ones (the masked slots of SS_{t+N,P}^{j-1,l} are not
     solved). `cost_bound` (e.g. J^LMPC(x_{t-1}) - 1, which the shifted plan of Theorems 11-13
     attains): the candidates of cost <= cost_bound are solved first, the others only if none
-    of those is feasible, so the argmin is that of the whole batch whatever the bound."""
+    of those is feasible, so the argmin is that of the whole batch whatever the bound. With
+    `problem.reachable`, exact targets it rules out are not solved (they are infeasible, so
+    the argmin is unchanged)."""
     pb, N = policy.problem, policy.N
     alo, ahi, aarr, acost = _arrival_batch(policy, x, u_guess)
     K = ss.points.shape[0]
@@ -189,6 +192,18 @@ def mixed_integer_step(policy: TVLMPC, ss: TVSafeSet, x, u_guess, segment_guess=
         cost = np.concatenate([cost, cost[N:]])
         valid = np.concatenate([valid, valid[N:]])
         guess = np.concatenate([guess, np.asarray(segment_guess)])
+    n_cand = int(np.sum(valid))
+    if pb.reachable is not None:       # certainly unreachable exact targets: left unsolved
+        point = valid & np.all(np.asarray(lo) == np.asarray(hi), axis=1)
+        if point.any():
+            rows = np.flatnonzero(point)
+            valid = valid.copy()
+            valid[rows] = np.asarray(pb.reachable(np.asarray(x, float), np.asarray(lo)[rows],
+                                                  np.asarray(arrival)[rows]), bool)
+        if not valid.any():
+            return Plan(False, np.asarray(u_guess), np.inf, "none", np.asarray(u_guess), 0,
+                        "every terminal/arrival candidate is unreachable (problem.reachable)",
+                        n_cand)
     first = valid & (cost <= cost_bound)
     if not first.any():
         first = valid
@@ -202,7 +217,8 @@ def mixed_integer_step(policy: TVLMPC, ss: TVSafeSet, x, u_guess, segment_guess=
     if not np.isfinite(c[i]):
         return Plan(False, np.asarray(u_guess), np.inf, "none", np.asarray(u_guess), solved,
                     f"none of the {solved} terminal/arrival problems is feasible (best "
-                    f"terminal error {float(np.min(np.asarray(res.terminal_error))):.3g})")
+                    f"terminal error {float(np.min(np.asarray(res.terminal_error))):.3g})",
+                    n_cand)
     b = int(idx[i])
     u = np.asarray(res.u)[i]
     detail = ""
@@ -217,7 +233,7 @@ def mixed_integer_step(policy: TVLMPC, ss: TVSafeSet, x, u_guess, segment_guess=
         kk = (b - N) % K
         nxt = np.concatenate([u[1:], np.asarray(ss.inputs)[kk][None]])
         kind = "terminal"
-    return Plan(True, u, float(c[i]), kind, nxt, solved, f"{kind} {b}{detail}")
+    return Plan(True, u, float(c[i]), kind, nxt, solved, f"{kind} {b}{detail}", n_cand)
 
 
 def relaxed_step(policy: TVLMPC, ss: TVSafeSet, x, u_guess) -> Plan:
@@ -231,7 +247,7 @@ def relaxed_step(policy: TVLMPC, ss: TVSafeSet, x, u_guess) -> Plan:
         a = int(np.argmax(feas))           # the earliest feasible arrival: cost a + 1 - 1
         u = _rest_after(np.asarray(res.u[a]), a + 1)
         nxt = np.concatenate([u[1:], np.zeros((1, pb.m))])
-        return Plan(True, u, float(a + 1), "arrival", nxt, N, f"arrival at step {a + 1}")
+        return Plan(True, u, float(a + 1), "arrival", nxt, N, f"arrival at step {a + 1}", N)
     data = compact(ss)
     keep = lower_hull_indices(data.points, data.values) if policy.prune else \
         np.arange(data.points.shape[0])
@@ -241,11 +257,11 @@ def relaxed_step(policy: TVLMPC, ss: TVSafeSet, x, u_guess) -> Plan:
     if status != NLPStatus.CONVERGED:
         return Plan(False, np.asarray(u_guess), np.inf, "hull", np.asarray(u_guess), N + 1,
                     f"hull NLP: {status.name}, violation {float(sol.violation):.3g} after "
-                    f"{int(sol.iterations)} SQP iterations ({len(keep)} hull points)")
+                    f"{int(sol.iterations)} SQP iterations ({len(keep)} hull points)", N + 1)
     nxt = np.concatenate([sol.u[1:], (sol.w @ inp)[None]])
     return Plan(True, sol.u, N + float(sol.objective), "hull", nxt, N + 1,
                 f"hull {status.name} in {int(sol.iterations)} SQP iterations, "
-                f"{len(keep)} of {len(vals)} points")
+                f"{len(keep)} of {len(vals)} points", N + 1)
 
 
 class StepRecord(NamedTuple):
@@ -255,6 +271,7 @@ class StepRecord(NamedTuple):
     kind: str
     problems: int
     detail: str
+    candidates: int = 0
 
 
 class TVIterationResult(NamedTuple):
@@ -266,6 +283,7 @@ class TVIterationResult(NamedTuple):
     problems: np.ndarray    # [L-1] FTOCPs solved at each step
     ok: bool
     message: str
+    candidates: np.ndarray | None = None   # [L-1] candidates of each step (`Plan.candidates`)
 
     @property
     def steps(self) -> int:
@@ -297,7 +315,7 @@ def run_tv_iteration(policy: TVLMPC, memory: Memory,
         else:
             seg = segment_inputs(memory, ss, N) if policy.segment_warm_start else None
             plan = mixed_integer_step(policy, ss, x, u_guess, seg, last_cost - 1.0)
-        info = StepRecord(plan.cost, plan.kind, plan.problems, plan.detail)
+        info = StepRecord(plan.cost, plan.kind, plan.problems, plan.detail, plan.candidates)
         if not plan.feasible:
             return None, state, info
         return plan.u[0], (plan.next_guess, plan.cost), info
@@ -317,8 +335,9 @@ def run_tv_iteration(policy: TVLMPC, memory: Memory,
     costs = np.zeros(0) if r.length == 0 else np.asarray(plans.cost, float)
     kinds = [] if r.length == 0 else list(plans.kind)
     nprob = np.zeros(0, int) if r.length == 0 else np.asarray(plans.problems)
+    ncand = np.zeros(0, int) if r.length == 0 else np.asarray(plans.candidates)
     return TVIterationResult(x, u.reshape(-1, pb.m), r.step_time[: r.length], costs, kinds,
-                           nprob, ok, message)
+                             nprob, ok, message, ncand)
 
 
 class LearnResult(NamedTuple):

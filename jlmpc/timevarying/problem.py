@@ -16,6 +16,10 @@ from jlmpc.timevarying.goal import Goal
 class MinTimeProblem:
     """x_{t+1} = f(x_t, u_t) (5.1); U = {u_lo <= u <= u_hi}; X = {x_lo <= x <= x_hi and
     ineq(x) >= 0} (ineq: optional [n] -> [n_g], e.g. an ellipse obstacle); goal (5.3)/Remark 7.
+    reachable: optional necessary condition (x [n], points [K, n], steps [K]) -> bool [K] for
+    reaching each point from x in its number of steps (False: certainly unreachable, e.g.
+    `jlmpc.nlp.dubins.dubins_reachable_many`): the mixed-integer LMPC leaves those candidates
+    unsolved.
 
     Frozen and hashed by identity, so it can be a static argument of jitted functions."""
 
@@ -30,6 +34,7 @@ class MinTimeProblem:
     x_start: tuple
     ineq: Callable | None = None
     name: str = field(default="problem")
+    reachable: Callable | None = None
 
     def arrays(self, dtype=None):
         dt = dtype or jnp.zeros(()).dtype

@@ -1,5 +1,7 @@
 """Chapter 5's time-varying safe set and Q-functions against brute-force definitions."""
 
+import dataclasses
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -157,7 +159,7 @@ def test_mixed_integer_step_solves_only_unmasked_candidates():
     assert idx.tolist() == [0, 2, 3] and rows.tolist() == [0, 2, 3, 0, 0, 0]   # min 8, cap 6
     idx, rows = _batch_rows(np.r_[np.ones(9, bool), np.zeros(40, bool)])
     assert len(rows) == 16 and set(rows[9:]) == {0}
-    p = dubins_obstacle()
+    p = dataclasses.replace(dubins_obstacle(), reachable=None)    # every candidate solved
     x, u = dubins_first_trajectory(p)
     mem = add_iteration(empty_memory(3, len(x), p.n, p.m), indicator_cost(p.goal), x, u)
     N, pol = 6, TVLMPC(p, N=6, P=8, num_iterations=2)
@@ -169,7 +171,7 @@ def test_mixed_integer_step_solves_only_unmasked_candidates():
         assert 0 < mask.sum() <= 8
         guess = np.asarray(u[t:t + N]) if t + N <= len(u) else np.zeros((N, p.m))
         plan = mixed_integer_step(pol, ss, x[t], guess)
-        assert plan.problems == N + int(mask.sum())
+        assert plan.problems == plan.candidates == N + int(mask.sum())
         lo = jnp.concatenate([jnp.broadcast_to(p.goal.lo, (N, p.n)), ss.points])
         hi = jnp.concatenate([jnp.broadcast_to(p.goal.hi, (N, p.n)), ss.points])
         arr = jnp.concatenate([jnp.arange(1, N + 1), jnp.full((len(mask),), N)])
@@ -190,3 +192,32 @@ def test_mixed_integer_step_solves_only_unmasked_candidates():
             # below the optimum: the cheaper ones (all infeasible) and then the rest
             assert pb_.problems == plan.problems if bound < c[b] else \
                 pb_.problems <= plan.problems
+
+
+def test_reachability_bound_leaves_the_mixed_integer_step_unchanged():
+    """`MinTimeProblem.reachable` (the Dubins bound of (4.26b)) rules out only infeasible
+    candidates: along a learned closed loop every step's plan (cost, choice, inputs) equals
+    the plan that solves every candidate, with fewer FTOCPs solved; a state from which no
+    candidate is reachable gives an infeasible plan with no problem solved."""
+    from jlmpc.timevarying import TVLMPC, mixed_integer_step
+
+    p = dubins_obstacle()
+    p0 = dataclasses.replace(p, reachable=None)
+    x, u = dubins_first_trajectory(p)
+    mem = add_iteration(empty_memory(3, len(x), p.n, p.m), indicator_cost(p.goal), x, u)
+    N = 6
+    pol, pol0 = TVLMPC(p, N=N, P=8, num_iterations=1), TVLMPC(p0, N=N, P=8, num_iterations=1)
+    fewer = 0
+    for t in (0, 5, 12, 20, 30):
+        ss = tv_safe_set(mem, t + N, 8, 1, p.goal)
+        guess = np.asarray(u[t:t + N]) if t + N <= len(u) else np.zeros((N, p.m))
+        a, b = mixed_integer_step(pol, ss, x[t], guess), mixed_integer_step(pol0, ss, x[t], guess)
+        assert a.feasible and (a.cost, a.kind, a.detail) == (b.cost, b.kind, b.detail)
+        np.testing.assert_array_equal(a.u, b.u)
+        assert a.candidates == b.candidates and a.problems <= b.problems
+        fewer += b.problems - a.problems
+    assert fewer > 0
+    ss = tv_safe_set(mem, N, 8, 1, p.goal)
+    far = np.array([-500.0, 0.0, 0.0])                     # 554 m from everything: 6 steps
+    plan = mixed_integer_step(pol, ss, far, np.zeros((N, p.m)))
+    assert not plan.feasible and plan.problems == 0 and "unreachable" in plan.detail
