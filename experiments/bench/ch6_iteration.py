@@ -121,7 +121,7 @@ def _timed(fn):
 
 #: the batched engine's settings that --engine-variants measures beside LOOP_IPM's
 VARIANTS = {"blocked": {"blocked_factor": True}, "inverse": {"inverse_factor": True},
-            "refine2": {"refine_iters": 2}}
+            "refine2": {"refine_iters": 2}, "refine0": {"refine_iters": 0}}
 
 
 def _arrival(done):
@@ -203,6 +203,7 @@ def main(argv=None):
             out["jax_variants"][name] = {
                 "settings": repr(s_), "first_call_s": vfirst, "warm_s": vwarm, "lps": vs.lps,
                 "solve_s": vs.solve_seconds, "fallbacks": vs.fallbacks,
+                "max_ipm_iterations": vs.max_iterations,
                 "statuses": _counts(vl.status), "backup_steps": int(vl.backup.sum()),
                 "same_arrival_as_jax": int(np.sum(_arrival(vl.done) == _arrival(jl.done)))}
             print(f"jax {name}: first {vfirst:.2f} s, warm {vwarm:.2f} s, {vs.lps} LPs",

@@ -15,7 +15,7 @@
 #   ch8            issue 15: Chapter 8's batched tube LMPC step
 #   ch6_it10, ch6_full, databased_f64: one job of ch6 / databased alone (a short call)
 #   ch6_ratio      ch6_it10 without the one-by-one baselines (the engine against the host), with
-#                  the engine's blocked_factor and inverse_factor variants in the same process
+#                  the engine's blocked_factor, inverse_factor and refine_iters=0 variants
 #   ipm_forms      issue 14: the interior point's normal-matrix forms at B = 1024
 #   ch6_inverse    the first of ch6_variants alone
 #   ch6_blocked    the batched engine alone with IPMSettings(blocked_factor=True)
@@ -83,7 +83,7 @@ for j in "$@"; do
             --iteration 10 --host-workers 16 --baseline-loops 2 --out "$OUT/ch6_it10.json" ;;
     ch6_ratio)   # ch6_it10 without the one-by-one baselines: the engine against the host
         job ch6_ratio 240 python3 -m experiments.bench.ch6_iteration --data .gpu-data/ch6_lifted.npz \
-            --iteration 10 --host-workers 16 --skip-baselines --engine-variants blocked inverse \
+            --iteration 10 --host-workers 16 --skip-baselines --engine-variants blocked inverse refine0 \
             --out "$OUT/ch6_ratio.json" ;;
     ipm_forms)   # the IPM's dense / pair-form / compacted normal matrix on the Chapter 6 LP
         job ipm_forms 200 python3 -m experiments.bench.ipm_forms --data .gpu-data/ch6_lifted.npz \
