@@ -93,7 +93,8 @@ for j in "$@"; do
             --iteration 10 --batch-sizes 256 1024 --out "$OUT/ipm_parts.json" ;;
     ipm_profile)   # the profiler's device time per kernel of the batched interior point
         job ipm_profile 240 python3 -m experiments.bench.ipm_profile --data .gpu-data/ch6_lifted.npz \
-            --iteration 10 --batch-sizes 1024 --out "$OUT/ipm_profile.json" ;;
+            --iteration 10 --batch-sizes 1024 --variants ${IPM_VARIANTS:-} \
+            --out "$OUT/ipm_profile.json" ;;
     ch6_inverse)   # the batched engine alone with IPMSettings(inverse_factor=True)
         engine ch6_inverse --ipm-inverse ;;
     ch6_blocked)   # the batched engine alone with IPMSettings(blocked_factor=True)

@@ -59,6 +59,8 @@ def lp_bench_arguments(argv, doc: str, name: str, repeats: int):
     add_lp_arguments(p, iteration=10)
     p.add_argument("--batch-sizes", type=int, nargs="+", default=[64])
     p.add_argument("--repeats", type=int, default=repeats)
+    p.add_argument("--variants", nargs="*", default=[],
+                   help="(ipm_profile) the IPMSettings variants to run (default: all)")
     p.add_argument("--out", type=Path, default=Path(f"results/bench/{name}.json"))
     args = p.parse_args(argv)
     return args, padded_lp(args)
