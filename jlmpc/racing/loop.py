@@ -350,7 +350,8 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
         # the LMPC's steps of the data-based laps by their own solver (`lmpc_step` and
         # `end_lap` use `ctrl`): e.g. an interior point, whose step does not depend on a warm
         # start that each hand-over from data-based steps would reset
-        ctrl = RacingLMPC(config, track, backend=data_config.lmpc_backend)
+        ctrl = RacingLMPC(ctrl.config, ctrl.track, backend=data_config.lmpc_backend,
+                          model=ctrl.model)      # the same controller but for its QP solver
     lmpc_last = len(lap_kind) < j0 + n_lmpc_laps or lap_kind[-1] == "lmpc"   # plan is current
     for j in range(len(lap_kind), j0 + n_lmpc_laps + n_data_laps):
         racer.start_lap(hist.x[: hist.n], hist.u[: hist.n - 1], lap_starts, j, L, t_cap)
