@@ -82,10 +82,8 @@ def main(argv=None):
     ref = None
     flags = {"loop_ipm": {}, "inverse": {"inverse_factor": True},
              "blocked": {"blocked_factor": True}}
-    known = {f.name for f in dataclasses.fields(LOOP_IPM)}
     variants = {k: dataclasses.replace(LOOP_IPM, **v) for k, v in flags.items()
-                if set(v) <= known       # an older IPMSettings (an A/B run) lacks the newer
-                and (not args.variants or k in args.variants)}
+                if not args.variants or k in args.variants}
     f = jax.jit(lambda s, Q, L, U: solve_batch(s, Q, L, U))
     out = {"benchmark": "ipm_profile", "machine": machine(), "runs": [],
            "lp": {"rows": int(A.shape[0]), "padded_rows": int(Ap.shape[0]),

@@ -375,22 +375,16 @@ def _iterate(dat: _Data, tol: _Tol, cfg: IPMSettings, st: _State) -> _State:
     # (not to the 1/delta of the equality rows, which would swamp it)
     d_ineq = jnp.diag(Ph) + (Ah * Ah).T @ (wu + wl)
     rho = tol.reg_primal + jnp.finfo(dt).eps * jnp.max(d_ineq, initial=0.0)
+    M = M + rho * jnp.eye(n, dtype=dt)
     if cfg.blocked_factor:
-        _, Li = _blocked_chol.factor_inverse(M + rho * jnp.eye(n, dtype=dt))
-
-        def chol_solve(b):
-            return Li.T @ (Li @ b)
-    elif cfg.inverse_factor:
-        L = _small_chol.factor(M + rho * jnp.eye(n, dtype=dt))
-        Li = solve_triangular(L, jnp.eye(n, dtype=dt), lower=True)
-
-        def chol_solve(b):
-            return Li.T @ (Li @ b)
+        L, Li = None, _blocked_chol.factor_inverse(M)[1]
     else:
-        L = _small_chol.factor(M + rho * jnp.eye(n, dtype=dt))
+        L = _small_chol.factor(M)
+        Li = solve_triangular(L, jnp.eye(n, dtype=dt), lower=True) if cfg.inverse_factor \
+            else None
 
-        def chol_solve(b):
-            return _small_chol.solve(L, b)
+    def chol_solve(b):
+        return _small_chol.solve(L, b) if Li is None else Li.T @ (Li @ b)
 
     def core(rd_, gu, gl, re_):
         rhs = -rd_ - Ah.T @ (gu - gl + me_ * re_ * inv_delta)
