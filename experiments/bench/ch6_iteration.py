@@ -225,6 +225,9 @@ def main(argv=None):
             for v in out.get("jax_variants", {}).values():
                 v["speedup_vs_host"] = ht / v["warm_s"]
         ref = ref if ref is not None else hl
+    if ref is None:                          # --no-jax --no-host: the data alone (--save-data)
+        write_json(args.out, out)
+        return
     # the rebuild of CS~/Q~ with this iteration's loops (what closes the iteration)
     arr = _arrival(ref.done)
     ok = arr >= 0
