@@ -12,7 +12,7 @@ from experiments import _progress
 from experiments._args import nonneg_float, positive_float, positive_int
 from experiments._checkpoint import Checkpoint
 from experiments._compare import AtMost, Equal, Holds, row
-from experiments._output import integer_ticks, save_figure
+from experiments._figworker import FigureWorker
 from jlmpc.examples import dubins_first_trajectory, dubins_task
 from jlmpc.nlp import SQPSettings
 from jlmpc.policies.local_lmpc import LocalLMPC, learn_local
@@ -25,6 +25,8 @@ PROGRESS = 1e-2
 #: infeasible candidates stop after 4 elastic iterations in a row instead of crawling to
 #: max_iter; the same closed loop (trajectories equal to the last digit), half the SQP work.
 ELASTIC_LIMIT = 4
+
+FIGURE_WORKER = True   # the jlmpc command starts the figure worker before importing this
 
 DESCRIPTION = ("Sec. 4.6.2: local LMPC (4.21) by SQP on the minimum-time Dubins car (4.26), "
                "N=6, K=10, last 2 iterations")
@@ -93,6 +95,7 @@ def _learn(policy, x0_traj, u0_traj, iterations, args, start, save):
 
 
 def run(args) -> dict:
+    figures = FigureWorker.shared()   # imports matplotlib while the learning runs
     ckpt = Checkpoint.open(args, "ch4-dubins")
     iterations = 3 if args.quick else args.iterations
     task = dubins_task(args.goal_tol, args.reg, getattr(args, "progress", 0.0))
@@ -112,7 +115,8 @@ def run(args) -> dict:
     solved = [int(v) for it in res.iterations for v in it.solved]
     sqp_its = [int(v) for it in res.iterations for v in it.sqp_iterations]
     non_increasing = res.non_increasing
-    _figures(args.out, task, trajs, costs)
+    figures.submit("experiments._dubins_figures:figures", str(args.out), THESIS, trajs[0][0],
+                   trajs[-1][0], trajs[-1][1], costs)
 
     st = np.array(step_times)
     thesis = THESIS["table_4_1_iteration_cost"]
@@ -147,6 +151,7 @@ def run(args) -> dict:
     if failures:
         comparison.append(row("FAILURE", "; ".join(failures), True,
                               Holds(False, "every iteration completes"), "; ".join(failures)))
+    figures.close()
     return {
         "iteration_cost": costs,
         "progress": task.progress,
@@ -170,62 +175,3 @@ def run(args) -> dict:
                            "elastic_limit": settings.elastic_limit}},
     }
 
-
-def _figures(out, task, trajs, costs):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    zo, yo, ae, be = THESIS["obstacle"]
-    s = np.linspace(0, 2 * np.pi, 200)
-    (x0, _), (xl, ul) = trajs[0], trajs[-1]
-    j = len(trajs) - 1
-    fig, ax = plt.subplots(figsize=(7, 4))
-    ax.fill(zo + ae * np.cos(s), yo + be * np.sin(s), color="0.8", label="obstacle (4.26c)")
-    ax.plot(x0[:, 0], x0[:, 1], "o-", ms=3, label=r"first feasible $\mathbf{x}^0$")
-    ax.plot(xl[:, 0], xl[:, 1], "s-", ms=3, label=f"closed loop $\\mathbf{{x}}^{{{j}}}$")
-    ax.plot(*THESIS["goal"][:2], "k*", ms=10, label="$x_F$")
-    ax.set_xlabel("$z$")
-    ax.set_ylabel("$y$")
-    ax.set_aspect("equal")
-    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))
-    ax.set_title("Fig. 4.7: first feasible and last closed-loop trajectory")
-    save_figure(fig, out, "fig4_7_trajectories")
-
-    fig, axs = plt.subplots(2, 1, figsize=(6, 4), sharex=True)
-    axs[0].step(np.arange(len(ul)), ul[:, 1], where="post")
-    axs[0].axhline(THESIS["a_max"], ls=":", color="0.5", lw=1,
-                   label=rf"bounds $|a| \leq {THESIS['a_max']:g}$")
-    axs[0].axhline(-THESIS["a_max"], ls=":", color="0.5", lw=1)
-    axs[0].set_ylabel("acceleration $a$")
-    axs[1].step(np.arange(len(ul)), ul[:, 0], where="post")
-    axs[1].axhline(THESIS["theta_max"], ls=":", color="0.5", lw=1,
-                   label=r"bounds $|\theta| \leq \pi/2$")
-    axs[1].axhline(-THESIS["theta_max"], ls=":", color="0.5", lw=1)
-    axs[1].set_ylabel(r"heading $\theta$ [rad]")
-    axs[1].set_xlabel("time step $t$")
-    integer_ticks(axs[1], "x")
-    for ax in axs:
-        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
-    axs[0].set_title(f"Fig. 4.8: inputs at iteration {j}")
-    save_figure(fig, out, "fig4_8_inputs")
-
-    fig, ax = plt.subplots(figsize=(6, 3))
-    ax.plot(xl[:, 2], "o-", ms=3)
-    ax.set_xlabel("time step $t$")
-    ax.set_ylabel("speed $v$")
-    integer_ticks(ax, "x")
-    ax.set_title(f"Fig. 4.9: speed at iteration {j}")
-    save_figure(fig, out, "fig4_9_speed")
-
-    fig, ax = plt.subplots(figsize=(5, 3))
-    ax.plot(costs, "o-", label="ours")
-    tc = THESIS["table_4_1_iteration_cost"]
-    ax.plot(range(len(tc)), tc, "x--", label="Table 4.1")
-    ax.set_xlabel("iteration $j$")
-    ax.set_ylabel("$T^j$ (steps to reach $x_F$)")
-    ax.set_title("Table 4.1: iteration cost (time steps)")
-    integer_ticks(ax, "xy")
-    ax.legend(loc="best")
-    save_figure(fig, out, "table4_1_iteration_cost")

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from functools import partial
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
@@ -159,7 +160,7 @@ def dubins_task(goal_tol: float = 1e-6, reg: float = 0.0,
                 progress: float = 0.0) -> NonlinearTask:
     """(4.26): x_F = [54, 0, 0], the obstacle (27, -1) with semi-axes (8, 6), |theta| <= pi/2,
     |a| <= 1, minimum time. `reg`, `progress`: the tie-breakers of `NonlinearTask`."""
-    obs = jnp.asarray(DUBINS_OBSTACLE)
+    obs = np.asarray(DUBINS_OBSTACLE)
     return NonlinearTask(
         dynamics=dubins_step, n=3, m=2, goal=DUBINS_GOAL.copy(),
         u_lb=np.array([-DUBINS_THETA_MAX, -DUBINS_A_MAX]),
@@ -190,9 +191,10 @@ def dubins_first_trajectory(steps: int = 39, ramp: int = 3):
                          f"not fall on a step boundary; use e.g. 39")
     theta = np.arccos(goal[0] / total)
     u = np.stack([np.where(before < total / 2 - 1e-9, theta, -theta), a], axis=1)
+    step = jax.jit(dubins_step)        # one compilation, not each operation's
     x = [np.zeros(3)]
     for t in range(steps):
-        x.append(np.asarray(dubins_step(jnp.asarray(x[-1]), jnp.asarray(u[t]))))
+        x.append(np.asarray(step(x[-1], u[t])))
     x = np.array(x)
     x[-1] = np.where(np.abs(x[-1] - goal) < 1e-9, goal, x[-1])   # round-off at the goal
     return x, u

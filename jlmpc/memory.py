@@ -8,6 +8,7 @@ value; shapes never change, so a Memory can be a `jit` argument or a `lax.scan` 
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -54,14 +55,12 @@ def empty_memory(iterations: int, steps: int, n: int, m: int, dtype=None) -> Mem
     for name, v in (("iterations", iterations), ("steps", steps), ("n", n), ("m", m)):
         if not isinstance(v, (int, np.integer)) or v < 1:
             raise ValueError(f"empty_memory: argument {name!r} must be a positive int, got {v!r}")
-    dtype = dtype or jnp.zeros(()).dtype
-    return Memory(
-        x=jnp.zeros((iterations, steps, n), dtype),
-        u=jnp.zeros((iterations, steps, m), dtype),
-        cost_to_go=jnp.full((iterations, steps), jnp.inf, dtype),
-        length=jnp.zeros((iterations,), jnp.int32),
-        count=jnp.zeros((), jnp.int32),
-    )
+    dtype = dtype or jax.dtypes.canonicalize_dtype(np.float64)
+    # built on the host and transferred: jnp.zeros would compile one fill per shape
+    return Memory(*jax.device_put((
+        np.zeros((iterations, steps, n), dtype), np.zeros((iterations, steps, m), dtype),
+        np.full((iterations, steps), np.inf, dtype), np.zeros((iterations,), np.int32),
+        np.zeros((), np.int32))))
 
 
 def cost_to_go(stage_cost: Callable, x, u, length):
@@ -103,14 +102,25 @@ def add_iteration(memory: Memory, stage_cost: Callable, x, u, u_rest=None) -> Me
     up = np.zeros((T, m), u.dtype)
     xp[:L], up[:L] = x, u_full
     if isinstance(stage_cost, tuple):      # a pytree cost (e.g. QuadraticCost): one compile
-        return _store(memory, stage_cost, xp, up, jnp.int32(L))
-    return _store.__wrapped__(memory, stage_cost, xp, up, jnp.int32(L))
+        ctg = _cost_to_go(stage_cost, xp, up, np.int32(L))
+    else:                                  # a callable: compiled once per callable
+        ctg = _compiled_cost_to_go(stage_cost)(xp, up, np.int32(L))
+    return _store(memory, ctg, xp, up, np.int32(L))
+
+
+_cost_to_go = jax.jit(cost_to_go)
+
+
+@functools.lru_cache(maxsize=64)
+def _compiled_cost_to_go(stage_cost: Callable):
+    """cost_to_go with a callable stage cost, jitted once per callable (functions and bound
+    methods hash by identity; eager, it dispatched and compiled ~12 small operations a call)."""
+    return jax.jit(functools.partial(cost_to_go, stage_cost))
 
 
 @jax.jit
-def _store(memory: Memory, stage_cost, xp, up, L) -> Memory:
+def _store(memory: Memory, ctg, xp, up, L) -> Memory:
     j = memory.count
-    ctg = cost_to_go(stage_cost, xp, up, L)
     return Memory(
         x=memory.x.at[j].set(xp),
         u=memory.u.at[j].set(up),

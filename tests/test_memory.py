@@ -48,3 +48,29 @@ def test_memory_keeps_shape_and_rejects_bad_input():
         add_iteration(mem2, COST, np.zeros((2, 2)), np.zeros((1, 1)))
     with pytest.raises(ValueError, match="'steps'"):
         empty_memory(2, 0, 2, 1)
+
+
+def test_a_callable_stage_cost_is_compiled_once_and_equals_the_definition():
+    from jlmpc.memory import _compiled_cost_to_go
+
+    def cost(x, u):                      # a plain function: the compiled, cached path
+        return x @ x + u @ u
+
+    rng = np.random.default_rng(3)
+    mem = empty_memory(3, 8, 2, 1)
+    trajs = [(rng.normal(size=(L, 2)), rng.normal(size=(L - 1, 1))) for L in (5, 8, 3)]
+    before = _compiled_cost_to_go.cache_info()
+    for x, u in trajs:
+        mem = add_iteration(mem, cost, x, u)
+    after = _compiled_cost_to_go.cache_info()
+    assert after.misses == before.misses + 1 and after.hits == before.hits + 2
+    for j, (x, u) in enumerate(trajs):
+        L = len(x)
+        np.testing.assert_allclose(mem.cost_to_go[j, :L], brute_cost_to_go(x, u), rtol=1e-12)
+        assert np.isinf(np.asarray(mem.cost_to_go[j, L:])).all()
+    # the pytree cost (QuadraticCost) gives the same memory
+    ref = empty_memory(3, 8, 2, 1)
+    for x, u in trajs:
+        ref = add_iteration(ref, COST, x, u)
+    for a, b in zip(jax.tree.leaves(mem), jax.tree.leaves(ref)):
+        np.testing.assert_allclose(a, b, rtol=1e-12)

@@ -418,10 +418,10 @@ def _solve(ocp: OCP, x0, params, bounds: Bounds, guess, s: SQPSettings,
             viol[b] = new_v
 
     status[active] = int(NLPStatus.MAX_ITER)
-    # values at the returned iterate
+    # values at the returned iterate (d = 0: every alpha of the line search's grid gives it;
+    # the grid's shape keeps the line search's compiled merit)
     zn = z.astype(npdt)
-    fin = np.asarray(merit(zn, np.zeros_like(zn), alph[:1].astype(npdt), np.zeros(B, npdt),
-                           x0j, params))
+    fin = np.asarray(merit(zn, np.zeros_like(zn), alphas, np.zeros(B, npdt), x0j, params))
     Fval = fin[:, 0, 0]
     viol = fin[:, 1, 0]
     nx, nu = (ocp.N + 1) * ocp.n, ocp.N * ocp.m

@@ -85,7 +85,7 @@ class NonlinearTask:
                 raise ValueError(f"NonlinearTask: argument {name!r} must have shape ({dim},), "
                                  f"got {got}")
         ur = np.zeros(self.m) if self.u_rest is None else np.asarray(self.u_rest, float)
-        nxt = np.asarray(self.dynamics(jnp.asarray(self.goal, float), jnp.asarray(ur), None))
+        nxt = self.step_host(np.asarray(self.goal, float), ur)   # compiled: used again later
         if not np.allclose(nxt, self.goal, atol=1e-9):
             raise ValueError(f"NonlinearTask: the goal {np.asarray(self.goal)} is not an "
                              f"equilibrium with u_rest: f(x_F, u_rest) = {nxt}")
@@ -102,17 +102,18 @@ class NonlinearTask:
     def step_host(self, x, u) -> np.ndarray:
         """f(x [n], u [m]) -> [n] as NumPy, for host loops."""
         f, _ = self._host_functions
-        return np.asarray(f(np.asarray(x, float)[None], np.asarray(u, float)[None])[0])
+        return np.asarray(f(np.asarray(x, float)[None], np.asarray(u, float)[None]))[0]
 
     def dynamics_host(self, x, u) -> np.ndarray:
         """f along a trajectory: x [L, n], u [L, m] -> [L, n] (NumPy)."""
         f, _ = self._host_functions
-        return np.asarray(f(np.asarray(x, float), np.asarray(u, float)))
+        L = len(x)
+        return np.asarray(f(_pad_rows(x), _pad_rows(u)))[:L]
 
     def state_ineq_host(self, x) -> np.ndarray | None:
         """h at each state of x [L, n] -> [L, q] (NumPy), or None without state_ineq."""
         _, h = self._host_functions
-        return None if h is None else np.asarray(h(np.asarray(x, float)))
+        return None if h is None else np.asarray(h(_pad_rows(x)))[:len(x)]
 
     def at_goal(self, x) -> bool:
         return float(np.linalg.norm(np.asarray(x) - np.asarray(self.goal))) <= self.goal_tol
@@ -123,6 +124,14 @@ class NonlinearTask:
             d = jnp.linalg.norm(x - jnp.asarray(self.goal, x.dtype))
             return jnp.where(d <= self.goal_tol, 0.0, 1.0).astype(x.dtype)
         return self.stage_cost(x, u)
+
+
+def _pad_rows(a) -> np.ndarray:
+    """a [L, k] padded to the next power of two of rows (>= 16) by repeating its last row,
+    so that trajectories of every length share a few compiled shapes."""
+    a = np.asarray(a, float)
+    rows = max(16, 1 << max(0, len(a) - 1).bit_length())
+    return np.concatenate([a, np.repeat(a[-1:], rows - len(a), axis=0)]) if len(a) else a
 
 
 class StepInfo(NamedTuple):
@@ -228,12 +237,12 @@ class LocalLMPC:
             raise ValueError("LocalLMPC.init: argument 'memory' holds no iteration "
                              "(store a first feasible trajectory, Assumption 1)")
         j = int(memory.count) - 1
-        L = int(memory.length[j])
-        X, U = np.asarray(memory.x[j, :L]), np.asarray(memory.u[j, :L])
+        L = int(np.asarray(memory.length)[j])
+        X, U = np.asarray(memory.x)[j, :L], np.asarray(memory.u)[j, :L]   # host indexing
         idx = np.minimum(np.arange(self.N + 1), L - 1)
         guess = Guess(X[idx], U[np.minimum(np.arange(self.N), L - 1)], np.zeros((0,)))
         return LocalState(memory, X[min(self.N, L - 1)], guess,
-                          float(memory.cost_to_go[j, 0]) + 1.0)
+                          float(np.asarray(memory.cost_to_go)[j, 0]) + 1.0)
 
     # ---- candidates -----------------------------------------------------------------------
     def candidates(self, state: LocalState) -> list[Candidate]:
@@ -358,10 +367,10 @@ class LocalLMPC:
         if c.arrival:
             z_next, u_last = np.asarray(t.goal, float), ur
         else:
-            L = int(mem.length[c.iteration])
+            L = int(np.asarray(mem.length)[c.iteration])
             k = min(c.time + 1, L - 1)
-            z_next = np.asarray(mem.x[c.iteration, k])
-            u_last = np.asarray(mem.u[c.iteration, c.time])
+            z_next = np.asarray(mem.x)[c.iteration, k]
+            u_last = np.asarray(mem.u)[c.iteration, c.time]
         # shift_guess on the host (NumPy: no eager JAX dispatch per step)
         xs = np.concatenate([np.asarray(xp)[1:], np.asarray(z_next, float)[None]])
         us = np.concatenate([np.asarray(up)[1:], np.asarray(u_last, float)[None]])
@@ -482,7 +491,7 @@ def learn_local(policy: LocalLMPC, x_start, first_x, first_u, iterations: int,
     if start is None:
         memory = empty_memory(iterations + 1, capacity, task.n, task.m)
         memory = add_iteration(memory, task.cost, first_x, first_u)
-        trajs, costs, durations = [(first_x, first_u)], [float(memory.iteration_cost()[0])], [L0]
+        trajs, costs, durations = [(first_x, first_u)], [float(np.asarray(memory.cost_to_go)[0, 0])], [L0]
         its, failures, violations = [], [], []
     else:
         if start.failures or tuple(start.memory.capacity) != (iterations + 1, capacity):
@@ -513,7 +522,7 @@ def learn_local(policy: LocalLMPC, x_start, first_x, first_u, iterations: int,
         memory = add_iteration(memory, task.cost, it.x, it.u)
         its.append(it)
         trajs.append((it.x, it.u))
-        costs.append(float(memory.iteration_cost()[j]))
+        costs.append(float(np.asarray(memory.cost_to_go)[j, 0]))   # J^j (4.10) at x_S
         durations.append(len(it.u))
         if checkpoint is not None:
             checkpoint(LocalLearning(memory, list(trajs), list(costs), list(durations),

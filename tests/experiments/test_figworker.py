@@ -51,3 +51,20 @@ def test_a_failing_job_is_raised_here(tmp_path):
 def test_only_functions_of_experiments_are_called():
     with pytest.raises(ValueError, match="not of experiments"):
         _figworker._call({"fn": "os:system", "args": ["true"]})
+
+
+def test_the_dubins_figures_draw_from_plain_data(tmp_path):
+    from experiments.ch4_dubins import THESIS
+    from tests.helpers import figures_problems
+
+    x_first = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [27.0, 40.0, 2.0], [54.0, 0.0, 0.0]])
+    x_last = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [30.0, 6.0, 2.0], [54.0, 0.0, 0.0]])
+    u_last = np.array([[0.5, 1.0], [0.2, 1.0], [-0.3, -1.0]])
+    w = FigureWorker()
+    w.submit("experiments._dubins_figures:figures", str(tmp_path), THESIS, x_first, x_last,
+             u_last, [39.0, 17.0, 16.0])
+    w.close()
+    index = json.loads((tmp_path / "figures.json").read_text())["figures"]
+    assert [e["file"] for e in index] == ["fig4_7_trajectories.png", "fig4_8_inputs.png",
+                                          "fig4_9_speed.png", "table4_1_iteration_cost.png"]
+    assert figures_problems(tmp_path) == []

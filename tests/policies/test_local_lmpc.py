@@ -230,3 +230,11 @@ def test_trajectory_violation_names_the_first_violated_step():
     bad = trajectory_violation(task, xo, uo, xo[0])
     assert bad.startswith("state constraint violated at t = 0")
     np.testing.assert_allclose(task.dynamics_host(x[:-1], u), x[1:], atol=1e-12)
+    # every trajectory length (the host functions pad to a few compiled shapes)
+    for L in (1, 15, 16, 17, len(u)):
+        np.testing.assert_array_equal(task.dynamics_host(x[:L], u[:L]),
+                                      [task.step_host(x[t], u[t]) for t in range(L)])
+        h = task.state_ineq_host(x[:L])
+        assert h.shape == (L, 1)
+        np.testing.assert_allclose(h[:, 0], [float(ellipse_violation(x[t], OBS)[0])
+                                             for t in range(L)], rtol=1e-12)
