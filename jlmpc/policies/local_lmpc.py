@@ -491,7 +491,8 @@ def learn_local(policy: LocalLMPC, x_start, first_x, first_u, iterations: int,
     if start is None:
         memory = empty_memory(iterations + 1, capacity, task.n, task.m)
         memory = add_iteration(memory, task.cost, first_x, first_u)
-        trajs, costs, durations = [(first_x, first_u)], [float(np.asarray(memory.cost_to_go)[0, 0])], [L0]
+        trajs, durations = [(first_x, first_u)], [L0]
+        costs = [float(np.asarray(memory.cost_to_go)[0, 0])]    # J^0 (4.10) at x_S
         its, failures, violations = [], [], []
     else:
         if start.failures or tuple(start.memory.capacity) != (iterations + 1, capacity):
