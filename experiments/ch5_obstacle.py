@@ -30,9 +30,27 @@ PROGRESS = 1e-2
 THESIS = {"converged_steps": 16, "first_steps": 39, "steps_before_braking": 8}
 
 
+def _config(text: str) -> tuple[int, int]:
+    """'P,i' -> (P, i), both positive ints (argparse type of --configs)."""
+    import argparse
+
+    try:
+        P, i = (int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected P,i (two ints), got {text!r}") from None
+    if P < 1 or i < 1:
+        raise argparse.ArgumentTypeError(f"P and i must be >= 1, got {text!r}")
+    return P, i
+
+
 def add_arguments(parser):
     parser.add_argument("--quick", action="store_true", help="2 configurations, 5 iterations")
     parser.add_argument("--iterations", type=positive_int, default=8)
+    parser.add_argument("--configs", type=_config, nargs="+", default=None, metavar="P,i",
+                        help="the (P, i) policies to run (default: the thesis' "
+                             + " ".join(f"{P},{i}" for P, i in CONFIGS)
+                             + "; e.g. --configs 40,3 --iterations 6 is the work of the "
+                               "authors' Dubins main.py)")
     parser.add_argument("--progress", type=nonneg_float, default=PROGRESS,
                         help="progress * sum_k |x_k - x_F|^2: a lexicographic tie-breaker "
                              "among the chosen candidate's feasible plans (re-solved by the SQP "
@@ -87,6 +105,8 @@ def run(args) -> dict:
     problem = dubins_obstacle()
     x0, u0 = dubins_first_trajectory(problem)
     configs = [CONFIGS[0], CONFIGS[2]] if args.quick else CONFIGS
+    if getattr(args, "configs", None):
+        configs = list(dict.fromkeys(args.configs))
     iterations = min(args.iterations, 5) if args.quick else args.iterations
     progress = float(getattr(args, "progress", 0.0))
     if not (np.isfinite(progress) and progress >= 0):

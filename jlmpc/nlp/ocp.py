@@ -30,6 +30,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -122,11 +123,12 @@ class Bounds(NamedTuple):
 
 def _stage(name, value, shape, default, dtype):
     """Broadcasts a bound given per stage ([n]) or per step ([N+1, n]) to `shape`."""
+    xp = jnp if isinstance(value, jax.core.Tracer) else np   # host arrays: no eager ops
     if value is None:
-        return jnp.full(shape, default, dtype)
-    arr = jnp.asarray(value, dtype)
+        return np.full(shape, default, dtype)
+    arr = xp.asarray(value, dtype)
     try:
-        return jnp.broadcast_to(arr, shape)
+        return xp.broadcast_to(arr, shape)
     except ValueError:
         raise ValueError(f"make_bounds: argument {name!r} must broadcast to shape {shape} "
                          f"(give [{shape[-1]}] or {shape}), got {tuple(arr.shape)}") from None
@@ -135,7 +137,7 @@ def _stage(name, value, shape, default, dtype):
 def make_bounds(ocp: OCP, x_lb=None, x_ub=None, u_lb=None, u_ub=None, w_lb=None, w_ub=None,
                 dtype=None) -> Bounds:
     """`Bounds` for `ocp`, each given as one row (repeated over the horizon) or per step."""
-    dtype = dtype or jnp.zeros(()).dtype
+    dtype = dtype or jnp.result_type(float)
     n, m, N, nw = ocp.n, ocp.m, ocp.N, ocp.num_extra
     b = Bounds(
         _stage("x_lb", x_lb, (N + 1, n), -jnp.inf, dtype),

@@ -299,20 +299,21 @@ def _qp(session, P, q, A, l, u):
 def _solve(ocp: OCP, x0, params, bounds: Bounds, guess, s: SQPSettings,
            params_batched: bool, num_problems: int | None = None) -> SQPResult:
     start = time.perf_counter()
-    dtype = jnp.result_type(jnp.zeros(()).dtype)
+    dtype = jnp.result_type(float)          # float64 with x64, else float32 (no dispatch)
     npdt = np.dtype(dtype)
     x0 = np.asarray(x0, np.float64)
     B = x0.shape[0]
     z = _initial(ocp, x0, bounds, guess)
-    bounds = Bounds(*(jnp.asarray(a, dtype) for a in bounds))
-    x0j = jnp.asarray(x0, dtype)
+    bounds = Bounds(*(np.asarray(a, npdt) for a in bounds))   # host: jit arguments as they are
+    x0j = np.asarray(x0, npdt)
     build = batched_builder(ocp, s.hess_reg, s.max_step, params_batched)
     merit = batched_merit(ocp, params_batched)
     alph = 0.5 ** np.arange(s.line_search_steps)
-    alphas = jnp.asarray(alph, dtype)
+    alphas = alph.astype(npdt)
     leaves, tree = jax.tree.flatten(params)
     p_shapes = tuple((np.shape(a)[1:] if params_batched else np.shape(a),
-                      jnp.asarray(a).dtype) for a in leaves)
+                      jax.dtypes.canonicalize_dtype(getattr(a, "dtype", None) or np.result_type(a)))
+                     for a in leaves)
     ne, ni = _sizes(ocp, (tree, p_shapes), dtype)
     nz = z.shape[1]
     session = as_solver(s.backend, s.qp_settings).session()

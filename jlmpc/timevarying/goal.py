@@ -65,6 +65,12 @@ def in_goal(goal: Goal, x, tol: float = 1e-6):
     return jnp.max(jnp.abs(goal_residual(goal, x)), axis=-1) <= tol
 
 
+def in_goal_host(goal: Goal, x, tol: float = 1e-6) -> bool:
+    """`in_goal` of one state x [n] in NumPy, for host loops (no dispatched JAX operations)."""
+    x = np.asarray(x, float)
+    return bool(np.max(np.abs(x - np.clip(x, goal.lo, goal.hi))) <= tol)
+
+
 def indicator_cost(goal: Goal, tol: float = 1e-6):
     """The stage cost of (5.3)/(5.8): h(x, u) = 1_{x_F}(x) = 0 in the goal, 1 elsewhere."""
 

@@ -29,7 +29,7 @@ import numpy as np
 from jlmpc.memory import Memory, add_iteration, empty_memory
 from jlmpc.nlp import OCP, Guess, NLPStatus, SQPSettings, make_bounds, solve_ocp
 from jlmpc.safe_sets import lower_hull_indices
-from jlmpc.timevarying.goal import in_goal, indicator_cost
+from jlmpc.timevarying.goal import in_goal_host, indicator_cost
 from jlmpc.timevarying.hull import solve_hull
 from jlmpc.timevarying.problem import MinTimeProblem, open_loop, trajectory_violation
 from jlmpc.timevarying.reach import residual, solve_reach
@@ -81,9 +81,9 @@ class Plan(NamedTuple):
 
 def _arrival_batch(policy: TVLMPC, x, u_guess):
     pb, N = policy.problem, policy.N
-    lo = jnp.broadcast_to(pb.goal.lo, (N, pb.n))
-    hi = jnp.broadcast_to(pb.goal.hi, (N, pb.n))
-    return lo, hi, jnp.arange(1, N + 1, dtype=jnp.int32), jnp.arange(1, N + 1, dtype=float)
+    lo = np.broadcast_to(np.asarray(pb.goal.lo, float), (N, pb.n))    # host arrays
+    hi = np.broadcast_to(np.asarray(pb.goal.hi, float), (N, pb.n))
+    return lo, hi, np.arange(1, N + 1, dtype=np.int32), np.arange(1, N + 1, dtype=float)
 
 
 def _rest_after(u, a):
@@ -303,9 +303,9 @@ def run_tv_iteration(policy: TVLMPC, memory: Memory,
     best = int(np.argmin(np.where(np.arange(memory.capacity[0]) < int(memory.count),
                                   np.asarray(memory.length), np.iinfo(np.int32).max)))
     u_guess = np.zeros((N, pb.m))
-    L = int(memory.length[best])
+    L = int(np.asarray(memory.length)[best])
     k = min(N, L - 1)
-    u_guess[:k] = np.asarray(memory.u[best, :k])
+    u_guess[:k] = np.asarray(memory.u)[best, :k]
 
     def step(state, x, t):          # state: (warm start [N, m], the last plan's cost)
         u_guess, last_cost = state
@@ -321,7 +321,7 @@ def run_tv_iteration(policy: TVLMPC, memory: Memory,
         return plan.u[0], (plan.next_guess, plan.cost), info
 
     r = host_rollout(lambda x, u, t: pb.step_np(x, u), step, np.asarray(pb.x_start, float),
-                     max_steps, lambda x: bool(in_goal(pb.goal, jnp.asarray(x))),
+                     max_steps, lambda x: in_goal_host(pb.goal, x),
                      (u_guess, np.inf), m=pb.m)
     ok, message = True, "reached the goal"
     if r.stop == "max_steps":

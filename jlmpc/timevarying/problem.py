@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -37,12 +38,21 @@ class MinTimeProblem:
     reachable: Callable | None = None
 
     def arrays(self, dtype=None):
-        dt = dtype or jnp.zeros(()).dtype
+        dt = dtype or jnp.result_type(float)
         return (jnp.asarray(self.u_lo, dt), jnp.asarray(self.u_hi, dt),
                 jnp.asarray(self.x_lo, dt), jnp.asarray(self.x_hi, dt))
 
+    @functools.cached_property
+    def _f_compiled(self):
+        return jax.jit(self.f)    # f called eagerly dispatches each of its operations
+
+    @functools.cached_property
+    def _violations_compiled(self):
+        return jax.jit(jax.vmap(lambda z: state_violation(self, z)))
+
     def step_np(self, x, u) -> np.ndarray:
-        return np.asarray(self.f(jnp.asarray(x), jnp.asarray(u)))
+        """f(x [n], u [m]) -> [n] as NumPy, for host loops (compiled once per problem)."""
+        return np.asarray(self._f_compiled(np.asarray(x, float), np.asarray(u, float)))
 
 
 def open_loop(f: Callable, x0, u):
@@ -78,7 +88,7 @@ def trajectory_violation(problem: MinTimeProblem, x, u, tol: float = 1e-8) -> st
         lo, hi = np.asarray(problem.u_lo), np.asarray(problem.u_hi)
         if np.any(u[k] < lo - tol) or np.any(u[k] > hi + tol):
             return f"input {k} = {u[k]} leaves U"
-    viol = np.asarray(jax.vmap(lambda z: state_violation(problem, z))(jnp.asarray(x)))
+    viol = np.asarray(problem._violations_compiled(x))
     if np.max(viol) > tol:
         k = int(np.argmax(np.max(viol, axis=1)))
         return f"state {k} = {x[k]} leaves X by {np.max(viol):.3g}"

@@ -83,8 +83,8 @@ def tv_safe_set(memory: Memory, t, P: int | None = None, num_iterations: int | N
                          f"got {num_iterations!r}")
     verts = None
     if goal is not None and not is_point(goal):
-        verts = jnp.asarray(goal_vertices(goal), memory.x.dtype)
-    return _tv_safe_set(memory, jnp.asarray(t), min(P, T), num_iterations, verts)
+        verts = np.asarray(goal_vertices(goal), memory.x.dtype)    # host: no eager ops
+    return _tv_safe_set(memory, np.asarray(t), min(P, T), num_iterations, verts)
 
 
 @partial(jax.jit, static_argnames=("P", "num_iterations"))
