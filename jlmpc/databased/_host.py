@@ -49,6 +49,11 @@ def _bound(v):
     return np.where(v >= INF, DAQP_INF, np.where(v <= -INF, -DAQP_INF, v))
 
 
+#: a DAQP answer is kept when |A' lam + f|_inf <= this * max(1, |f|_inf) (`_DualModel`); the
+#: correct answers of the racing tests meet it to ~5e-8
+STATIONARITY_RTOL = 1e-6
+
+
 class _DualModel:
     """A persistent daqp.Model of the dual LP: min -(x,1)'z s.t. lo <= A z <= hi, A = [x_k' 1]
     (+ the penalty rows), P = 0 (DAQP's proximal iterations). Every solve starts from the
@@ -82,6 +87,15 @@ class _DualModel:
     def _solve(self):
         z, _, flag, info = self._model.solve()
         status = int(daqp_status(flag))
+        if status in (int(Status.SOLVED), int(Status.SOLVED_INACCURATE)):
+            # the certificate of the answer: the dual's stationarity A' lam = -f, i.e. the
+            # primal (10.8)'s sum lam_k (x_k, 1) = (x, 1). A warm-started solve of an unbounded
+            # dual (x outside the hull) was seen to stop SOLVED with sum lam = 0.97 and
+            # |x - sum lam x_k| = 0.38: such an answer is a NUMERICAL_ERROR (retried cold,
+            # then by the second solver), never a usable step
+            err = np.max(np.abs(self.A.T @ np.asarray(info["lam"]) + self.f))
+            if not err <= STATIONARITY_RTOL * max(1.0, float(np.max(np.abs(self.f)))):
+                status = int(Status.NUMERICAL_ERROR)
         self._cold = status not in (int(Status.SOLVED), int(Status.SOLVED_INACCURATE))
         return z, status, info
 

@@ -130,6 +130,35 @@ def test_outside_cs_is_infeasible_never_a_number(data, backend):
     assert step[0] is None and step[2]["status"] == Status.PRIMAL_INFEASIBLE
 
 
+def test_a_solved_answer_that_fails_its_certificate_is_solved_again(data):
+    """DAQP's SOLVED is kept only if its multipliers meet sum lam_k (x_k, 1) = (x, 1): a
+    wrong one (here forced: lam shrunk by 3%, as a warm-started solve of an unbounded dual
+    was seen to return) is retried from a cold model, so the step equals the plain one."""
+    rng = np.random.default_rng(7)
+    ref, host = HostDataPolicy(data), HostDataPolicy(data)
+
+    class Wrong:                                # the persistent daqp.Model, its answer altered
+        def __init__(self, model):
+            self.model = model
+
+        def __getattr__(self, name):
+            return getattr(self.model, name)
+
+        def solve(self):
+            z, fval, flag, info = self.model.solve()
+            return z, fval, flag, {**info, "lam": 0.97 * np.asarray(info["lam"])}
+
+    host._model._model = Wrong(host._model._model)
+    x = _in_hull(rng, data, 1)[0]
+    s, r = host(x), ref(x)
+    assert host.cold_restarts == 1 and ref.cold_restarts == 0
+    assert s.status == r.status == Status.SOLVED
+    np.testing.assert_allclose(s.u, r.u, atol=1e-9)
+    assert s.residual <= TOL
+    outside = host(np.array([-5.0, 5.0]))                     # the fresh model: no longer wrong
+    assert outside.status == Status.PRIMAL_INFEASIBLE and np.isnan(outside.u).all()
+
+
 def test_relaxation_is_exact_inside_and_feasible_outside(data):
     rng = np.random.default_rng(4)
     exact, relaxed = HostDataPolicy(data), HostDataPolicy(data, penalty=1e3)
