@@ -192,53 +192,72 @@ def test_settings_validation():
 
 
 
-def test_pair_normal_matrix_and_compaction_equal_the_dense_vmap(robust_lp):
-    """A state set up from host matrices assembles A'WA from A's nonzero pairs
-    (`ipm.normal_pairs`), `IPMSettings(compact=True)` runs the batch in levels and
-    `IPMSettings(inverse_factor=True)` solves by the inverted Cholesky factor and
-    `IPMSettings(blocked_factor=True)` by the inverse from 8 x 8 blocks: each gives
-    each problem the iterations, status and value of the dense vmap (a state from JAX arrays),
-    the values Clarabel's; the gradient through the pair-form state is the closed form
-    d value / d q = x."""
+def _robust_batch(robust_lp):
+    """(P, q, A, L, U) of 24 states of the robust LP, and the dense vmap's solution."""
     from jlmpc.ftocp import set_initial_state
-    from jlmpc.solvers import IPM, init, solve, solve_batch
-    from jlmpc.solvers._solver.ipm import normal_pairs
+    from jlmpc.solvers import init, solve_batch
 
     P, q, A, l, u = (np.asarray(a) for a in robust_lp)
+    X = np.random.default_rng(5).uniform([-4.0, -2.0], [4.0, 2.0], (24, 2))
+    L, U = set_initial_state(l, u, X)
+    ref = solve_batch(init("jax-ipm", jnp.asarray(P), jnp.asarray(A)), q, L, U)
+    return (P, q, A, L, U), ref
+
+
+def _equal_to_the_dense_vmap(res, ref):
+    st = np.asarray(ref.status)
+    ok = st == SOLVED
+    np.testing.assert_array_equal(np.asarray(res.status), st)
+    np.testing.assert_array_equal(np.asarray(res.stats.iterations),
+                                  np.asarray(ref.stats.iterations))
+    # values to rounding (the minimisers need not be unique: x agrees to the tolerance)
+    np.testing.assert_allclose(np.asarray(res.obj)[ok], np.asarray(ref.obj)[ok],
+                               rtol=1e-9, atol=1e-12)
+    assert np.abs(np.asarray(res.x)[ok] - np.asarray(ref.x)[ok]).max() < 1e-6
+
+
+def test_pair_normal_matrix_equals_the_dense_vmap(robust_lp):
+    """A state set up from host matrices assembles A'WA from A's nonzero pairs
+    (`ipm.normal_pairs`, the form of the robust loops' `LOOP_IPM`): it gives each problem the
+    iterations, status and value of the dense vmap (a state from JAX arrays), the values
+    Clarabel's; the gradient through the pair-form state is the closed form
+    d value / d q = x."""
+    from jlmpc.solvers import init, solve, solve_batch
+    from jlmpc.solvers._solver.ipm import normal_pairs
+
+    (P, q, A, L, U), ref = _robust_batch(robust_lp)
     n = A.shape[1]
     pairs = normal_pairs(A)
     assert pairs is not None and len(pairs[0]) <= n * n / 4
     assert all(p <= c for p, c in zip(*pairs)) and {(i, i) for i in range(n)} <= set(zip(*pairs))
     assert normal_pairs(np.ones((6, 5))) is None            # dense: the dense product
-    dense = init("jax-ipm", jnp.asarray(P), jnp.asarray(A))
     sp = init("jax-ipm", P, A)
-    assert sp.data.K is not None and dense.data.K is None
-    X = np.random.default_rng(5).uniform([-4.0, -2.0], [4.0, 2.0], (24, 2))
-    L, U = set_initial_state(l, u, X)
-    ref = solve_batch(dense, q, L, U)
+    assert sp.data.K is not None and init("jax-ipm", jnp.asarray(P), jnp.asarray(A)).data.K is None
     st = np.asarray(ref.status)
     assert len(set(st.tolist())) > 1 and len(set(np.asarray(ref.stats.iterations))) > 2
-    ok = st == SOLVED
-    for res in (solve_batch(sp, q, L, U),
-                solve_batch(init(IPM(IPMSettings(compact=True)), P, A), q, L, U),
-                solve_batch(init(IPM(IPMSettings(inverse_factor=True)), P, A), q, L, U),
-                solve_batch(init(IPM(IPMSettings(blocked_factor=True)), P, A), q, L, U)):
-        np.testing.assert_array_equal(np.asarray(res.status), st)
-        np.testing.assert_array_equal(np.asarray(res.stats.iterations),
-                                      np.asarray(ref.stats.iterations))
-        # values to rounding (the minimisers need not be unique: x agrees to the tolerance)
-        np.testing.assert_allclose(np.asarray(res.obj)[ok], np.asarray(ref.obj)[ok],
-                                   rtol=1e-9, atol=1e-12)
-        assert np.abs(np.asarray(res.x)[ok] - np.asarray(ref.x)[ok]).max() < 1e-6
-    for b in range(0, len(X), 6):
+    _equal_to_the_dense_vmap(solve_batch(sp, q, L, U), ref)
+    for b in range(0, len(L), 6):
         c = clarabel(P, q, A, L[b], U[b])
         assert int(st[b]) == c.status
         if c.status == SOLVED:
             assert rel(ref.obj[b], c.obj) < 1e-7
-    b = int(np.nonzero(ok)[0][0])
+    b = int(np.nonzero(st == SOLVED)[0][0])
     g = jax.grad(lambda q: solve(sp, q, L[b], U[b]).obj)(jnp.asarray(q))
     np.testing.assert_allclose(np.asarray(g), np.asarray(ref.x)[b], rtol=1e-8, atol=1e-8)
 
+
+@pytest.mark.slow   # ~30 s each on 2 cores (one compilation of the batched IPM per form)
+@pytest.mark.parametrize("form", ["compact", "inverse_factor", "blocked_factor"])
+def test_normal_matrix_forms_equal_the_dense_vmap(robust_lp, form):
+    """The interior point's options off by default: `IPMSettings(compact=True)` runs the
+    batch in levels, `inverse_factor=True` solves by the inverted Cholesky factor,
+    `blocked_factor=True` by the inverse from 8 x 8 blocks: each gives each problem the
+    iterations, status and value of the dense vmap."""
+    from jlmpc.solvers import IPM, init, solve_batch
+
+    (P, q, A, L, U), ref = _robust_batch(robust_lp)
+    res = solve_batch(init(IPM(IPMSettings(**{form: True})), P, A), q, L, U)
+    _equal_to_the_dense_vmap(res, ref)
 
 
 @pytest.mark.parametrize("n", [3, 8, 13, 30])
