@@ -260,7 +260,7 @@ def test_normal_matrix_forms_equal_the_dense_vmap(robust_lp, form):
     _equal_to_the_dense_vmap(res, ref)
 
 
-@pytest.mark.parametrize("n", [3, 8, 13, 30])
+@pytest.mark.parametrize("n", [3, 8, 13, pytest.param(30, marks=pytest.mark.slow)])
 def test_blocked_factor_inverse_equals_the_library_cholesky(n):
     """`_linalg.blocked_chol.factor_inverse`: L = numpy's Cholesky, L^{-1} L = I, both lower
     triangular, batched = one at a time, NaN on a matrix that is not positive definite."""

@@ -105,7 +105,13 @@ def test_invalid_input_raises_eagerly_naming_the_argument(case, name):
         _call(name, **_qp(case))
 
 
-@pytest.mark.parametrize("name", list(SOLVERS))
+#: the jitted tests' solvers; the eliminated interior point (its reduction is the one the
+#: "jax" backend's eliminated ADMM also uses) with -m slow (CI budget)
+JIT_SOLVERS = [pytest.param(n, marks=pytest.mark.slow) if n == "eliminated-ipm" else n
+               for n in SOLVERS]
+
+
+@pytest.mark.parametrize("name", JIT_SOLVERS)
 def test_invalid_input_under_jit_is_a_status_with_nan_outputs(name):
     f = _jitted(name)
     ok = f(P0, Q0, A0, L0, U0)
@@ -157,7 +163,7 @@ def _assert_others_as(sol, ref, keep):
 KEEP = [b for b in range(5) if b != BAD]
 
 
-@pytest.mark.parametrize("name", list(SOLVERS))
+@pytest.mark.parametrize("name", JIT_SOLVERS)
 def test_vmap_with_one_bad_member(name):
     """Under jit(vmap): only the bad member is INVALID_INPUT; the others equal their own
     unbatched solves (JAX), or the vmapped batch without the bad member (host: one callback,
