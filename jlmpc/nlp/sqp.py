@@ -311,9 +311,8 @@ def _solve(ocp: OCP, x0, params, bounds: Bounds, guess, s: SQPSettings,
     alph = 0.5 ** np.arange(s.line_search_steps)
     alphas = alph.astype(npdt)
     leaves, tree = jax.tree.flatten(params)
-    p_shapes = tuple((np.shape(a)[1:] if params_batched else np.shape(a),
-                      jax.dtypes.canonicalize_dtype(getattr(a, "dtype", None) or np.result_type(a)))
-                     for a in leaves)
+    p_shapes = tuple((np.shape(a)[1:] if params_batched else np.shape(a), jnp.result_type(a))
+                     for a in leaves)          # jnp.asarray(a).dtype, without a dispatch
     ne, ni = _sizes(ocp, (tree, p_shapes), dtype)
     nz = z.shape[1]
     session = as_solver(s.backend, s.qp_settings).session()
