@@ -56,6 +56,8 @@ def test_gradients_match_finite_differences(problem, name):
         np.testing.assert_allclose(ana, num, rtol=1e-5, atol=1e-5, err_msg=f"{name} {arg}")
 
 
+@pytest.mark.slow  # ~15 s on 2 cores (CI budget): by default the interior point's gradients
+# are checked against central differences above, and through solve_qp by the NaN test below
 def test_jax_ipm_through_solve_qp_is_differentiable(problem):
     """backend="jax-ipm" had no derivative rule before the shared adjoint; it now agrees with
     the ADMM's gradient (the KKT conditions at the same solution)."""

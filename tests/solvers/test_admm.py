@@ -81,6 +81,7 @@ def test_dual_infeasible_matches_clarabel():
     assert int(r.status) == Status.DUAL_INFEASIBLE
 
 
+@pytest.mark.slow  # a strict xfail of a known gap, ~16 s (CI budget), as _HULL_GAP's
 @pytest.mark.xfail(strict=True, reason="known gap: on terminal-hull QPs (LP-like, lambda not "
                    "unique) polishing is rejected and ADMM at eps 1e-6 gives ~1e-5 objective error")
 def test_structure_exploited_on_hull_and_matches_dense():
@@ -236,6 +237,8 @@ def test_gradients_match_finite_differences():
             assert abs(ana - num[j]) <= 1e-5 * max(1.0, abs(num[j])), (name, j, ana, num[j])
 
 
+@pytest.mark.slow  # ~20 s on 2 cores (CI budget): the ADMM's gradients are checked against
+# central differences by default in test_adjoint.py
 def test_saturated_input_has_zero_sensitivity():
     """An input at its bound does not move with a small change of the initial state, while
     the unsaturated predicted states do."""
@@ -291,6 +294,7 @@ def test_settings_validation():
         JaxQPSettings(max_iter=0)
 
 
+@pytest.mark.slow  # a strict xfail of a known gap, ~11 s (CI budget), as _HULL_GAP's
 @pytest.mark.xfail(strict=True, reason="known gap: hull QPs reach ~1e-5 (not 1e-6) objective "
                    "accuracy; see docs/JAX_QP.md")
 def test_ftocp_hull_through_bridge():

@@ -54,8 +54,10 @@ def test_reduced_ipm_gradients_match_finite_differences():
     x0, qv = jnp.asarray(l[:2]), jnp.asarray(q)
     h = 1e-5
     rng = np.random.default_rng(2)
+    # both outputs' gradients from one reverse-mode Jacobian (one compilation, not two)
+    jx, jq = jax.jit(jax.jacrev(lambda a, b: jnp.stack(outs(a, b)), argnums=(0, 1)))(x0, qv)
     for j in range(2):
-        gx, gq = jax.jit(jax.grad(lambda a, b, j=j: outs(a, b)[j], argnums=(0, 1)))(x0, qv)
+        gx, gq = jx[j], jq[j]
         for arg, g in ((0, gx), (1, gq)):
             d = rng.standard_normal(np.shape((x0, qv)[arg]))
             plus = [x0, qv]

@@ -108,10 +108,11 @@ SOLVER_OBJECTS = {
 }
 
 
-# the two eliminated wrappers with -m slow (CI budget; tests/solvers/test_eq_elim.py checks
-# the reduction itself against Clarabel)
+# the two eliminated wrappers and the interior point with -m slow (CI budget; the JAX
+# solvers share the front door, checked by default with the ADMM; tests/solvers/test_eq_elim.py
+# checks the reduction itself against Clarabel)
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow)
-                                  if n.startswith("eliminated") else n
+                                  if n.startswith("eliminated") or n == "ipm" else n
                                   for n in SOLVER_OBJECTS])
 def test_init_solve_equals_solve_qp_for_every_solver(name):
     """init once + solve equals the one-call solve_qp (the same solver object)."""

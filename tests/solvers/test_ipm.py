@@ -89,6 +89,9 @@ def robust_lp():
     return prob.ctrl.lp(polyhedral_terminal(prob.O))
 
 
+@pytest.mark.slow  # ~15-20 s on 2 cores (CI budget): by default this LP is solved against
+# Clarabel by test_pair_normal_matrix_equals_the_dense_vmap, an LP in float32 by
+# test_random_mpc_float32
 def test_robust_lmpc_lp(robust_lp):
     qp = [np.asarray(a) for a in with_initial_state(robust_lp, jnp.array([-1.5, 0.0]))]
     ref = clarabel(*qp)
@@ -104,6 +107,8 @@ def test_robust_lmpc_lp(robust_lp):
     assert rel(res32.obj, ref.obj) < 1e-3
 
 
+@pytest.mark.slow  # ~18 s on 2 cores (CI budget): the batched IPM on this LP is checked by
+# test_pair_normal_matrix_equals_the_dense_vmap, and vmapped members by test_validation
 def test_robust_lp_vmap_shared_A(robust_lp):
     """A vmap over initial states (A shared) equals a loop of single solves and Clarabel."""
     X = np.array([[-1.5, 0.0], [-1.0, 0.3], [0.5, -0.2], [2.0, -0.5]])
