@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jlmpc import closed_loop as cl
 from jlmpc.costs import quadratic_cost
@@ -141,6 +142,8 @@ def test_engine_validation():
         cl.batched_closed_loop(system, lambda x: (x[:1], None), 3, engine="batch")
 
 
+@pytest.mark.slow  # ~17 s (CI budget): `chunk=` is an option; the engine itself is checked by
+# default against the host Clarabel loop above
 def test_chunked_batch_engine_equals_full_batch():
     """Solving only the unfinished loops' FTOCPs, a few at a time, gives the same loops."""
     A, B = np.array([[1.0, 1.0], [0.0, 1.0]]), np.array([[0.0], [1.0]])

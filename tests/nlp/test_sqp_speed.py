@@ -54,6 +54,8 @@ def test_daqp_feasibility_verdicts_and_elastic_limit(limit):
                 assert r.iterations <= limit + 1
 
 
+@pytest.mark.slow  # ~14 s (CI budget): by default the SQP that uses the block form is checked
+# against IPOPT (test_sqp.py)
 def test_block_convexification_equals_the_full_one():
     """The Lagrangian Hessian of an FTOCP is block diagonal in (x_k, u_k), (x_N, w); the
     per-block eigenvalue modification gives the full one's matrix."""

@@ -37,7 +37,9 @@ _DI, _RAND = dict(N=10), dict(N=5, double_integrator=False, n=3, m=2, dense_cost
 # each family in one precision by default, the other two combinations with -m slow (CI budget)
 @pytest.mark.parametrize("kw, dtype", [
     pytest.param(_DI, np.float64, id="di_N10-float64"),
-    pytest.param(_RAND, np.float32, id="rand_N5-float32"),
+    # ~16 s (CI budget): the random family in float32 is checked against Clarabel by default
+    # without the elimination (test_admm.py::test_matches_clarabel)
+    pytest.param(_RAND, np.float32, id="rand_N5-float32", marks=pytest.mark.slow),
     pytest.param(_DI, np.float32, id="di_N10-float32", marks=pytest.mark.slow),
     pytest.param(_RAND, np.float64, id="rand_N5-float64", marks=pytest.mark.slow)])
 def test_eliminated_batch_matches_clarabel(kw, dtype):

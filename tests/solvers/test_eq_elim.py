@@ -82,6 +82,8 @@ def test_reduced_ipm_validation():
         solve(f, q[:-1], l, u)
 
 
+@pytest.mark.slow  # ~9 s (CI budget): the same EqualityEliminated check runs by default with
+# the ADMM (test_admm_batch.py::test_changed_equality_row_is_a_status)
 def test_changed_equality_row_is_a_status_for_the_interior_point_too():
     (P, q, A, l, u), _ = feasible_di(1, N=5)
     f = init(REDUCED_IPM, P, A, l, u)
