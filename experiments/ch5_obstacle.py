@@ -32,14 +32,12 @@ THESIS = {"converged_steps": 16, "first_steps": 39, "steps_before_braking": 8}
 
 def _config(text: str) -> tuple[int, int]:
     """'P,i' -> (P, i), both positive ints (argparse type of --configs)."""
-    import argparse
+    parts = text.split(",")
+    if len(parts) != 2:
+        import argparse
 
-    try:
-        P, i = (int(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected P,i (two ints), got {text!r}") from None
-    if P < 1 or i < 1:
-        raise argparse.ArgumentTypeError(f"P and i must be >= 1, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected P,i (two positive integers), got {text!r}")
+    P, i = (positive_int(v) for v in parts)
     return P, i
 
 
