@@ -1,9 +1,45 @@
 """Test-suite configuration: float64 everywhere (reference comparisons need it), and strict
 dtype and rank promotion (as diffrax's test suite): an implicit promotion in the library is
 an error. (The one exception is inside MJX, third-party code: `rollouts.envs.car`
-calls it under standard promotion, `mjx_promotion`.)"""
+calls it under standard promotion, `mjx_promotion`.)
 
-import jax
+The suite compiles with XLA's CPU loop emitters instead of its newer fusion emitters
+(`--xla_cpu_use_fusion_emitters=false`, `_FAST_COMPILE`): compilation is ~70% of the suite's
+time on 2 cores, and this flag takes a third off the whole run (docs/BENCHMARKS.md, "The test
+suite"). It changes how XLA generates code, not what the programs compute: the solver and
+LP experiments' results came out bit-identical with and without it; MJX's physics differs in
+the last bit, as between two CPUs. `JLMPC_TEST_XLA_DEFAULT=1` runs the suite under XLA's
+defaults, the configuration users run (done before each closing note). The flag is set only
+where this jaxlib accepts it (a probe process: XLA aborts on an unknown flag), and inherited
+by the xdist workers and by the `jlmpc` commands the end-to-end tests start."""
+
+import os
+import subprocess
+import sys
+
+_FAST_COMPILE = "--xla_cpu_use_fusion_emitters=false"
+
+
+def _fast_compile_flags() -> str | None:
+    """XLA_FLAGS with `_FAST_COMPILE` added, or None (opted out, already decided, or refused
+    by this jaxlib). Runs before JAX is imported: XLA reads XLA_FLAGS once per process."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if os.environ.get("JLMPC_TEST_XLA_DEFAULT") == "1" or "fusion_emitters" in flags:
+        return None
+    new = f"{flags} {_FAST_COMPILE}".strip()
+    code = "import jax; jax.numpy.zeros(1).block_until_ready()"
+    try:
+        probe = subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=120,
+                               env={**os.environ, "XLA_FLAGS": new, "JAX_PLATFORMS": "cpu"})
+    except subprocess.TimeoutExpired:
+        return None
+    return new if probe.returncode == 0 else None
+
+
+if (_flags := _fast_compile_flags()) is not None:
+    os.environ["XLA_FLAGS"] = _flags
+
+import jax  # noqa: E402  (after XLA_FLAGS)
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "raise")
