@@ -154,6 +154,12 @@ def split_rows(l, u):
     return eq, up, lo
 
 
+def _objectives(P, q, xs):
+    """1/2 x'Px + q'x [B] of the solutions xs (a list of [nz])."""
+    X = np.asarray(xs, np.float64)
+    return 0.5 * np.einsum("bi,ij,bj->b", X, P, X) + X @ q
+
+
 def time_piqp(P, q, A, L, U):
     """PIQP's dense solver (`piqp.DenseSolver`: eq. rows A z = b, two-sided h_l <= G z <= h_u),
     set up once and updated with each problem's b, h_l, h_u (its best case for MPC); None if
@@ -172,7 +178,7 @@ def time_piqp(P, q, A, L, U):
     solver = piqp.DenseSolver()
     solver.settings.verbose = False
     solver.setup(P, q, A[eq], L[0, eq], G, hl[0], hu[0])
-    obj, status = [], []
+    xs, status = [], []
     t0 = time.perf_counter()
     for b in range(L.shape[0]):
         if b:
@@ -180,9 +186,9 @@ def time_piqp(P, q, A, L, U):
         st = solver.solve()
         status.append(0 if st == piqp.PIQP_SOLVED else int(st.value) if hasattr(st, "value")
                       else 1)
-        x = np.asarray(solver.result.x)
-        obj.append(0.5 * x @ P @ x + q @ x)
-    return np.array(obj), status, (time.perf_counter() - t0) / L.shape[0]
+        xs.append(np.array(solver.result.x))
+    seconds = (time.perf_counter() - t0) / L.shape[0]   # the objectives outside the clock
+    return _objectives(P, q, xs), status, seconds
 
 
 def time_daqp_raw(P, q, A, L, U):
@@ -202,16 +208,16 @@ def time_daqp_raw(P, q, A, L, U):
     H, f, Ad = (np.ascontiguousarray(a, np.float64) for a in (P, q, A))
     m = daqp.Model()
     m.setup(H, f.copy(), Ad, bu[0].copy(), bl[0].copy(), sense)
-    obj, status = [], []
+    xs, status = [], []
     t0 = time.perf_counter()
     for b in range(L.shape[0]):
         if b:
             m.update(blower=bl[b], bupper=bu[b])
         x, _, flag, _ = m.solve()
         status.append(0 if flag == 1 else int(flag))
-        x = np.asarray(x)
-        obj.append(0.5 * x @ P @ x + q @ x)
-    return np.array(obj), status, (time.perf_counter() - t0) / L.shape[0]
+        xs.append(x)
+    seconds = (time.perf_counter() - t0) / L.shape[0]   # the objectives outside the clock
+    return _objectives(P, q, xs), status, seconds
 
 
 def time_qpax(P, q, A, L, U, tol=1e-8, repeats=3, reg=1e-9):
