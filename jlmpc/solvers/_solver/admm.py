@@ -125,7 +125,7 @@ class JaxQPSettings:
     check_every: int = 10
     polish: bool = True
     polish_delta: float | None = None
-    polish_refine_iter: int = 10
+    polish_refine_iter: int = 3
     eliminate_equalities: Eliminate = Eliminate.AUTO
 
     def __post_init__(self):
