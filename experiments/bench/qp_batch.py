@@ -398,6 +398,9 @@ def main(argv=None):
                 if r is None:
                     print(f"{name}: not installed; skipped", flush=True)
                     continue
+                if name != "qpax":   # best of 3 passes, as the JAX side (qpax: its own)
+                    r = min([r] + [fn(P, q, A, L_all[:n], U_all[:n]) for _ in range(2)],
+                            key=lambda t: t[2])
                 obj, flags, per = r
                 k = min(n, sample)
                 ok = ref_status[:k] == 0
