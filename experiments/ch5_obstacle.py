@@ -5,6 +5,8 @@ candidate of SS_{t+N,P}^{j-1,l} and every arrival step is one problem of ONE vma
 
 from __future__ import annotations
 
+import argparse
+
 import numpy as np
 
 from experiments._args import nonneg_float, positive_int
@@ -34,8 +36,6 @@ def _config(text: str) -> tuple[int, int]:
     """'P,i' -> (P, i), both positive ints (argparse type of --configs)."""
     parts = text.split(",")
     if len(parts) != 2:
-        import argparse
-
         raise argparse.ArgumentTypeError(f"expected P,i (two positive integers), got {text!r}")
     P, i = (positive_int(v) for v in parts)
     return P, i
