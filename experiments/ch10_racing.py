@@ -7,7 +7,9 @@ the latest M = 8 laps with K = 10 stored states per lap (80 multipliers), neares
 thesis' LP needs the state inside the hull of the selected states, which the MJX car (a
 nonlinear plant) leaves at almost every step; we therefore solve its exact-penalty relaxation
 (`--penalty`, docs/DATABASED.md) and count a step whose state is farther than
-`--max-residual` from that hull as outside the safe set: that step is the LMPC's. Lap times
+`--max-residual` from that hull as outside the safe set: that step is the LMPC's, as is a
+step whose multipliers combine inputs spread wider than `--max-spread` (not in the thesis;
+docs/DATABASED.md, "The spread check"). Lap times
 of both phases, track violations, the share of data-based steps, and the per-step times of
 both controllers (Table 10.3). Figures 10.2-10.5 analogues.
 """
@@ -29,6 +31,10 @@ from experiments.ch9_racing import TRACK_NAMES, G, _plant, lateral_accel
 #: the relaxed policy's acceptance (per coordinate): on the L-shape a single 0.05 bound let
 #: the car leave the track in the first data-based lap (docs/DATABASED.md)
 MAX_RESIDUAL = (0.05, 0.05, 0.05, 0.02, 0.05, 0.01)
+
+#: the spread check (not in the thesis): a data-based step combining steering inputs more
+#: than 5 mrad apart (lambda-weighted mean) is the LMPC's (docs/DATABASED.md, "The spread check")
+MAX_SPREAD = (0.005, float("inf"))
 
 THESIS = {"laps_lmpc": 29, "M": 8, "K": 10, "multipliers": 80,
           "step_ms": {"lmpc": {"mean": 29.5, "min": 21.8, "max": 50.0, "std": 6.1},
@@ -55,6 +61,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "than this from the hull of the selected states is outside the "
                              "safe set, and the LMPC takes that step (default: tighter on "
                              "e_psi and e_y, the coordinates that keep the car on the track)")
+    parser.add_argument("--max-spread", type=nonneg_float, nargs=2, default=list(MAX_SPREAD),
+                        metavar=("STEER", "ACCEL"),
+                        help="a data-based step whose multipliers combine inputs spread wider "
+                             "than this (sum lam_k |u_k - u|: steering [rad], acceleration "
+                             "[m/s^2]; inf: no bound) is the LMPC's: on the nonlinear car the "
+                             "combined input reaches the combined successor only up to a term "
+                             "in that spread (docs/DATABASED.md; not in the thesis; "
+                             "'inf inf' turns it off)")
     parser.add_argument("--mu", type=positive_float, default=0.8, help="friction")
     parser.add_argument("--ay-margin", type=positive_float, default=0.9,
                         help="the LMPC's soft limit |v_x w_z| <= margin mu g (as ch9)")
@@ -110,6 +124,9 @@ def _summary(res, n_path, n_lmpc, dt, mu) -> dict:
         "data_steps": len(ds),
         "data_steps_used": len(used),
         "data_steps_lmpc": len(ds) - len(used),
+        # why the LMPC took a step (`DataBasedRacer.rejection`)
+        "data_steps_rejected": {why: sum(d.get("rejected") == why for d in ds)
+                                for why in ("status", "residual", "spread")},
         "residual_median": float(np.median([d["residual"] for d in ds])) if ds else None,
         "step_ms": {"lmpc": _stats(lm_ms), "data_based": _stats(db_ms),
                     # of the data-based steps: the selection K^j(x) and the LP alone (the
@@ -177,7 +194,8 @@ def _figures(out, name, res, track, n_path, summ, suffix):
     save_figure(fig, out, f"table10_3_step_times_{suffix}")
 
 
-def _rows(tag, summ, args, mr) -> list:
+def _rows(tag, summ, args, mr, spread) -> list:
+    rej = summ["data_steps_rejected"]
     lm, db = summ["step_ms"]["lmpc"], summ["step_ms"]["data_based"]
     worst = max(summ["data_vs_best_lmpc"]) if summ["data_vs_best_lmpc"] else None
     speedup = lm["mean"] / db["mean"] if db else None
@@ -192,8 +210,9 @@ def _rows(tag, summ, args, mr) -> list:
             "the loop stops at a lap that leaves the track" if summ["track_violations"] else ""),
         row(f"{tag}: steps taken by the data-based policy", f"{summ['data_steps_used']} of "
             f"{summ['data_steps']} ({100 * share:.0f}%)", note=(
-                f"the rest were outside the safe set (residual > {mr}) and were the LMPC's; "
-                f"median residual {summ['residual_median']:.3g}")),
+                f"the rest were the LMPC's: {rej['residual']} outside the safe set (residual "
+                f"> {mr}), {rej['spread']} above the spread bound {spread}, {rej['status']} "
+                f"without an LP solution; median residual {summ['residual_median']:.3g}")),
         row(f"{tag}: step time, data-based, mean [ms]", db.get("mean"),
             THESIS["step_ms"]["data_based"]["mean"],
             note=f"min {db.get('min', np.nan):.3f}, max {db.get('max', np.nan):.3f}, std "
@@ -217,12 +236,13 @@ def run_track(args, name: str) -> dict:
     n_data = 2 if args.quick else args.data_laps
     lmpc_plan = getattr(args, "lmpc_plan", "lap")
     lmpc_backend = getattr(args, "lmpc_backend", None)
+    spread = tuple(map(float, getattr(args, "max_spread", (np.inf, np.inf))))
+    common = dict(laps=args.M, points=args.K, lmpc_plan=lmpc_plan, lmpc_backend=lmpc_backend,
+                  max_spread=None if np.all(np.isinf(spread)) else spread)
     variants = {
-        "exact LP (10.11)": DataBasedConfig(laps=args.M, points=args.K, max_residual=1e-6,
-                                            lmpc_plan=lmpc_plan, lmpc_backend=lmpc_backend),
-        "relaxed LP": DataBasedConfig(laps=args.M, points=args.K, penalty=(args.penalty,) * 6,
-                                      max_residual=_residual(args.max_residual),
-                                      lmpc_plan=lmpc_plan, lmpc_backend=lmpc_backend),
+        "exact LP (10.11)": DataBasedConfig(max_residual=1e-6, **common),
+        "relaxed LP": DataBasedConfig(penalty=(args.penalty,) * 6,
+                                      max_residual=_residual(args.max_residual), **common),
     }
     f = _plant("mjx", track, args.mu)
     f(np.zeros(6), np.zeros(2))
@@ -274,7 +294,7 @@ def run_track(args, name: str) -> dict:
         summ["wall_s"] = out["wall_s"] + base["wall_s"]
         summ["data_config"] = dict(vars(dcfg))
         runs[key] = (res, summ)
-        comparison += _rows(tag, summ, args, dcfg.max_residual)
+        comparison += _rows(tag, summ, args, dcfg.max_residual, dcfg.max_spread)
     lm = runs["relaxed"][1]["step_ms"]["lmpc"]
     comparison.insert(1, row("step time, LMPC, mean [ms]", lm.get("mean"),
                              THESIS["step_ms"]["lmpc"]["mean"],

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from jlmpc.databased import DataStep, HostDataPolicy, PolicyData, local_indices_host
+from jlmpc.solvers import usable
 
 
 @dataclass(frozen=True)
@@ -40,7 +41,13 @@ class DataBasedConfig:
     the QP solver of the LMPC's steps in the data-based laps: None (default) the race's
     controller (OSQP, warm-started, eps 1e-3), or a `RacingLMPC` backend, e.g. "clarabel"
     (interior point, no warm start): its step depends on the state and the stored data alone,
-    not on the solver's history, which every hand-over from data-based steps resets."""
+    not on the solver's history, which every hand-over from data-based steps resets.
+    max_spread: None, or 2 bounds (steering [rad], acceleration [m/s^2]; inf: none) on the
+    multipliers' spread of the combined inputs, sum_k lam_k |u_k - u| (`DataBasedRacer.spread`):
+    a step that combines inputs farther apart counts as outside the safe set (the LMPC's
+    step). Not in the thesis: on a nonlinear plant the combined input reaches the combined
+    successor sum lam x_{k+1} only up to a second-order term in that spread (docs/DATABASED.md,
+    "The spread check")."""
 
     laps: int = 8
     points: int = 10
@@ -51,8 +58,15 @@ class DataBasedConfig:
     max_residual: float | tuple = 1e-6
     lmpc_plan: str = "lap"
     lmpc_backend: str | None = None
+    max_spread: tuple | None = None
 
     def __post_init__(self):
+        if self.max_spread is not None:
+            ms = np.asarray(self.max_spread, float)
+            if ms.shape != (2,) or not np.all(ms >= 0):
+                raise ValueError(f"DataBasedConfig: argument 'max_spread' must be None or 2 "
+                                 f"numbers >= 0 (steering, acceleration), got "
+                                 f"{self.max_spread!r}")
         if self.lmpc_backend not in (None, "osqp", "clarabel", "jax"):
             raise ValueError(f"DataBasedConfig: argument 'lmpc_backend' must be None, 'osqp', "
                              f"'clarabel' or 'jax', got {self.lmpc_backend!r}")
@@ -210,9 +224,31 @@ class DataBasedRacer:
         self._last = (data, s)
         return s, t1 - t0, time.perf_counter() - t1
 
-    def inside(self, x_loc, step: DataStep) -> bool:
-        """Whether a usable step's state counts as inside the safe set: its residual per
-        coordinate |x - sum lam x_k| within `max_residual`."""
+    def spread(self, step: DataStep):
+        """The multipliers' spread of the last step's combined inputs: sum_k lam_k |u_k - u|
+        [2] (u = sum_k lam_k u_k, the input (10.10) before clipping)."""
+        data = self._last[0]
+        lam = np.asarray(step.lam, float)
+        return lam @ np.abs(data.u - lam @ data.u)
+
+    def rejection(self, x_loc, step: DataStep) -> str | None:
+        """Why a step has no data-based input: None (it has one), "status" (the LP has no usable
+        solution), "residual" (its state is farther than `max_residual` from the hull of the
+        selected states, per coordinate |x - sum lam x_k|) or "spread" (`spread` above
+        `max_spread`)."""
+        if not usable(step.status):
+            return "status"
         data = self._last[0]
         r = np.abs(np.asarray(x_loc) - np.asarray(step.lam) @ data.x)
-        return bool(np.all(r <= np.asarray(self.config.max_residual, float)))
+        if not np.all(r <= np.asarray(self.config.max_residual, float)):
+            return "residual"
+        if self.config.max_spread is not None and \
+                not np.all(self.spread(step) <= np.asarray(self.config.max_spread, float)):
+            return "spread"
+        return None
+
+    def inside(self, x_loc, step: DataStep) -> bool:
+        """Whether a usable step's state counts as inside the safe set: its residual per
+        coordinate |x - sum lam x_k| within `max_residual` (and its spread within
+        `max_spread`)."""
+        return self.rejection(x_loc, step) is None

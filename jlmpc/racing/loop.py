@@ -37,7 +37,8 @@ class RaceResult(NamedTuple):
     dicts (lap, status, times, slacks, iterations); points_used [laps] stored states in the
     iterations that defined each LMPC lap's safe set (Figure 9.5; a data-based lap: its M K
     samples); messages; completed; data_steps: per data-based step dicts (lap, step, status of
-    (10.11), lmpc: the LMPC's step was taken instead, value, times)."""
+    (10.11), lmpc: the LMPC's step was taken instead, rejected: why (None, "status",
+    "residual", "spread": `DataBasedRacer.rejection`), value, residual, spread, times)."""
 
     states: np.ndarray
     inputs: np.ndarray
@@ -364,7 +365,8 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
             x_loc = x.copy()
             x_loc[4] -= j * L
             s, t_sel, t_lp = racer.step(x_loc)
-            ok = bool(usable(s.status)) and racer.inside(x_loc, s)
+            why = racer.rejection(x_loc, s)
+            ok = why is None
             if ok:
                 u = np.clip(s.u, [-config.steer_max, config.accel_min],
                             [config.steer_max, config.accel_max])
@@ -383,6 +385,8 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
             lmpc_last = not ok
             data_steps.append(dict(lap=j, step=k, status=int(s.status), lmpc=not ok,
                                    value=float(s.value), residual=float(s.residual),
+                                   rejected=why, spread=racer.spread(s).tolist()
+                                   if why != "status" else [np.nan, np.nan],
                                    time_select=t_sel, time_solve=t_lp,
                                    time_total=time.perf_counter() - t_start))
             u_prev = u

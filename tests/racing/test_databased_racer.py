@@ -169,3 +169,49 @@ def test_config_rejects_unknown_plan_and_backend():
     with pytest.raises(ValueError, match="lmpc_backend"):
         DataBasedConfig(lmpc_backend="gurobi")
     assert DataBasedConfig(lmpc_backend="clarabel").lmpc_backend == "clarabel"
+
+
+def test_rejection_reasons_and_the_spread_check(race):
+    """`DataBasedRacer.rejection`: at stored states (in the hull) a usable step is accepted
+    without a spread bound; its `spread` is sum_k lam_k |u_k - sum_j lam_j u_j| computed here
+    from the multipliers; a bound below it rejects the step as "spread", one at or above it
+    accepts it; a state far off the data is "status" (exact LP) or "residual" (relaxed LP)."""
+    import dataclasses
+
+    r = _racer(race)
+    seen = 0
+    for x in r._stack[0][-1, 30:120:9]:
+        step, _, _ = r.step(x)
+        if not usable(step.status):
+            continue
+        assert r.rejection(x, step) is None and r.inside(x, step)
+        data = r._last[0]
+        lam = np.asarray(step.lam)
+        u = lam @ data.u
+        sp = np.array([sum(lam[k] * abs(data.u[k, i] - u[i]) for k in range(len(lam)))
+                       for i in range(2)])
+        np.testing.assert_allclose(r.spread(step), sp, rtol=1e-12, atol=1e-15)
+        if sp[0] > 0:
+            seen += 1
+            for bound, expected in (((0.5 * sp[0], np.inf), "spread"),
+                                    ((sp[0], np.inf), None), ((np.inf, 0.5 * sp[1]),
+                                                              "spread" if sp[1] > 0 else None)):
+                r.config = dataclasses.replace(r.config, max_spread=bound)
+                assert r.rejection(x, step) == expected, bound
+            r.config = dataclasses.replace(r.config, max_spread=None)
+    assert seen > 0
+    far = r._stack[0][-1, 60] + np.array([0, 0, 0, 0, 0, 5.0])      # 5 m off the centre line
+    step, _, _ = r.step(far)
+    assert r.rejection(far, step) == "status"
+    relaxed = _racer(race, penalty=(100.0,) * 6, max_residual=0.05)
+    step, _, _ = relaxed.step(far)
+    assert usable(step.status) and relaxed.rejection(far, step) == "residual"
+
+
+def test_config_checks_max_spread():
+    from jlmpc.racing import DataBasedConfig
+
+    for bad in ((0.01,), (0.01, -1.0), (np.nan, 1.0)):
+        with pytest.raises(ValueError, match="max_spread"):
+            DataBasedConfig(max_spread=bad)
+    assert DataBasedConfig(max_spread=(0.005, np.inf)).max_spread == (0.005, np.inf)
