@@ -54,7 +54,6 @@ def test_ch10_racing_oval_quick(tmp_path, extra):
         assert s["data_steps"] > 0
         assert s["data_steps_used"] + s["data_steps_lmpc"] == s["data_steps"]
         assert sum(s["data_steps_rejected"].values()) == s["data_steps_lmpc"]
-        assert s["data_config"]["max_spread"] == [0.005, float("inf")] or \
-            s["data_config"]["max_spread"] == (0.005, float("inf"))
+        assert s["data_config"]["max_spread"] == [0.005, None]     # JSON's null: no bound
     assert isinstance(res["track_violations"], dict)
     assert figures_problems(tmp_path) == []
