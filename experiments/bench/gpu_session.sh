@@ -35,6 +35,11 @@ python3 -m pip install -q --no-index --no-deps --no-compile --target .gpu-site .
 export PYTHONPATH=$PWD/.gpu-site:$PWD
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$OUT/gpu.txt" 2>&1
 cat "$OUT/gpu.txt"
+# what the lent machine has preinstalled (issue 19's MJX-Warp: warp-lang's wheel, 150 MB, is
+# over the 64 MiB a call can carry, so only a preinstalled warp could run it)
+python3 -m pip list 2>/dev/null | grep -i -E "^(jax|jaxlib|warp|mujoco|brax|numpy) " > "$OUT/env.txt"
+python3 -c "import warp, mujoco_warp" >> "$OUT/env.txt" 2>&1 && echo "warp: importable" >> "$OUT/env.txt"
+cat "$OUT/env.txt"
 
 job() {  # job NAME LIMIT_S COMMAND...
     local name=$1 lim=$2; shift 2
