@@ -68,7 +68,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "[m/s^2]; inf: no bound) is the LMPC's: on the nonlinear car the "
                              "combined input reaches the combined successor only up to a term "
                              "in that spread (docs/DATABASED.md; not in the thesis; "
-                             "'inf inf' turns it off)")
+                             "default: 0.005 inf; 'inf inf' turns it off)")
     parser.add_argument("--mu", type=positive_float, default=0.8, help="friction")
     parser.add_argument("--ay-margin", type=positive_float, default=0.9,
                         help="the LMPC's soft limit |v_x w_z| <= margin mu g (as ch9)")
