@@ -231,20 +231,21 @@ class DataBasedRacer:
         lam = np.asarray(step.lam, float)
         return lam @ np.abs(data.u - lam @ data.u)
 
-    def rejection(self, x_loc, step: DataStep) -> str | None:
+    def rejection(self, x_loc, step: DataStep, spread=None) -> str | None:
         """Why a step has no data-based input: None (it has one), "status" (the LP has no usable
         solution), "residual" (its state is farther than `max_residual` from the hull of the
         selected states, per coordinate |x - sum lam x_k|) or "spread" (`spread` above
-        `max_spread`)."""
+        `max_spread`; pass the step's `spread` if the caller computed it already)."""
         if not usable(step.status):
             return "status"
         data = self._last[0]
         r = np.abs(np.asarray(x_loc) - np.asarray(step.lam) @ data.x)
         if not np.all(r <= np.asarray(self.config.max_residual, float)):
             return "residual"
-        if self.config.max_spread is not None and \
-                not np.all(self.spread(step) <= np.asarray(self.config.max_spread, float)):
-            return "spread"
+        if self.config.max_spread is not None:
+            spread = self.spread(step) if spread is None else spread
+            if not np.all(spread <= np.asarray(self.config.max_spread, float)):
+                return "spread"
         return None
 
     def inside(self, x_loc, step: DataStep) -> bool:

@@ -365,7 +365,8 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
             x_loc = x.copy()
             x_loc[4] -= j * L
             s, t_sel, t_lp = racer.step(x_loc)
-            why = racer.rejection(x_loc, s)
+            spread = racer.spread(s) if usable(s.status) else np.full(2, np.nan)
+            why = racer.rejection(x_loc, s, spread)
             ok = why is None
             if ok:
                 u = np.clip(s.u, [-config.steer_max, config.accel_min],
@@ -385,8 +386,7 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
             lmpc_last = not ok
             data_steps.append(dict(lap=j, step=k, status=int(s.status), lmpc=not ok,
                                    value=float(s.value), residual=float(s.residual),
-                                   rejected=why, spread=racer.spread(s).tolist()
-                                   if why != "status" else [np.nan, np.nan],
+                                   rejected=why, spread=spread.tolist(),
                                    time_select=t_sel, time_solve=t_lp,
                                    time_total=time.perf_counter() - t_start))
             u_prev = u
