@@ -17,7 +17,6 @@ from jlmpc import gradients as gradients
 from jlmpc import nlp as nlp
 from jlmpc import policies as policies
 from jlmpc import polytopes as polytopes
-from jlmpc import racing as racing
 from jlmpc import robust as robust
 from jlmpc import solvers as solvers
 from jlmpc import terminals as terminals
@@ -69,6 +68,23 @@ from jlmpc.terminals import TerminalSet as TerminalSet
 from jlmpc.terminals import polyhedral_terminal as polyhedral_terminal
 from jlmpc.terminals import terminal_epigraph as terminal_epigraph
 from jlmpc.terminals import terminal_hull as terminal_hull
+
+#: Subpackages imported on first use (PEP 562): `jlmpc.racing` pulls SciPy's sparse package
+#: and the car model (~0.15 s of every process's start-up) that most scripts never need.
+_LAZY = ("racing",)
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return importlib.import_module(f"jlmpc.{name}")
+    raise AttributeError(f"module 'jlmpc' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))
+
 
 __all__ = [
     "Box", "ConvexLMPC", "Layout", "LearningResult", "LinearProblem", "LinearSystem", "LocalLMPC",

@@ -22,7 +22,6 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.linalg
 
 from jlmpc.costs import quadratic_cost
 from jlmpc.learning import LinearProblem, Trajectory, run_closed_loop
@@ -93,6 +92,8 @@ def dare_tail_optimum(system: LinearSystem, cost, X, U, N: int, qp_of, where: st
     ((P, q, A, l, u), layout): the QP of each `MPC` (e.g. `mpc.qp(x0)`). Returns
     {"dare_terminal", "dare_terminal_2N", "zero_terminal"} and the first's states "x" [N+1, n]
     and inputs "u" [N, m]."""
+    import scipy.linalg
+
     A, B = np.asarray(system.A), np.asarray(system.B)
     P = scipy.linalg.solve_discrete_are(A, B, np.asarray(cost.Q), np.asarray(cost.R))
     n = system.n

@@ -4,7 +4,8 @@ robust reachable sets by vertex propagation, and the minimal robust positive inv
 
 These are off-line, host-side computations (numpy/scipy's qhull; LPs through the solver
 bridge with Clarabel). Explicit vertex lists explode beyond a few dimensions: the support
-function and the H-form are preferred where they suffice.
+function and the H-form are preferred where they suffice. SciPy is imported by the functions
+that use it (its import is ~0.2 s of every process's start-up).
 """
 
 from __future__ import annotations
@@ -12,8 +13,6 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-import scipy.linalg
-from scipy.spatial import ConvexHull, HalfspaceIntersection
 
 from jlmpc.sets import Box, Polytope, polytope
 from jlmpc.solvers import INF, Status, solve_qp
@@ -59,6 +58,7 @@ def chebyshev_center(P: Box | Polytope) -> tuple[np.ndarray, float]:
 
 def vertices(P: Box | Polytope) -> np.ndarray:
     """V-form [v, n] of a bounded, full-dimensional polytope (qhull halfspace intersection)."""
+    from scipy.spatial import ConvexHull, HalfspaceIntersection
     H, h = as_h(P)
     n = H.shape[1]
     if n == 1:
@@ -75,6 +75,7 @@ def vertices(P: Box | Polytope) -> np.ndarray:
 
 def from_vertices(V) -> Polytope:
     """H-form of conv(V) (qhull), V [v, n] full-dimensional."""
+    from scipy.spatial import ConvexHull
     V = np.asarray(V, dtype=float)
     if V.shape[1] == 1:
         return polytope(np.array([[1.0], [-1.0]]), np.array([V.max(), -V.min()]))
@@ -126,6 +127,7 @@ def distance_1norm(x, P: Box | Polytope) -> float:
 
 def lqr_gain(A, B, Q, R) -> np.ndarray:
     """K with u = K x the infinite-horizon LQR law (closed loop A + B K), from the DARE."""
+    import scipy.linalg
     A, B, Q, R = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, B, Q, R))
     P = scipy.linalg.solve_discrete_are(A, B, Q, R)
     return -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
@@ -134,6 +136,7 @@ def lqr_gain(A, B, Q, R) -> np.ndarray:
 def robust_reachable_vertices(A_cl, x0, W: Box | Polytope, steps: int) -> list[np.ndarray]:
     """(6.5) for a linear feedback (x+ = A_cl x + w): R_t as the hull of propagated vertices,
     R_{t+1} = A_cl R_t + W. Returns the hull vertices of R_0 .. R_steps (exact)."""
+    from scipy.spatial import ConvexHull
     A_cl = np.asarray(A_cl, dtype=float)
     VW = vertices(W)
     R = [np.asarray(x0, dtype=float)[None]]
@@ -164,6 +167,7 @@ def mrpi_outer(A_cl, W: Box | Polytope, epsilon: float = 1e-4, s_max: int = 200)
     alpha/(1 - alpha) M(s) <= epsilon, M(s) = max_j sum_{i<s} h_W(+-(A^i)'e_j); then
     F(alpha, s) = (1 - alpha)^-1 (W + A W + ... + A^{s-1} W) contains F_inf and is within
     epsilon of it. W must contain the origin in its interior."""
+    from scipy.spatial import ConvexHull
     A_cl = np.asarray(A_cl, dtype=float)
     n = A_cl.shape[0]
     G, g = as_h(W)

@@ -17,7 +17,6 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError
 
 from jlmpc.memory import Memory, require_nonempty
 from jlmpc.polytopes import as_h
@@ -132,6 +131,8 @@ def lower_facets(points, values, tol: float = 1e-9, where: str = "lower_facets")
     n = P.shape[1]
     lifted = np.column_stack([P, np.asarray(values, dtype=float)])
     scale = np.maximum(np.ptp(lifted, axis=0), 1e-12)
+    from scipy.spatial import ConvexHull, QhullError  # on use: 0.13 s at start-up
+
     try:
         hull = ConvexHull(lifted / scale)
     except QhullError as e:
@@ -219,6 +220,8 @@ def facet_form(points, values) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.n
     qhull). points [K, n] with n >= 2 spanning R^n, values [K]. Returns (H, h, G, g)."""
     P = np.asarray(points, dtype=float)
     V = np.asarray(values, dtype=float)
+    from scipy.spatial import ConvexHull
+
     eq = ConvexHull(P).equations
     H, h = eq[:, :-1], -eq[:, -1]
     key = np.round(np.column_stack([H, h]), 10)

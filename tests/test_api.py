@@ -205,3 +205,19 @@ def test_the_privacy_check_can_fail(tmp_path, monkeypatch):
     fake = ROOT / "jlmpc" / "closed_loop.py"
     mods = dict(_imports(fake))
     assert "jlmpc.solvers" in mods and _package_of(fake) == "jlmpc"
+
+
+def test_import_leaves_scipy_and_the_car_for_later():
+    """`import jlmpc` (every CLI command pays it) imports neither SciPy's sparse, spatial or
+    linalg packages nor the racing subpackage: each is imported where it is used (~0.4 s of
+    start-up, docs/BENCHMARKS.md); `jlmpc.racing` still resolves on first access."""
+    import subprocess
+    import sys
+
+    code = ("import sys, jlmpc; late = ['scipy.sparse', 'scipy.spatial', 'scipy.linalg', "
+            "'jlmpc.racing']; print([m for m in late if m in sys.modules]); "
+            "print(jlmpc.racing.__name__)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=ROOT).stdout.split("\n")
+    assert out[0] == "[]", out[0]
+    assert out[1] == "jlmpc.racing"

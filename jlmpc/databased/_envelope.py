@@ -18,7 +18,6 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError
 
 from jlmpc.databased._data import PolicyData
 from jlmpc.databased._policy import DataStep
@@ -49,6 +48,8 @@ def envelope(data: PolicyData, tol: float = 1e-9) -> Envelope:
     X, J, U = (np.asarray(v, float)[mask] for v in (data.x, data.cost, data.u))
     K, n = X.shape
     G, g, simp = lower_facets(X, J, tol, where="envelope")   # simp [F, n+1]: sample indices
+    from scipy.spatial import ConvexHull, QhullError
+
     try:
         cs = ConvexHull(X)
     except QhullError as e:

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import daqp
 import numpy as np
-import scipy.sparse as sp
 
 from jlmpc.databased._data import PolicyData
 from jlmpc.databased._policy import (
@@ -171,6 +170,8 @@ class HostDataPolicy:
             self._model = _DualModel(self._A, self._l, self._u, *direct)
             self.state = None
         else:
+            import scipy.sparse as sp
+
             self._model = None
             self._pattern = sp.csc_matrix(np.ones(self._A.shape))
             self.state = update(init(solver, P, self._pattern), A_data=self._A.T.ravel())

@@ -13,7 +13,6 @@ from dataclasses import dataclass
 
 import jax.numpy as jnp
 import numpy as np
-from scipy.spatial import QhullError
 
 from jlmpc.condensed import condense
 from jlmpc.costs import QuadraticCost
@@ -73,6 +72,8 @@ class ConvexLMPC:
         def fallback():
             keep = lower_hull_indices(P, V)
             return self.host(padded_hull(P[keep], V[keep]), "clarabel")
+
+        from scipy.spatial import QhullError
 
         try:
             H_T, h_T, G, g = facet_form(P, V)

@@ -32,7 +32,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.linalg
 
 from jlmpc.ftocp import with_initial_state
 from jlmpc.sets import Box, Polytope
@@ -273,6 +272,8 @@ class RobustLMPC:
         if a.shape != (n,) or not np.linalg.norm(a) > 0:
             raise ValueError(f"explore: argument 'direction' must be a nonzero vector of "
                              f"length {n}, got {a!r}")
+        import scipy.linalg
+
         perp = scipy.linalg.null_space(a[None])      # [n, n-1]
         A = np.asarray(lp.A).copy()
         E = np.vstack([perp.T, a[None]])             # rows: a_perp x = 0, a'x free

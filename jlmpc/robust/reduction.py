@@ -25,7 +25,6 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from scipy.spatial import ConvexHull
 
 from jlmpc.terminals import affine_fit, lower_envelope, lower_facets
 
@@ -65,6 +64,8 @@ def reduce_lifted(points, values, tol: float, max_points: int | None = None
     else:
         _, _, simplices = lower_facets(P, V, where="reduce_lifted")
         cand = np.unique(simplices)                  # the lower-hull vertices
+    from scipy.spatial import ConvexHull
+
     hull_x = cand[ConvexHull(P[cand]).vertices]      # those above a vertex of conv{x_i}
     if max_points is not None and max_points < len(hull_x):
         raise ValueError(f"reduce_lifted: argument 'max_points' must be at least the "

@@ -35,7 +35,6 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.sparse as sp
 
 from jlmpc.solvers import _validate as val
 from jlmpc.solvers._adjoint import ImplicitKKT
@@ -158,7 +157,7 @@ def _with_normal_pairs(solver, structure: QPStructure, A) -> QPStructure:
 
 
 def _is_host_array(a) -> bool:
-    return isinstance(a, (np.ndarray, np.generic)) or sp.issparse(a)
+    return isinstance(a, (np.ndarray, np.generic)) or val.issparse(a)
 
 
 def _is_traced(*args) -> bool:
@@ -206,7 +205,7 @@ class HostState:
 
 
 def _host_matrix(M):
-    return M if sp.issparse(M) else np.asarray(M, dtype=np.float64)
+    return M if val.issparse(M) else np.asarray(M, dtype=np.float64)
 
 
 def init(backend, P, A, l=None, u=None, q=None, *, settings=None,
@@ -338,7 +337,7 @@ def update(state, P=None, A=None, *, A_data=None):
     if isinstance(state, HostState):
         error = state.error
         if A_data is not None:
-            if A is not None or not sp.issparse(state.A):
+            if A is not None or not val.issparse(state.A):
                 raise ValueError("update: argument 'A_data' needs a state whose A is a sparse "
                                  "(CSC) pattern, and no new 'A'")
             if np.shape(A_data) != (state.A.nnz,):

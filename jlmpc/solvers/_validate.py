@@ -26,11 +26,11 @@ and `invalid_vectors(q, l, u)` (per solve: a few reductions) return a bool.
 
 from __future__ import annotations
 
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse import csgraph
 
 from jlmpc.solvers._linalg.precision import highest
 from jlmpc.solvers._qp import INF
@@ -46,6 +46,13 @@ _EIG_REPORT_MAX = 1000
 #: finding the blocks of its pattern (~0.8 ms: SciPy COO + connected components), e.g. per
 #: subproblem of the SQP (jlmpc.nlp.sqp).
 _DENSE_MAX = 64
+
+
+def issparse(a) -> bool:
+    """`scipy.sparse.issparse` without importing SciPy's sparse package (0.15 s at start-up,
+    for a dense user who never needs it): nothing is a sparse matrix before it is imported."""
+    sp = sys.modules.get("scipy.sparse")
+    return sp is not None and sp.issparse(a)
 
 
 def tolerance(dtype) -> float:
@@ -67,7 +74,9 @@ def _entry(name, idx) -> str:
 
 def nonfinite_error(name, M, expected="finite numbers") -> str | None:
     """Message for the first NaN/inf of dense or sparse M, or None."""
-    if sp.issparse(M):
+    if issparse(M):
+        import scipy.sparse as sp
+
         C = sp.coo_matrix(M)
         bad = ~np.isfinite(C.data)
         if not bad.any():
@@ -87,7 +96,9 @@ def nonfinite_error(name, M, expected="finite numbers") -> str | None:
 def _as_symmetric(P, tol):
     """(P as a symmetric dense or sparse matrix, None) or (None, message)."""
     s = abs(P).max() if P.shape[0] else 0.0
-    if sp.issparse(P):
+    if issparse(P):
+        import scipy.sparse as sp
+
         if sp.tril(P, -1).count_nonzero() == 0:   # upper triangle (OSQP's convention)
             U = sp.triu(P, format="csr")
             return (U + sp.triu(U, 1).T).tocsr(), None
@@ -134,7 +145,7 @@ def _psd_error(S, tol) -> str | None:
     n = S.shape[0]
     if n == 0:
         return None
-    if not sp.issparse(S) and (n <= _DENSE_MAX or np.count_nonzero(S) > 0.1 * n * n):
+    if not issparse(S) and (n <= _DENSE_MAX or np.count_nonzero(S) > 0.1 * n * n):
         scale = float(np.abs(S).max())
         if scale == 0.0:                   # P = 0 (an LP)
             return None
@@ -143,6 +154,9 @@ def _psd_error(S, tol) -> str | None:
             i = int(np.argmin(d))
             return _psd_message(None, tol) + f", got P[{i}, {i}] = {_num(d[i])}"
         return _cholesky_error((S / scale)[None], scale, tol)
+    import scipy.sparse as sp
+    from scipy.sparse import csgraph
+
     C = sp.coo_matrix(S)
     nonzero = C.data != 0
     C = sp.coo_matrix((C.data[nonzero], (C.row[nonzero], C.col[nonzero])), shape=S.shape)
@@ -187,7 +201,7 @@ def p_error(P, dtype=None, psd: bool = True) -> str | None:
     if msg:
         return msg
     tol = tolerance(P.dtype if dtype is None else dtype)
-    S, msg = _as_symmetric(P if sp.issparse(P) else np.asarray(P, np.float64), tol)
+    S, msg = _as_symmetric(P if issparse(P) else np.asarray(P, np.float64), tol)
     if msg or not psd:
         return msg
     return _psd_error(S, tol)

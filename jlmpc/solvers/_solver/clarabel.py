@@ -11,13 +11,17 @@ give Clarabel the same data).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import clarabel
 import numpy as np
-import scipy.sparse as sp
 
 from jlmpc.solvers._qp import INF
 from jlmpc.solvers._solution import Solution, Stats, Status, usable
+from jlmpc.solvers._validate import issparse
+
+if TYPE_CHECKING:
+    import scipy.sparse as sp
 
 _STATUS = {
     "Solved": Status.SOLVED,
@@ -59,6 +63,8 @@ def dense_csc(M) -> sp.csc_matrix:
     """Dense M [r, c] as CSC with its explicit zeros dropped, built directly from the nonzero
     pattern (a few us; SciPy's generic dense conversion goes through COO and its checks, ~0.3
     ms per matrix, which the SQP pays for each subproblem: docs/NLP.md)."""
+    import scipy.sparse as sp
+
     M = np.asarray(M, dtype=np.float64)
     cols, rows = np.nonzero(M.T)                 # column-major: CSC order
     indptr = np.zeros(M.shape[1] + 1, np.int64)
@@ -68,9 +74,11 @@ def dense_csc(M) -> sp.csc_matrix:
 
 def _stack_rows(A, eq, up, lo, nz):
     """[A_eq; A_up; -A_lo] as CSC (A dense or sparse)."""
+    import scipy.sparse as sp
+
     if A.shape[0] == 0:
         return sp.csc_matrix((0, nz))
-    if sp.issparse(A):
+    if issparse(A):
         A = sp.csr_matrix(A, dtype=np.float64)
         A.eliminate_zeros()
         return sp.vstack([A[eq], A[up], -A[lo]], format="csc")
@@ -78,7 +86,9 @@ def _stack_rows(A, eq, up, lo, nz):
 
 
 def _dense_or_symmetric(P):
-    if sp.issparse(P):
+    if issparse(P):
+        import scipy.sparse as sp
+
         Pu = sp.triu(P, format="csr")
         return Pu + sp.triu(Pu, 1, format="csr").T
     return np.asarray(P, dtype=np.float64)
@@ -112,6 +122,8 @@ class ClarabelSession:
         key = (eq.tobytes(), up.tobytes(), lo.tobytes())
         pending, self._pending = self._pending, None
         if pending is not None and pending[0] is A:
+            import scipy.sparse as sp
+
             self._current = (A, sp.csc_matrix((pending[1], A.indices, A.indptr),
                                               shape=A.shape))
         if self._current is not None and self._current[0] is A:
@@ -121,14 +133,16 @@ class ClarabelSession:
             self._solver.update(q=q, b=b)
         else:
             Pd = _dense_or_symmetric(P)
-            Ac = _stack_rows(A if sp.issparse(A) else np.asarray(A, dtype=np.float64),
+            Ac = _stack_rows(A if issparse(A) else np.asarray(A, dtype=np.float64),
                              eq, up, lo, q.size)
             cones = []
             if eq.sum():
                 cones.append(clarabel.ZeroConeT(int(eq.sum())))
             if up.sum() + lo.sum():
                 cones.append(clarabel.NonnegativeConeT(int(up.sum() + lo.sum())))
-            if sp.issparse(Pd):
+            if issparse(Pd):
+                import scipy.sparse as sp
+
                 Pu = sp.triu(Pd, format="csc")
                 Pu.eliminate_zeros()
             else:

@@ -18,10 +18,10 @@ from dataclasses import dataclass, field
 
 import daqp
 import numpy as np
-import scipy.sparse as sp
 
 from jlmpc.solvers._qp import INF
 from jlmpc.solvers._solution import Solution, Stats, Status, usable
+from jlmpc.solvers._validate import issparse
 
 _INF = 1e30                     # DAQP's infinity (DAQP_INF)
 DAQP_INF = _INF
@@ -62,7 +62,7 @@ class DAQPSettings:
 
 
 def _dense(M) -> np.ndarray:
-    return np.array(M.toarray() if sp.issparse(M) else M, np.float64, order="C")
+    return np.array(M.toarray() if issparse(M) else M, np.float64, order="C")
 
 
 class DAQPSession:
@@ -87,6 +87,8 @@ class DAQPSession:
     def _values(self, A, data) -> np.ndarray:
         if A.nnz == A.shape[0] * A.shape[1] and A.has_sorted_indices:   # a dense pattern
             return np.ascontiguousarray(data.reshape(A.shape[1], A.shape[0]).T)
+        import scipy.sparse as sp
+
         return _dense(sp.csc_matrix((data, A.indices, A.indptr), shape=A.shape))
 
     def solve(self, P, q, A, l, u, x0=None, y0=None, warm_start: bool = True) -> Solution:

@@ -14,12 +14,16 @@ from __future__ import annotations
 import functools
 import importlib
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
 
 from jlmpc.solvers._qp import INF
 from jlmpc.solvers._solution import Solution, Stats, Status, usable
+from jlmpc.solvers._validate import issparse
+
+if TYPE_CHECKING:
+    import scipy.sparse as sp
 
 _STATUS = {
     1: Status.SOLVED,
@@ -81,13 +85,17 @@ def _clip_bounds(v: np.ndarray) -> np.ndarray:
 
 
 def _upper_csc(P) -> sp.csc_matrix:
-    if sp.issparse(P):
+    import scipy.sparse as sp
+
+    if issparse(P):
         return sp.triu(P, format="csc").astype(np.float64)
     return sp.triu(sp.csc_matrix(np.asarray(P, dtype=np.float64)), format="csc")
 
 
 def _csc(A) -> sp.csc_matrix:
-    if sp.issparse(A):
+    import scipy.sparse as sp
+
+    if issparse(A):
         return sp.csc_matrix(A, dtype=np.float64)
     return sp.csc_matrix(np.asarray(A, dtype=np.float64))
 
@@ -99,7 +107,7 @@ def _pattern(M: sp.csc_matrix) -> tuple:
 def _symmetric(P):
     """P as used for the objective: dense [nz, nz] (the objective computed here), or the
     sparse P itself (then OSQP's own objective value is used)."""
-    return P if sp.issparse(P) else np.asarray(P, dtype=np.float64)
+    return P if issparse(P) else np.asarray(P, dtype=np.float64)
 
 
 class OSQPSession:
@@ -160,6 +168,8 @@ class OSQPSession:
         else:
             A_in = A
             if pending is not None and pending[0] is A:
+                import scipy.sparse as sp
+
                 A = sp.csc_matrix((pending[1], A.indices, A.indptr), shape=A.shape)
             Pu = self._P if (self._solver is not None and P is self._P_in) else _upper_csc(P)
             Ac = _csc(A)
@@ -201,7 +211,7 @@ class OSQPSession:
             x = np.full(q.shape, np.nan)
             y = np.full(l.shape, np.nan)
             obj = np.nan
-        elif sp.issparse(self._P_obj):       # OSQP's own objective (the same formula)
+        elif issparse(self._P_obj):       # OSQP's own objective (the same formula)
             obj = float(res.info.obj_val)
         else:
             obj = float(0.5 * x @ (self._P_obj @ x) + q @ x)
