@@ -43,7 +43,10 @@ Edits to the copy (each must apply, else the script stops and names it):
   `return` before the plots and animation (measurement only).
 
 Both sides run as separate processes (`subprocess`, wall time around each), warnings off
-(`PYTHONWARNINGS=ignore`: CVXPY warns on each `*` matmul, 5000 times). Ours first runs once
+(`PYTHONWARNINGS=ignore`: CVXPY warns on each `*` matmul, 5000 times), with Python's
+bytecode cache on for both (`PYTHONDONTWRITEBYTECODE` removed: each side's own source files
+are compiled once, on its first run, and read back after, as pip's installed packages already
+are; `--no-bytecode-cache` keeps the caller's setting). Ours first runs once
 with an empty JAX compilation cache (cold, reported apart) that the timed runs then reuse
 (experiments/_jaxcache.py), as a user's second run does. Ratio = ours / theirs (median);
 below 1 is faster.
@@ -273,6 +276,9 @@ def compare(which: str, args, tmp: Path) -> dict:
     ours_env = {**os.environ, "PYTHONWARNINGS": "ignore", "MPLBACKEND": "Agg",
                 "JLMPC_JAX_CACHE": str(tmp / f"jax-cache-{which}")}
     ours_env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    if args.bytecode_cache:   # Python's default (the installed packages have theirs already)
+        for e in (ref_env, ours_env):
+            e.pop("PYTHONDONTWRITEBYTECODE", None)
     if args.single_thread:
         for e in (ref_env, ours_env):
             e["OPENBLAS_NUM_THREADS"] = e["OMP_NUM_THREADS"] = "1"
@@ -322,6 +328,11 @@ def main(argv=None) -> dict:
                                       "--racing is given")
     p.add_argument("--runs", type=int, default=3)
     p.add_argument("--timeout", type=float, default=1800.0, help="seconds per run")
+    p.add_argument("--no-bytecode-cache", dest="bytecode_cache", action="store_false",
+                   help="keep the caller's PYTHONDONTWRITEBYTECODE (the default removes it for "
+                        "both sides: each compiles its modules once, as an installed package "
+                        "has; a sandbox setting it makes every run recompile ~100 modules "
+                        "of ours, ~0.6 s, and the few of theirs)")
     p.add_argument("--single-thread", action="store_true",
                    help="OPENBLAS_NUM_THREADS=OMP_NUM_THREADS=1 for both sides")
     p.add_argument("--clqr-args", type=shlex.split, default=[],
@@ -341,7 +352,8 @@ def main(argv=None) -> dict:
     from experiments.bench._machine import machine
 
     out = {"machine": machine(), "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
-           "command": " ".join(sys.argv), "lmpc_clone": str(args.lmpc), "workloads": {}}
+           "command": " ".join(sys.argv), "lmpc_clone": str(args.lmpc),
+           "bytecode_cache": args.bytecode_cache, "workloads": {}}
     with tempfile.TemporaryDirectory(prefix="jlmpc-reference-") as tmp:
         for which in args.only:
             out["workloads"][which] = compare(which, args, Path(tmp))
