@@ -20,6 +20,8 @@ call) beside them when installed (`time_piqp`, `time_qpax`).
     python experiments/bench/qp_batch.py                      # full, CPU baselines included
     python experiments/bench/qp_batch.py --quick
     python experiments/bench/qp_batch.py --no-cpu-baselines   # GPU machine without osqp
+    python experiments/bench/qp_batch.py --vs-daqp 5 --polish --eps64 1e-4 \
+        --polish-refine-iter 1 --batch-sizes 1000,10000 --cpu-loop-max 2000   # issue 19's ratio
 """
 
 from __future__ import annotations
@@ -255,6 +257,43 @@ def time_qpax(P, q, A, L, U, tol=1e-8, repeats=3, reg=1e-9):
     return obj, np.asarray(conv), best / L.shape[0]
 
 
+def versus_daqp(P, q, A, L, U, settings, rounds: int, loop_max: int) -> dict:
+    """Issue 19's head-to-head: the JAX ADMM's solve-only `solve_batch` on the B problems of
+    L, U [B, nc] (float64, one factor) against DAQP's own loop (`time_daqp_raw`) on the first
+    min(B, loop_max), timed alternately `rounds` times in this process (best of each: the
+    machine's speed drifts); equal accuracy checked against DAQP itself on every problem it
+    solved: the objectives' largest relative difference, the largest bound violation of the
+    JAX x, and the problems on which the two disagree about solvability."""
+    B = L.shape[0]
+    n = min(B, loop_max)
+    structure = qp_structure(P, A, L[0], U[0])
+    state = init("jax", P, A, L[:8], U[:8], q, settings=settings, structure=structure)
+    only = jax.jit(solve_batch)
+    qj, Lj, Uj = jnp.asarray(q), jnp.asarray(L), jnp.asarray(U)
+    res = jax.block_until_ready(only(state, qj, Lj, Uj))
+    t_jax, t_daqp = np.inf, np.inf
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        jax.block_until_ready(only(state, qj, Lj, Uj))
+        t_jax = min(t_jax, (time.perf_counter() - t0) / B)
+        d_obj, d_flag, per = time_daqp_raw(P, q, A, L[:n], U[:n])
+        t_daqp = min(t_daqp, per)
+    obj, x = np.asarray(res.obj)[:n], np.asarray(res.x)[:n]
+    solved_d = np.asarray(d_flag) == 0
+    solved_j = np.asarray(res.status)[:n] == 0
+    both = solved_d & solved_j
+    Ax = x[both] @ A.T
+    viol = np.maximum(np.maximum(Ax - U[:n][both], L[:n][both] - Ax), 0.0)
+    return {"batch": B, "problems_compared": n, "rounds": rounds,
+            "jax_seconds_per_qp": t_jax, "daqp_raw_seconds_per_qp": t_daqp,
+            "ratio_jax_over_daqp": t_jax / t_daqp,
+            "max_rel_obj_difference_vs_daqp": float(np.max(
+                np.abs(obj[both] - d_obj[both]) / np.maximum(1.0, np.abs(d_obj[both])))),
+            "max_bound_violation": float(viol.max()) if viol.size else 0.0,
+            "solvability_disagreements": int(np.sum(solved_d != solved_j)),
+            "iterations_mean": float(np.asarray(res.iterations).mean())}
+
+
 def status_counts(statuses):
     vals, cnt = np.unique(np.asarray(statuses), return_counts=True)
     return {int(v): int(c) for v, c in zip(vals, cnt)}
@@ -285,6 +324,9 @@ def main(argv=None):
                          "accelerator, 1 on the CPU)")
     ap.add_argument("--engine", default="batch", choices=["batch", "vmap"],
                     help="solve_batch (compaction) or vmap(solve)")
+    ap.add_argument("--vs-daqp", type=int, default=0, metavar="ROUNDS",
+                    help="only issue 19's head-to-head (float64): the JAX solve alternated "
+                         "ROUNDS times with DAQP's loop, accuracy checked against DAQP")
     ap.add_argument("--fixed-iter", action="store_true",
                     help="run exactly --max-iter iterations, no early exit (GPU mode)")
     args = ap.parse_args(argv)
@@ -297,6 +339,31 @@ def main(argv=None):
     X0 = initial_states(max(sizes))
     L_all, U_all = bounds_for(l, u, X0)
     f_iter, st = flops_per_iteration(P, A, L_all[0], U_all[0], JaxQPSettings())
+    if args.vs_daqp:
+        settings = JaxQPSettings(eps_abs=args.eps64, eps_rel=args.eps64, rho_rule=args.rho_rule,
+                                 polish=args.polish, max_iter=args.max_iter,
+                                 polish_refine_iter=args.polish_refine_iter)
+        rows = []
+        for B in sizes:
+            r = versus_daqp(P, q, A, L_all[:B], U_all[:B], settings, args.vs_daqp, loop_max)
+            rows.append(r)
+            print(f"B={B:>6d}: jax {r['jax_seconds_per_qp'] * 1e6:8.2f} us/QP, daqp-raw "
+                  f"{r['daqp_raw_seconds_per_qp'] * 1e6:8.2f} us/QP "
+                  f"(n={r['problems_compared']}), ratio {r['ratio_jax_over_daqp']:.3f}; "
+                  f"vs DAQP: obj {r['max_rel_obj_difference_vs_daqp']:.1e}, violation "
+                  f"{r['max_bound_violation']:.1e}, solvability disagreements "
+                  f"{r['solvability_disagreements']}; iters {r['iterations_mean']:.1f}",
+                  flush=True)
+        from experiments._output import write_json
+
+        write_json(Path(args.out), {"benchmark": "qp_batch --vs-daqp", "machine": machine(),
+                                    "settings": {"eps64": args.eps64, "polish": args.polish,
+                                                 "polish_refine_iter": args.polish_refine_iter,
+                                                 "rho_rule": args.rho_rule},
+                                    "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
+                                    "command": " ".join(sys.argv), "rows": rows})
+        print(f"wrote {args.out}")
+        return
     have_cpu = not args.no_cpu_baselines
     ref_obj = ref_status = None
     if have_cpu:
