@@ -1,5 +1,5 @@
-"""Shared pieces of the Chapter 5 experiments: run a grid of time-varying LMPC policies,
-summarise them, and plot T^j and time per step against the iteration index."""
+"""Shared pieces of the Chapter 5 experiments: run a grid of time-varying LMPC policies and
+summarise them (their figures: `experiments._ch5_figures`)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,6 @@ import numpy as np
 
 from experiments import _progress
 from experiments._compare import Equal, row
-from experiments._output import integer_ticks, save_figure
 from jlmpc.timevarying import TVLMPC, learn_tv
 
 
@@ -86,43 +85,3 @@ def common_rows(runs, thesis_steps, figure):
                     all(r["monotone"] for r in runs) and not bad, True, Equal(),
                     "FAILURE: " + "; ".join(bad) if bad else "every run, every iteration"))
     return rows
-
-
-def _plot_per_iteration(runs, key, first, ylabel, out_dir, name, title, thesis=None,
-                        integer_y=False):
-    """`key` of each run against the iteration index j = first, first + 1, ...; `thesis`:
-    (value, label) of a horizontal reference line."""
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5, 3.5))
-    for r in runs:
-        ax.plot(range(first, first + len(r[key])), r[key], "o-", label=f"P={r['P']}, i={r['i']}")
-    if thesis is not None:
-        ax.axhline(thesis[0], ls="--", color="k", lw=1, label=thesis[1])
-    ax.set_xlabel("iteration $j$")
-    ax.set_ylabel(ylabel)
-    ax.set_title(title)
-    integer_ticks(ax, "xy" if integer_y else "x")
-    ax.legend(loc="best")
-    ax.grid(alpha=0.3)
-    return save_figure(fig, out_dir, name)
-
-
-def plot_steps(runs, out_dir, name, title, thesis_steps=None, thesis_figure="the thesis"):
-    """T^j against j; `thesis_steps`: the thesis' converged T^j (a reference line)."""
-    thesis = None
-    if thesis_steps is not None:
-        thesis = (thesis_steps, f"{thesis_figure}: converged $T^j$ = {thesis_steps}")
-    return _plot_per_iteration(runs, "steps", 0, "$T^j$ (steps to reach $x_F$)", out_dir,
-                               name, title, thesis=thesis, integer_y=True)
-
-
-def bound_lines(ax, bound, symbol):
-    """Dotted lines at +-bound, one legend entry "$|symbol| <= bound$" (input constraints)."""
-    ax.axhline(bound, ls=":", color="0.5", lw=1, label=rf"bounds $|{symbol}| \leq {bound:g}$")
-    ax.axhline(-bound, ls=":", color="0.5", lw=1)
-
-
-def plot_step_time(runs, out_dir, name, title):
-    return _plot_per_iteration(runs, "median_step_ms", 1,
-                               "median time per closed-loop step [ms]", out_dir, name, title)

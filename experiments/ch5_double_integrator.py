@@ -13,14 +13,8 @@ import numpy as np
 
 from experiments import _progress
 from experiments._args import positive_float, positive_int
-from experiments._ch5 import (
-    bound_lines,
-    common_rows,
-    plot_step_time,
-    plot_steps,
-    run_configs,
-    summary,
-)
+from experiments._ch5 import common_rows, run_configs, summary
+from experiments._ch5_figures import bound_lines, plot_step_time, plot_steps
 from experiments._checkpoint import Checkpoint
 from experiments._compare import Close, Equal, row
 from experiments._output import integer_ticks, save_figure

@@ -10,17 +10,10 @@ import argparse
 import numpy as np
 
 from experiments._args import nonneg_float, positive_int
-from experiments._ch5 import (
-    bound_lines,
-    common_rows,
-    plot_step_time,
-    plot_steps,
-    run_configs,
-    summary,
-)
+from experiments._ch5 import common_rows, run_configs, summary
 from experiments._checkpoint import Checkpoint
 from experiments._compare import Equal, Holds, row
-from experiments._output import integer_ticks, save_figure
+from experiments._figworker import FigureWorker
 from jlmpc.examples import dubins_obstacle
 from jlmpc.examples import tv_dubins_first_trajectory as dubins_first_trajectory
 
@@ -30,6 +23,9 @@ CONFIGS = [(8, 1), (10, 2), (40, 3)]
 #: Default tie-breaker, as ch4-dubins' (docs/NLP.md, docs/TIME_VARYING.md).
 PROGRESS = 1e-2
 THESIS = {"converged_steps": 16, "first_steps": 39, "steps_before_braking": 8}
+FIGURE_WORKER = True   # the jlmpc command starts the figure worker before importing this
+#: What the figures need of each run (`experiments._ch5_figures.obstacle`).
+FIGURE_KEYS = ("P", "i", "steps", "median_step_ms")
 
 
 def _config(text: str) -> tuple[int, int]:
@@ -57,48 +53,8 @@ def add_arguments(parser):
                              "plain FTOCP, 17 (docs/TIME_VARYING.md)")
 
 
-def _plots(runs, first, out):
-    import matplotlib.pyplot as plt
-
-    plot_steps(runs, out, "fig5_5_iteration_steps", "Fig. 5.5 analogue: obstacle avoidance",
-               thesis_steps=THESIS["converged_steps"], thesis_figure="Fig. 5.5")
-    plot_step_time(runs, out, "fig5_6_time_per_step",
-                   "Fig. 5.6 analogue: MI time-varying LMPC, time per step")
-    r = runs[0]
-    fig, ax = plt.subplots(figsize=(6, 4))
-    th = np.linspace(0, 2 * np.pi, 200)
-    ax.fill(27 + 8 * np.cos(th), -1 + 6 * np.sin(th), color="0.8", label="obstacle")
-    ax.plot(first[0][:, 0], first[0][:, 1], "k.-",
-            label=f"first feasible ({len(first[0]) - 1} steps)")
-    for k, x in enumerate(r["iterations_x"]):
-        ax.plot(x[:, 0], x[:, 1], ".", color="tab:blue", ms=3,
-                label="stored states" if k == 0 else None)
-    x = np.asarray(r["x_final"])
-    ax.plot(x[:, 0], x[:, 1], "o-", color="tab:red", ms=3,
-            label=f"iteration {len(r['steps']) - 1} ({r['steps'][-1]} steps)")
-    ax.set_aspect("equal")
-    ax.set_xlabel("$x$")
-    ax.set_ylabel("$y$")
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
-    ax.set_title(f"Fig. 5.7 analogue: P={r['P']}, i={r['i']}")
-    save_figure(fig, out, "fig5_7_trajectories")
-    fig, axs = plt.subplots(2, 1, figsize=(5, 4), sharex=True)
-    axs[0].step(range(len(r["u_final"])), np.asarray(r["u_final"])[:, 1], where="post",
-                label="ours")
-    bound_lines(axs[0], 1.0, "a")
-    axs[0].axvline(THESIS["steps_before_braking"], ls="--", color="k", lw=1,
-                   label=f"thesis: braking from $t$ = {THESIS['steps_before_braking']}")
-    axs[0].set_ylabel("acceleration $a$")
-    axs[0].set_title(f"Fig. 5.8 analogue: P={r['P']}, i={r['i']}, at convergence")
-    axs[0].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
-    axs[1].plot(x[:, 2], "o-")
-    axs[1].set_ylabel("speed $v$")
-    axs[1].set_xlabel("time step $t$")
-    integer_ticks(axs[1], "x")
-    save_figure(fig, out, "fig5_8_acceleration_speed")
-
-
 def run(args) -> dict:
+    figures = FigureWorker.shared()   # imports matplotlib while the policies learn
     ckpt = Checkpoint.open(args, "ch5-obstacle")
     problem = dubins_obstacle()
     x0, u0 = dubins_first_trajectory(problem)
@@ -112,7 +68,9 @@ def run(args) -> dict:
                          f"{progress!r}")
     runs = run_configs(problem, x0, u0, configs, 6, False, iterations, progress=progress,
                        ckpt=ckpt, args=args)
-    _plots(runs, (x0, u0), args.out)
+    plain = [{k: r[k] for k in FIGURE_KEYS} for r in runs]
+    plain[0].update({k: runs[0][k] for k in ("iterations_x", "x_final", "u_final")})
+    figures.submit("experiments._ch5_figures:obstacle", str(args.out), THESIS, plain, x0)
     rows = common_rows(runs, THESIS["converged_steps"], "Figure 5.5")
     for conf_row in rows[:len(runs)]:
         if progress > 0:
@@ -158,6 +116,7 @@ def run(args) -> dict:
             + f"; median step time last / first iteration: {ratios} (wall time, "
               "load-dependent)"),
     ]
+    figures.close()
     return {"comparison": rows, "runs": summary(runs), "progress": progress,
             "thesis": THESIS,
             "config": {"N": 6, "configs": configs, "iterations": iterations,

@@ -68,3 +68,27 @@ def test_the_dubins_figures_draw_from_plain_data(tmp_path):
     assert [e["file"] for e in index] == ["fig4_7_trajectories.png", "fig4_8_inputs.png",
                                           "fig4_9_speed.png", "table4_1_iteration_cost.png"]
     assert figures_problems(tmp_path) == []
+
+
+def test_ch5_obstacle_figures_in_the_child(tmp_path, capfd):
+    """ch5-obstacle's Figures 5.5-5.8 drawn by the worker from the plain data the command
+    submits (`experiments.ch5_obstacle.FIGURE_KEYS` and the first run's trajectories), with
+    the labels and ticks the figure checks ask for."""
+    from experiments.ch5_obstacle import FIGURE_KEYS, THESIS
+    from tests.helpers import figures_problems
+
+    x = np.column_stack([np.linspace(0, 54, 17), np.zeros(17), np.ones(17)])
+    runs = [{"P": P, "i": i, "steps": [39, 20, 16], "median_step_ms": [12.0, 10.0]}
+            for P, i in ((8, 1), (40, 3))]
+    assert set(runs[0]) == set(FIGURE_KEYS)
+    runs[0].update(iterations_x=[x, x], x_final=x, u_final=np.zeros((16, 2)))
+    w = FigureWorker()
+    w.submit("experiments._ch5_figures:obstacle", str(tmp_path), THESIS, runs, x)
+    w.close()
+    assert w.proc.returncode == 0 and "drawing here" not in capfd.readouterr().err
+    index = json.loads((tmp_path / "figures.json").read_text())["figures"]
+    assert [e["file"] for e in index] == ["fig5_5_iteration_steps.png",
+                                          "fig5_6_time_per_step.png",
+                                          "fig5_7_trajectories.png",
+                                          "fig5_8_acceleration_speed.png"]
+    assert figures_problems(tmp_path) == []
