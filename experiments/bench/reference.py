@@ -266,22 +266,32 @@ def _median(runs, key):
     return statistics.median(v) if v else None
 
 
+def environments(base, jax_cache: Path, bytecode_cache: bool = True,
+                 single_thread: bool = False) -> tuple[dict, dict]:
+    """(theirs, ours): the environment of each side's processes, from `base`: warnings off,
+    matplotlib's Agg backend, ours with its own JAX compilation cache; with `bytecode_cache`
+    Python's default (a sandbox's PYTHONDONTWRITEBYTECODE removed: the installed packages
+    have their bytecode already, each side's own files get theirs on its first run)."""
+    ref_env = {**base, "PYTHONWARNINGS": "ignore", "MPLBACKEND": "Agg"}
+    ours_env = {**base, "PYTHONWARNINGS": "ignore", "MPLBACKEND": "Agg",
+                "JLMPC_JAX_CACHE": str(jax_cache)}
+    ours_env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    for e in (ref_env, ours_env):
+        if bytecode_cache:
+            e.pop("PYTHONDONTWRITEBYTECODE", None)
+        if single_thread:
+            e["OPENBLAS_NUM_THREADS"] = e["OMP_NUM_THREADS"] = "1"
+    return ref_env, ours_env
+
+
 def compare(which: str, args, tmp: Path) -> dict:
     if which == "racing" and args.racing is None:
         raise SystemExit("reference: the racing workload needs --racing PATH (a clone of "
                          "https://github.com/urosolia/RacingLMPC)")
     clone = args.racing if which == "racing" else args.lmpc
     folder = prepare(clone, tmp, which, args.racing_laps)
-    ref_env = {**os.environ, "PYTHONWARNINGS": "ignore", "MPLBACKEND": "Agg"}
-    ours_env = {**os.environ, "PYTHONWARNINGS": "ignore", "MPLBACKEND": "Agg",
-                "JLMPC_JAX_CACHE": str(tmp / f"jax-cache-{which}")}
-    ours_env.pop("JAX_COMPILATION_CACHE_DIR", None)
-    if args.bytecode_cache:   # Python's default (the installed packages have theirs already)
-        for e in (ref_env, ours_env):
-            e.pop("PYTHONDONTWRITEBYTECODE", None)
-    if args.single_thread:
-        for e in (ref_env, ours_env):
-            e["OPENBLAS_NUM_THREADS"] = e["OMP_NUM_THREADS"] = "1"
+    ref_env, ours_env = environments(os.environ, tmp / f"jax-cache-{which}",
+                                     args.bytecode_cache, args.single_thread)
     extra = {"clqr": args.clqr_args, "dubins": args.dubins_args,
              "obstacle": args.obstacle_args, "racing": args.racing_args}[which]
     print(f"[{which}] ours, cold compilation cache ...", flush=True)

@@ -2,7 +2,13 @@
 
 import pytest
 
-from experiments.bench.reference import EditError, prepare, python3_prints, tv_steps
+from experiments.bench.reference import (
+    EditError,
+    environments,
+    prepare,
+    python3_prints,
+    tv_steps,
+)
 
 
 def test_python3_prints_and_tabs():
@@ -83,3 +89,17 @@ def test_tv_steps_of_ch5_results():
     assert r["steps_all"] == 70
     assert r["per_step_all_s"] == pytest.approx((37 * 0.01 + 17 * 0.1 + 16 * 0.05) / 70)
     assert tv_steps(runs[:1])["policy"] == [8, 1]             # no P=40, i=3: the last one
+
+
+def test_both_sides_get_the_same_bytecode_setting(tmp_path):
+    base = {"PYTHONDONTWRITEBYTECODE": "1", "JAX_COMPILATION_CACHE_DIR": "/x", "PATH": "/bin"}
+    theirs, ours = environments(base, tmp_path / "jc")
+    for env in (theirs, ours):
+        assert "PYTHONDONTWRITEBYTECODE" not in env and env["PATH"] == "/bin"
+        assert env["MPLBACKEND"] == "Agg" and "OMP_NUM_THREADS" not in env
+    assert ours["JLMPC_JAX_CACHE"] == str(tmp_path / "jc")
+    assert "JAX_COMPILATION_CACHE_DIR" not in ours and "JLMPC_JAX_CACHE" not in theirs
+    theirs, ours = environments(base, tmp_path / "jc", bytecode_cache=False, single_thread=True)
+    for env in (theirs, ours):
+        assert env["PYTHONDONTWRITEBYTECODE"] == "1" and env["OMP_NUM_THREADS"] == "1"
+    assert base["PYTHONDONTWRITEBYTECODE"] == "1"          # the caller's mapping untouched
