@@ -294,6 +294,13 @@ def versus_daqp(P, q, A, L, U, settings, rounds: int, loop_max: int) -> dict:
             "iterations_mean": float(np.asarray(res.iterations).mean())}
 
 
+def jax_settings(args, eps: float) -> JaxQPSettings:
+    """The JAX ADMM's settings of the command line, at tolerance eps (abs = rel)."""
+    return JaxQPSettings(eps_abs=eps, eps_rel=eps, rho_rule=args.rho_rule, polish=args.polish,
+                         max_iter=args.max_iter, polish_refine_iter=args.polish_refine_iter,
+                         fixed_iter=args.fixed_iter, calibrate_batch=args.calibrate_batch)
+
+
 def status_counts(statuses):
     vals, cnt = np.unique(np.asarray(statuses), return_counts=True)
     return {int(v): int(c) for v, c in zip(vals, cnt)}
@@ -340,9 +347,7 @@ def main(argv=None):
     L_all, U_all = bounds_for(l, u, X0)
     f_iter, st = flops_per_iteration(P, A, L_all[0], U_all[0], JaxQPSettings())
     if args.vs_daqp:
-        settings = JaxQPSettings(eps_abs=args.eps64, eps_rel=args.eps64, rho_rule=args.rho_rule,
-                                 polish=args.polish, max_iter=args.max_iter,
-                                 polish_refine_iter=args.polish_refine_iter)
+        settings = jax_settings(args, args.eps64)
         rows = []
         for B in sizes:
             r = versus_daqp(P, q, A, L_all[:B], U_all[:B], settings, args.vs_daqp, loop_max)
@@ -399,11 +404,7 @@ def main(argv=None):
     }
     for dtype in dtypes:
         eps = args.eps64 if dtype == np.float64 else args.eps32
-        settings = JaxQPSettings(eps_abs=eps, eps_rel=eps, rho_rule=args.rho_rule,
-                                 polish=args.polish, max_iter=args.max_iter,
-                                 polish_refine_iter=args.polish_refine_iter,
-                                 fixed_iter=args.fixed_iter,
-                                 calibrate_batch=args.calibrate_batch)
+        settings = jax_settings(args, eps)
         peak = gemm_flops(dtype)
         for B in sizes:
             res, t, t_only, comp = time_jax(P, q, A, L_all[:B], U_all[:B], dtype, settings,
