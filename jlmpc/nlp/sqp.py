@@ -283,14 +283,24 @@ def _sizes(ocp: OCP, p_struct, dtype):
     return int(ne), int(ni)
 
 
-def _qp(session, P, q, A, l, u):
+def _valid(P, q, A, l, u):
+    """Whether QP data are finite with l <= u, l < INF and u > -INF: one bool, or one per
+    subproblem of a batch ([B, ...] arrays, tested at once)."""
+    lead = P.shape[:-2]
+
+    def finite(M):
+        return np.isfinite(M).reshape(*lead, -1).all(-1)
+
+    return finite(P) & finite(A) & finite(q) & ((l <= u) & (l < INF) & (u > -INF)).all(-1)
+
+
+def _qp(session, P, q, A, l, u, valid=None):
     """One subproblem through a host solver session, or None if it has no usable solution.
     The bridge's input checks (`solve_qp`) are skipped: P is the eigenvalue-modified
     Hessian, positive definite by construction (`subproblem._convexify_blocks`), so only the
-    finiteness of the model's values is tested (a NaN from f, g or h is a failed QP, as the
-    bridge's INVALID_INPUT was)."""
-    if not (np.isfinite(P).all() and np.isfinite(A).all() and np.isfinite(q).all()
-            and ((l <= u) & (l < INF) & (u > -INF)).all()):
+    finiteness of the model's values is tested (`_valid`; `valid` if the caller tested the
+    batch at once): a NaN from f, g or h is a failed QP, as the bridge's INVALID_INPUT was."""
+    if not (_valid(P, q, A, l, u) if valid is None else valid):
         return None
     r = session.solve(P, q, A, l, u)
     return r if usable(int(r.status)) else None
@@ -342,10 +352,11 @@ def _solve(ocp: OCP, x0, params, bounds: Bounds, guess, s: SQPSettings,
                                                         bounds)), nz, ne, ni)
         d = np.zeros((B, nz))
         elastic = np.zeros(B, bool)
+        valid = _valid(P, q, A, l, u)
         for b in np.nonzero(active)[0]:
             viol[b] = lin.max_violation[b]
             iters[b] += 1
-            r = _qp(session, P[b], q[b], A[b], l[b], u[b])
+            r = _qp(session, P[b], q[b], A[b], l[b], u[b], bool(valid[b]))
             if r is not None:
                 d[b] = r.x
             else:          # inconsistent linearisation: the elastic QP, from the same pieces

@@ -66,6 +66,31 @@ def test_session_is_set_up_once_and_tracks_new_data():
     assert fixed.session.setups == 1
 
 
+def test_new_matrices_are_solved_in_one_call_and_a_repeat_sets_up_the_model():
+    """The SQP pattern (new P and A every call) never sets up a model: each is one
+    `daqp.solve` call with the answer of a fresh model; the same P and A a second time set up
+    the persistent model, warm-started from the first answer's working set."""
+    rng = np.random.default_rng(7)
+    session = DAQP().session()
+    for k in range(4):
+        P, q, A, l, u = random_qp(rng)
+        res = session.solve(P, q, A, l, u)
+        ref = solve_qp(P, q, A, l, u, backend="clarabel")
+        assert res.status == ref.status == Status.SOLVED
+        np.testing.assert_allclose(res.x, ref.x, atol=1e-7)
+        np.testing.assert_allclose(res.y, ref.y, atol=1e-6)
+        assert abs(res.obj - ref.obj) <= 1e-8 * max(1.0, abs(ref.obj))
+    assert (session.one_shots, session.setups) == (4, 0)
+    again = session.solve(P, q, A, l, u)           # the same objects: the model, warm
+    assert (session.one_shots, session.setups) == (4, 1)
+    np.testing.assert_allclose(again.x, res.x, atol=1e-9)
+    assert again.iterations <= 1                     # started from the optimal working set
+    moved = session.solve(P, q + 0.1, A, l, u)     # an update of the model, no new set-up
+    ref = solve_qp(P, q + 0.1, A, l, u, backend="clarabel")
+    np.testing.assert_allclose(moved.x, ref.x, atol=1e-7)
+    assert (session.one_shots, session.setups) == (4, 1)
+
+
 def test_warm_start_from_the_working_set_saves_iterations():
     P, q, A, l, u = mpc_problem(np.random.default_rng(1), N=20)[:5]
     state = init("daqp", P, A)
