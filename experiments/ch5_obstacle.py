@@ -107,8 +107,9 @@ def run(args) -> dict:
             Holds(steady, f"the number of candidates per step (the size of (5.12): the N "
                           f"arrivals and the unmasked terminal candidates) is the same in the "
                           f"last {tail} iterations, per configuration"),
-            "mean candidates / FTOCPs solved per step by iteration (the others are ruled out "
-            "by the reachability bound or by the cost bound J(x_{t-1}) - 1): "
+            "mean candidates / FTOCPs solved per step by iteration (candidates are solved "
+            "cheapest first until one is feasible; the reachability bound rules out "
+            "others): "
             + "; ".join(f"P={q['P']} i={q['i']}: "
                         + ", ".join(f"{c:.1f}/{v:.1f}" for c, v in
                                     zip(q["candidates_per_step"], q["problems_per_step"]))

@@ -2,10 +2,11 @@
 
 * `mixed_integer_step`: the LMPC (5.12)-(5.14): the terminal state is one of the K stored
   states of SS_{t+N,P}^{j-1,l} (5.21); every candidate, and every arrival step a = 1..N at
-  the goal, is a feasibility problem (see `reach.py`), all solved as ONE vmapped batch; the
-  policy is the argmin of the exact costs N + J_k (terminal candidate k) and a (arrival at
-  step a): the indicator stage cost handled exactly.
-* `relaxed_step`: the relaxed LMPC (5.15)-(5.17): the N arrival problems (one vmapped batch)
+  the goal, is a feasibility problem (see `reach.py`), solved in increasing cost order by
+  vmapped calls of `TVLMPC.lm_batch` problems until one is feasible (`_search`); the policy
+  is the argmin of the exact costs N + J_k (terminal candidate k) and a (arrival at step a):
+  the indicator stage cost handled exactly.
+* `relaxed_step`: the relaxed LMPC (5.15)-(5.17): the N arrival problems (earliest first)
   and, unless one of them is feasible (then its cost a <= N beats any terminal cost N + Qbar),
   the hull problem with the multipliers in the NLP (`hull.py`: an `OCP` with K extra
   variables, solved by the toolkit's SQP `jlmpc.nlp.solve_ocp`, QPs through the solver
@@ -47,7 +48,11 @@ class TVLMPC:
     iterations, where the default 50 would stop at MAX_ITER; tol_feas 1e-7 (relative to
     max(1, |z|_inf)): on some racing hull NLPs the violation stalls at 2e-8..4e-8, above the
     default 1e-8. The closed loop is simulated exactly, so this only bounds the plan's
-    terminal error)."""
+    terminal error). `lm_batch`: candidates per vmapped LM call of the cost-ordered search
+    (`_search`); 1 (default): on a CPU one call costs about the same per problem whatever
+    the batch (ch5-obstacle: 0.52 ms for 1 problem, 2.7 ms for 8), and most steps stop at
+    their first or second candidate, so batching only solves candidates the argmin never
+    needs; on an accelerator a larger batch costs about what one problem does."""
 
     problem: MinTimeProblem
     N: int
@@ -61,11 +66,15 @@ class TVLMPC:
     sqp: SQPSettings = SQPSettings(max_iter=200, tol_feas=1e-7)
     progress: float = 0.0
     progress_sqp: SQPSettings = SQPSettings(max_iter=50, tol_feas=1e-10, backend="daqp")
+    lm_batch: int = 1
 
     def __post_init__(self):
         p = self.progress
         if not (isinstance(p, (int, float)) and np.isfinite(p) and p >= 0):
             raise ValueError(f"TVLMPC: argument 'progress' must be a number >= 0, got {p!r}")
+        b = self.lm_batch
+        if not (isinstance(b, (int, np.integer)) and not isinstance(b, bool) and b >= 1):
+            raise ValueError(f"TVLMPC: argument 'lm_batch' must be a positive int, got {b!r}")
 
 
 class Plan(NamedTuple):
@@ -148,34 +157,39 @@ def refine_plan(policy: TVLMPC, x, u, lo, hi, arrival):
     return (ur if ok else np.asarray(u)), ok, detail
 
 
-def _batch_rows(valid, minimum: int = 8):
-    """The rows of a candidate batch to solve: the valid ones (indices [V]), padded with
-    repeats of the first to a power of two >= V (at least `minimum`, at most the batch), so
-    that the vmapped LM compiles a few batch sizes and solves no masked candidate.
-    -> (valid indices [V], padded indices [S])."""
+def _search(policy: TVLMPC, x, lo, hi, arrival, guess, cost, valid):
+    """The argmin of `cost` over the valid rows whose LM certificate holds (`reach.py`), with
+    the lowest index among equal costs (as np.argmin): the valid rows are solved in
+    increasing (cost, index) order, `policy.lm_batch` per vmapped call (padding repeats the
+    call's last row: one compiled batch shape), and the search stops after the first call
+    with a feasible row, since every row after it costs at least as much. lo, hi [R, n],
+    arrival [R], guess [R, N, m], cost [R], valid [R]. -> (row, or -1 if none is feasible,
+    its inputs [N, m] or None, rows solved, the smallest terminal error seen)."""
     idx = np.flatnonzero(valid)
-    size = min(len(valid), max(minimum, 1 << max(len(idx) - 1, 0).bit_length()))
-    return idx, np.concatenate([idx, np.full(size - len(idx), idx[0], idx.dtype)])
+    order = idx[np.argsort(np.asarray(cost)[idx], kind="stable")]
+    S, x = policy.lm_batch, np.asarray(x, float)
+    err = np.inf
+    for k in range(0, len(order), S):
+        rows = order[k:k + S]
+        pad = np.concatenate([rows, np.full(S - len(rows), rows[-1], rows.dtype)])
+        res = solve_reach(policy.problem, policy.N, x, lo[pad], hi[pad], arrival[pad],
+                          guess[pad], iters=policy.lm_iters, tol=policy.tol)
+        feasible = np.asarray(res.feasible)[:len(rows)]
+        err = min(err, float(np.min(np.asarray(res.terminal_error)[:len(rows)])))
+        if feasible.any():
+            i = int(np.argmax(feasible))             # the first feasible in cost order
+            return int(rows[i]), np.asarray(res.u)[i], k + len(rows), err
+    return -1, None, len(order), err
 
 
-def _solve_rows(policy: TVLMPC, x, lo, hi, arrival, guess, valid):
-    """The valid rows of one candidate batch, solved as one vmapped LM call (`_batch_rows`):
-    (valid indices [V], feasible [V], the `ReachResult` of the padded rows)."""
-    idx, rows = _batch_rows(valid)
-    res = solve_reach(policy.problem, policy.N, np.asarray(x, float), lo[rows], hi[rows],
-                      arrival[rows], guess[rows], iters=policy.lm_iters, tol=policy.tol)
-    return idx, np.asarray(res.feasible)[:len(idx)], res
-
-
-def mixed_integer_step(policy: TVLMPC, ss: TVSafeSet, x, u_guess, segment_guess=None,
-                       cost_bound: float = np.inf) -> Plan:
-    """(5.12): the argmin over the N arrival problems and the K terminal-point problems,
-    solved as one batch of the valid ones (the masked slots of SS_{t+N,P}^{j-1,l} are not
-    solved). `cost_bound` (e.g. J^LMPC(x_{t-1}) - 1, which the shifted plan of Theorems 11-13
-    attains): the candidates of cost <= cost_bound are solved first, the others only if none
-    of those is feasible, so the argmin is that of the whole batch whatever the bound. With
-    `problem.reachable`, exact targets it rules out are not solved (they are infeasible, so
-    the argmin is unchanged)."""
+def mixed_integer_step(policy: TVLMPC, ss: TVSafeSet, x, u_guess,
+                       segment_guess=None) -> Plan:
+    """(5.12): the argmin over the N arrival problems and the K terminal-point problems: the
+    valid ones (the masked slots of SS_{t+N,P}^{j-1,l} are not solved) in increasing cost
+    order until the first feasible (`_search`: the cheaper candidates, e.g. those at or below
+    J^LMPC(x_{t-1}) - 1, which the shifted plan of Theorems 11-13 attains, come first), so
+    the argmin is that of the whole batch. With `problem.reachable`, exact targets it rules
+    out are not solved (they are infeasible, so the argmin is unchanged)."""
     pb, N = policy.problem, policy.N
     alo, ahi, aarr, acost = _arrival_batch(policy, x, u_guess)
     K = ss.points.shape[0]
@@ -204,23 +218,11 @@ def mixed_integer_step(policy: TVLMPC, ss: TVSafeSet, x, u_guess, segment_guess=
             return Plan(False, np.asarray(u_guess), np.inf, "none", np.asarray(u_guess), 0,
                         "every terminal/arrival candidate is unreachable (problem.reachable)",
                         n_cand)
-    first = valid & (cost <= cost_bound)
-    if not first.any():
-        first = valid
-    idx, feasible, res = _solve_rows(policy, x, lo, hi, arrival, guess, first)
-    solved = len(idx)
-    if not feasible.any() and (rest := valid & ~first).any():
-        idx, feasible, res = _solve_rows(policy, x, lo, hi, arrival, guess, rest)
-        solved += len(idx)
-    c = np.where(feasible, cost[idx], np.inf)
-    i = int(np.argmin(c))
-    if not np.isfinite(c[i]):
+    b, u, solved, err = _search(policy, x, lo, hi, arrival, guess, cost, valid)
+    if b < 0:
         return Plan(False, np.asarray(u_guess), np.inf, "none", np.asarray(u_guess), solved,
                     f"none of the {solved} terminal/arrival problems is feasible (best "
-                    f"terminal error {float(np.min(np.asarray(res.terminal_error))):.3g})",
-                    n_cand)
-    b = int(idx[i])
-    u = np.asarray(res.u)[i]
+                    f"terminal error {err:.3g})", n_cand)
     detail = ""
     if policy.progress > 0:
         u, _, detail = refine_plan(policy, x, u, lo[b], hi[b], int(arrival[b]))
@@ -233,21 +235,21 @@ def mixed_integer_step(policy: TVLMPC, ss: TVSafeSet, x, u_guess, segment_guess=
         kk = (b - N) % K
         nxt = np.concatenate([u[1:], np.asarray(ss.inputs)[kk][None]])
         kind = "terminal"
-    return Plan(True, u, float(c[i]), kind, nxt, solved, f"{kind} {b}{detail}", n_cand)
+    return Plan(True, u, float(cost[b]), kind, nxt, solved, f"{kind} {b}{detail}", n_cand)
 
 
 def relaxed_step(policy: TVLMPC, ss: TVSafeSet, x, u_guess) -> Plan:
-    """(5.15): N arrival problems (batched); if none is feasible, the hull NLP."""
+    """(5.15): the N arrival problems, earliest first until one is feasible (`_search`); if
+    none is, the hull NLP."""
     pb, N = policy.problem, policy.N
     lo, hi, arr, acost = _arrival_batch(policy, x, u_guess)
-    res = solve_reach(pb, N, jnp.asarray(x), lo, hi, arr, jnp.asarray(u_guess),
-                      iters=policy.lm_iters, tol=policy.tol)
-    feas = np.asarray(res.feasible)
-    if feas.any():
-        a = int(np.argmax(feas))           # the earliest feasible arrival: cost a + 1 - 1
-        u = _rest_after(np.asarray(res.u[a]), a + 1)
+    guess = np.broadcast_to(np.asarray(u_guess, float), (N, N, pb.m))
+    a, u, solved, _ = _search(policy, x, lo, hi, arr, guess, acost, np.ones(N, bool))
+    if a >= 0:                             # the earliest feasible arrival: cost a + 1
+        u = _rest_after(u, a + 1)
         nxt = np.concatenate([u[1:], np.zeros((1, pb.m))])
-        return Plan(True, u, float(a + 1), "arrival", nxt, N, f"arrival at step {a + 1}", N)
+        return Plan(True, u, float(a + 1), "arrival", nxt, solved, f"arrival at step {a + 1}",
+                    N)
     data = compact(ss)
     keep = lower_hull_indices(data.points, data.values) if policy.prune else \
         np.arange(data.points.shape[0])
@@ -293,8 +295,7 @@ class TVIterationResult(NamedTuple):
 def run_tv_iteration(policy: TVLMPC, memory: Memory,
                      max_steps: int | None = None) -> TVIterationResult:
     """One closed loop (5.14)/(5.17) from x_S with the safe set of the stored iterations, on
-    `rollouts.host_rollout` (the controller state: the warm start of the inputs and the last
-    plan's cost, the MI LMPC's bound)."""
+    `rollouts.host_rollout` (the controller state: the warm start of the inputs)."""
     pb, N = policy.problem, policy.N
     t_star = int(best_time(memory))
     J = memory.capacity[0]
@@ -307,22 +308,21 @@ def run_tv_iteration(policy: TVLMPC, memory: Memory,
     k = min(N, L - 1)
     u_guess[:k] = np.asarray(memory.u)[best, :k]
 
-    def step(state, x, t):          # state: (warm start [N, m], the last plan's cost)
-        u_guess, last_cost = state
+    def step(u_guess, x, t):        # the controller state: the warm start [N, m]
         ss = tv_safe_set(memory, t + N, policy.P, n_its, pb.goal)
         if policy.relaxed:
             plan = relaxed_step(policy, ss, x, u_guess)
         else:
             seg = segment_inputs(memory, ss, N) if policy.segment_warm_start else None
-            plan = mixed_integer_step(policy, ss, x, u_guess, seg, last_cost - 1.0)
+            plan = mixed_integer_step(policy, ss, x, u_guess, seg)
         info = StepRecord(plan.cost, plan.kind, plan.problems, plan.detail, plan.candidates)
         if not plan.feasible:
-            return None, state, info
-        return plan.u[0], (plan.next_guess, plan.cost), info
+            return None, u_guess, info
+        return plan.u[0], plan.next_guess, info
 
     r = host_rollout(lambda x, u, t: pb.step_np(x, u), step, np.asarray(pb.x_start, float),
                      max_steps, lambda x: in_goal_host(pb.goal, x),
-                     (u_guess, np.inf), m=pb.m)
+                     u_guess, m=pb.m)
     ok, message = True, "reached the goal"
     if r.stop == "max_steps":
         ok, message = False, (f"not in the goal after {r.length} steps (T* = {t_star}: "

@@ -72,7 +72,7 @@ def test_new_matrices_are_solved_in_one_call_and_a_repeat_sets_up_the_model():
     the persistent model, warm-started from the first answer's working set."""
     rng = np.random.default_rng(7)
     session = DAQP().session()
-    for k in range(4):
+    for _ in range(4):
         P, q, A, l, u = random_qp(rng)
         res = session.solve(P, q, A, l, u)
         ref = solve_qp(P, q, A, l, u, backend="clarabel")

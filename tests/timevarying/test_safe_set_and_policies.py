@@ -150,15 +150,13 @@ def test_reach_respects_the_obstacle():
 
 
 def test_mixed_integer_step_solves_only_unmasked_candidates():
-    """(5.12) on a batch without the masked slots of SS_{t+N,P}^{j-1,l}: the same argmin,
-    cost and inputs as solving every slot (masked ones included) and masking the costs."""
+    """(5.12) by the cost-ordered search, without the masked slots of SS_{t+N,P}^{j-1,l}: the
+    same argmin (lowest index among equal costs), cost and inputs as solving every slot
+    (masked ones included) in one batch and masking the costs; with lm_batch = 1 exactly the
+    valid candidates up to the chosen one in (cost, index) order are solved, and any
+    lm_batch gives the same plan."""
     from jlmpc.timevarying import TVLMPC, mixed_integer_step
-    from jlmpc.timevarying.policies import _batch_rows
 
-    idx, rows = _batch_rows(np.array([True, False, True, True, False, False]))
-    assert idx.tolist() == [0, 2, 3] and rows.tolist() == [0, 2, 3, 0, 0, 0]   # min 8, cap 6
-    idx, rows = _batch_rows(np.r_[np.ones(9, bool), np.zeros(40, bool)])
-    assert len(rows) == 16 and set(rows[9:]) == {0}
     p = dataclasses.replace(dubins_obstacle(), reachable=None)    # every candidate solved
     x, u = dubins_first_trajectory(p)
     mem = add_iteration(empty_memory(3, len(x), p.n, p.m), indicator_cost(p.goal), x, u)
@@ -171,27 +169,30 @@ def test_mixed_integer_step_solves_only_unmasked_candidates():
         assert 0 < mask.sum() <= 8
         guess = np.asarray(u[t:t + N]) if t + N <= len(u) else np.zeros((N, p.m))
         plan = mixed_integer_step(pol, ss, x[t], guess)
-        assert plan.problems == plan.candidates == N + int(mask.sum())
         lo = jnp.concatenate([jnp.broadcast_to(p.goal.lo, (N, p.n)), ss.points])
         hi = jnp.concatenate([jnp.broadcast_to(p.goal.hi, (N, p.n)), ss.points])
         arr = jnp.concatenate([jnp.arange(1, N + 1), jnp.full((len(mask),), N)])
         r = solve_reach(p, N, jnp.asarray(x[t]), lo, hi, arr, jnp.asarray(guess))
         cost = np.r_[np.arange(1, N + 1), N + np.asarray(ss.values)]
-        c = np.where(np.asarray(r.feasible) & np.r_[np.ones(N, bool), mask], cost, np.inf)
+        valid = np.r_[np.ones(N, bool), mask]
+        c = np.where(np.asarray(r.feasible) & valid, cost, np.inf)
         b = int(np.argmin(c))
         assert plan.feasible and plan.cost == c[b] and plan.detail == f"{plan.kind} {b}"
         want = np.asarray(r.u[b]) if b >= N else np.where(np.arange(N)[:, None] <= b,
                                                           np.asarray(r.u[b]), 0.0)
         np.testing.assert_allclose(plan.u, want, rtol=0, atol=1e-12)
-        # a cost bound (Theorems 11-13: J(x_{t-1}) - 1) solves the cheaper candidates first:
-        # the same plan whether the bound is tight, above, or below every feasible cost
-        for bound in (c[b], c[b] + 3.0, c[b] - 0.5, -np.inf):
-            pb_ = mixed_integer_step(pol, ss, x[t], guess, cost_bound=bound)
-            assert (pb_.cost, pb_.detail) == (plan.cost, plan.detail)
-            np.testing.assert_array_equal(pb_.u, plan.u)
-            # below the optimum: the cheaper ones (all infeasible) and then the rest
-            assert pb_.problems == plan.problems if bound < c[b] else \
-                pb_.problems <= plan.problems
+        rank = np.lexsort((np.arange(len(cost)), cost))          # (cost, index) order
+        before = rank[valid[rank]]
+        assert plan.problems == int(np.flatnonzero(before == b)[0]) + 1
+        assert plan.candidates == N + int(mask.sum())
+        for batch in (3, 64):
+            other = mixed_integer_step(dataclasses.replace(pol, lm_batch=batch), ss, x[t],
+                                       guess)
+            assert (other.cost, other.detail) == (plan.cost, plan.detail)
+            np.testing.assert_allclose(other.u, plan.u, rtol=0, atol=1e-12)
+            assert plan.problems <= other.problems <= plan.candidates
+    with pytest.raises(ValueError, match="'lm_batch'"):
+        TVLMPC(p, N=6, lm_batch=0)
 
 
 def test_reachability_bound_leaves_the_mixed_integer_step_unchanged():
