@@ -57,8 +57,11 @@ def add_arguments(parser):
                         help="iterations used by the local safe set (thesis: 2)")
     parser.add_argument("--first-steps", type=positive_int, default=39,
                         help="length of the hand-made first feasible trajectory (thesis: 39)")
-    parser.add_argument("--batch-size", type=positive_int, default=4,
-                        help="terminal candidates solved per batched SQP (0: all at once)")
+    parser.add_argument("--batch-size", type=positive_int, default=1,
+                        help="terminal candidates solved per batched SQP, cheapest first until "
+                             "one is feasible (default 1, as LocalLMPC's: the first candidate "
+                             "is feasible at almost every step, so a batch of 4 solved 4.0 "
+                             "FTOCPs a step for the same plans; 0: all at once)")
     parser.add_argument("--backend", default="daqp", choices=["daqp", "clarabel", "osqp"],
                         help="QP backend of the SQP (daqp: DAQP for the normal QP, Clarabel "
                              "for the elastic one; docs/NLP.md)")
