@@ -62,6 +62,13 @@ class DAQPSettings:
         return dict(self.__dict__)
 
 
+def _sense(eq, lam=None) -> np.ndarray:
+    """DAQP's constraint senses: the equality rows (5), and with the duals `lam` of an answer
+    its working set (rows active at the upper (1) or lower (3) bound); else 0."""
+    rest = 0 if lam is None else np.where(lam > 0, 1, np.where(lam < 0, 3, 0))
+    return np.where(eq, _EQUALITY, rest).astype(np.intc)
+
+
 def _dense(M, copy: bool = True) -> np.ndarray:
     """A C-ordered, writable float64 array of M (dense or sparse; DAQP's buffers must be
     writable, though it does not write them); `copy=False`: M itself where it is one."""
@@ -113,21 +120,11 @@ class DAQPSession:
         self._lam = np.asarray(info["lam"]) if flag > 0 else None   # > 0: a solution
         return x, flag, info
 
-    def _warm_sense(self):
-        """The working set of the last one-shot answer (equalities; rows active at the upper
-        (1) or lower (3) bound), or None."""
-        if self._lam is None:
-            return None
-        lam = self._lam
-        return np.where(self._eq, _EQUALITY,
-                        np.where(lam > 0, 1, np.where(lam < 0, 3, 0))).astype(np.intc)
-
     def _set_up(self, q, bl, bu, warm_start: bool):
         """A persistent model of the current P and A (`_P`, `_Ad`); None if DAQP refuses it."""
         self._P = self._P.copy()             # the model's own P (the objective below)
-        cold = np.where(self._eq, _EQUALITY, 0).astype(np.intc)
-        warm = self._warm_sense() if warm_start else None
-        sense = cold if warm is None else warm
+        cold = _sense(self._eq)
+        sense = _sense(self._eq, self._lam) if warm_start and self._lam is not None else cold
         model = daqp.Model()                 # (P = 0: DAQP regularises, eps_prox < 0)
         model.settings = self._kw
         flag, _ = model.setup(self._P, q, self._Ad.copy(), bu, bl, sense)
@@ -154,7 +151,7 @@ class DAQPSession:
             self._P = _dense(P, copy=False)
             self._Ad = self._values(A, pending[1]) if values else _dense(A, copy=False)
             self._P_in, self._A_in, self._eq = P, A, eq
-            x, flag, info = self._one_shot(q, bl, bu, np.where(eq, _EQUALITY, 0).astype(np.intc))
+            x, flag, info = self._one_shot(q, bl, bu, _sense(eq))
         else:
             if values:
                 self._Ad = self._values(A, pending[1])
@@ -171,7 +168,7 @@ class DAQPSession:
                 if not (np.array_equal(bl, self._last[1]) and np.array_equal(bu, self._last[2])):
                     kw["blower"], kw["bupper"] = bl, bu
                 if not warm_start:
-                    kw["sense"] = np.where(eq, _EQUALITY, 0).astype(np.intc)
+                    kw["sense"] = _sense(eq)
                 if kw:
                     self._model.update(**kw)
             x, _, flag, info = self._model.solve()
