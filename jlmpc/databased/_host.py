@@ -45,6 +45,8 @@ from jlmpc.solvers import (
 def _bound(v):
     """jlmpc's bounds (|v| >= INF: none) as DAQP's (+-1e30)."""
     v = np.asarray(v, np.float64)
+    if np.abs(v).max() < INF:                   # all finite bounds (and no NaN): as they are
+        return v
     return np.where(v >= INF, DAQP_INF, np.where(v <= -INF, -DAQP_INF, v))
 
 
@@ -65,6 +67,7 @@ class _DualModel:
         self.A = np.ascontiguousarray(A, np.float64)
         self.lo, self.hi = _bound(lo), _bound(hi)
         self.f = np.zeros(self.A.shape[1])
+        self.f[-1] = -1.0                           # the dual's cost -(x, 1): x set per solve
         self.settings, self.second, self.retry = settings.as_dict(), second, retry
         self.cold_restarts = self.fallbacks = 0
         self._setup()
@@ -92,16 +95,15 @@ class _DualModel:
             # dual (x outside the hull) was seen to stop SOLVED with sum lam = 0.97 and
             # |x - sum lam x_k| = 0.38: such an answer is a NUMERICAL_ERROR (retried cold,
             # then by the second solver), never a usable step
-            err = np.max(np.abs(self.A.T @ np.asarray(info["lam"]) + self.f))
-            if not err <= STATIONARITY_RTOL * max(1.0, float(np.max(np.abs(self.f)))):
+            err = float(np.abs(info["lam"] @ self.A + self.f).max())
+            if not err <= STATIONARITY_RTOL * max(1.0, float(np.abs(self.f).max())):
                 status = int(Status.NUMERICAL_ERROR)
         self._cold = status not in (int(Status.SOLVED), int(Status.SOLVED_INACCURATE))
         return z, status, info
 
     def solve(self, x) -> Solution:
         n = len(x)
-        self.f[:n] = -x
-        self.f[n] = -1.0
+        np.negative(x, out=self.f[:n])
         kw = {"f": self.f.copy()}
         if self._dirty:
             kw.update(A=self.A.copy(), bupper=self.hi.copy())
@@ -165,6 +167,7 @@ class HostDataPolicy:
         self.penalty = None if penalty is None else np.asarray(penalty, np.float64)
         P, self._A, self._l, self._u = envelope_lp(self.data, self.penalty)
         self._finite = bool(all(np.isfinite(v).all() for v in self.data[:3]))
+        self._all = bool(self.data.mask.all())
         direct = _direct(solver)
         if direct is not None:
             self._model = _DualModel(self._A, self._l, self._u, *direct)
@@ -186,9 +189,12 @@ class HostDataPolicy:
         """Steps whose warm-started DAQP solve failed and were solved again cold."""
         return 0 if self._model is None else self._model.cold_restarts
 
-    def set_data(self, data: PolicyData) -> None:
-        """New samples (same K and n): their values go to the persistent solver."""
-        x, u, cost, mask = (np.asarray(v) for v in data)
+    def set_data(self, data: PolicyData, finite: bool = False) -> None:
+        """New samples (same K and n): their values go to the persistent solver. finite=True:
+        the caller has checked that they are finite (e.g. once for all the data they are
+        selected from; the check is skipped); otherwise non-finite samples make every step
+        INVALID_INPUT."""
+        x, u, cost, mask = (v if isinstance(v, np.ndarray) else np.asarray(v) for v in data)
         if x.shape != self.data.x.shape or u.shape != self.data.u.shape:
             raise ValueError(f"HostDataPolicy.set_data: argument 'data' must hold "
                              f"{self.data.x.shape[0]} samples of states {self.data.x.shape[1:]}"
@@ -196,9 +202,10 @@ class HostDataPolicy:
                              f"{u.shape}")
         K, n = x.shape
         self.data = PolicyData(x, u, cost, mask)
-        self._finite = bool(np.isfinite(x).all() and np.isfinite(u).all()
-                            and np.isfinite(cost).all())
-        J = cost if mask.all() else np.where(mask, cost, INF)
+        self._finite = finite or bool(np.isfinite(x).all() and np.isfinite(u).all()
+                                      and np.isfinite(cost).all())
+        self._all = bool(mask.all())
+        J = cost if self._all else np.where(mask, cost, INF)
         if self._model is not None:
             self._model.rows(x, J)
             return
@@ -220,7 +227,7 @@ class HostDataPolicy:
         if sol.status not in (int(Status.SOLVED), int(Status.SOLVED_INACCURATE)):
             return _step(self.data, x, sol, self.penalty is not None)
         K = self.data.size
-        lam = sol.y[:K] if self.data.mask.all() else np.where(self.data.mask, sol.y[:K], 0.0)
+        lam = sol.y[:K] if self._all else np.where(self.data.mask, sol.y[:K], 0.0)
         value = -sol.obj if self.penalty is not None else lam @ self.data.cost    # `_step`
         return DataStep(lam @ self.data.u, value, lam, np.int32(sol.status),
                         np.abs(x - lam @ self.data.x).max())

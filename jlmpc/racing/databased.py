@@ -15,6 +15,7 @@ PRIMAL_INFEASIBLE): the racing loop then takes the LMPC's step (counted).
 from __future__ import annotations
 
 import time
+from bisect import bisect_left
 from dataclasses import dataclass
 
 import numpy as np
@@ -137,6 +138,8 @@ class DataBasedRacer:
         states, inputs, cost = (np.stack([lap[k] for lap in laps]) for k in range(3))
         length_ = np.asarray([lap[3] for lap in laps])
         self._stack = (states, inputs, cost, length_)
+        self._finite = bool(np.isfinite(states).all() and np.isfinite(inputs).all()
+                            and np.isfinite(cost).all())     # of every selection from them
         # the flat arrays of the selection, made once per lap
         I, T, n = states.shape
         offset_ = T * np.arange(I)[:, None]
@@ -151,42 +154,52 @@ class DataBasedRacer:
         monotone = all(np.all(np.diff(s_lap[i, : length_[i]]) > 0) for i in range(I))
         self._s = None
         if w[4] > 0 and monotone and length_.min() >= 2 * K:
-            s_pad = np.concatenate([np.full((I, 1), -np.inf), s_lap, np.full((I, 1), np.inf)],
-                                   axis=1)                # s_pad[:, t + 1] = s_t
-            self._s = (s_lap, s_pad.ravel(), (T + 2) * np.arange(I)[:, None],
-                       length_[:, None] - 2 * K, np.arange(2 * K)[None, :], offset_,
-                       np.arange(I)[:, None], w + 1e-9, np.ones(I * K, bool))
+            # per lap, as Python lists (a step's bisections and bounds are ~20 scalar look-ups,
+            # cheaper than NumPy calls on arrays this small): s_t of the valid states, and
+            # s_pad[t + 1] = s_t with -inf / +inf beyond both ends
+            s_list = [s_lap[i, : length_[i]].tolist() for i in range(I)]
+            s_pad = [[-np.inf] + s + [np.inf] for s in s_list]
+            self._s = (s_list, s_pad, [int(n) - 2 * K for n in length_],
+                       np.arange(2 * K)[None, :] + offset_, np.arange(I)[:, None], w + 1e-9,
+                       float(w[4]), np.ones(I * K, bool))
 
     def select(self, x_loc) -> PolicyData:
         """K^j(x) (10.11) over the stacked laps: the samples of `local_data_host` (tested: the
         same set per lap), found in a certified window of 2K states per lap (`start_lap`)."""
+        flat, mask = self._select(x_loc)
+        return self._take(flat, mask)
+
+    def _select(self, x_loc):
+        """K^j(x) as (flat indices [I * K], mask [I * K])."""
         if self._s is None:
-            return self._take(*local_indices_host(x_loc, self._stack[0], self._stack[3],
-                                                  self.config.points, self.config.weight))
-        S, U, C = self._flat
-        s_lap, s_pad, row, last, window, offset, laps, w, mask = self._s
+            return local_indices_host(x_loc, self._stack[0], self._stack[3], self.config.points,
+                                      self.config.weight)
+        s_list, s_pad, last, window, laps, w, w_s, mask = self._s
         K = window.shape[1] // 2
-        s = x_loc[4]
-        p = np.count_nonzero(s_lap < s, axis=1)[:, None]            # insertion points [I, 1]
-        start = np.minimum(np.maximum(p - K, 0), last)               # [I, 1]
-        cand = (start + window + offset).ravel()                     # [I * 2K] flat indices
-        diff = S[cand] - x_loc
-        d = ((diff * diff) @ w).reshape(len(start), 2 * K)
+        s = float(x_loc[4])
+        start, gap = [], []
+        for sl, sp, hi in zip(s_list, s_pad, last):
+            a = min(max(bisect_left(sl, s) - K, 0), hi)   # p - K, p = #{t: s_t < s}
+            start.append(a)
+            gap.append(min(s - sp[a], sp[a + 2 * K + 1] - s))  # to s_{a-1}, s_{a+2K}: outside
+        cand = window + np.array(start)[:, None]                   # [I, 2K] flat indices
+        diff = self._flat[0][cand] - x_loc
+        d = (diff * diff) @ w                                        # [I, 2K]
         pick = np.argpartition(d, K - 1, axis=1)[:, :K]              # [I, K]
-        dk = d[laps, pick].max(axis=1)
-        below = s - s_pad[row[:, 0] + start[:, 0]]                   # s - s_{start-1}
-        above = s_pad[row[:, 0] + start[:, 0] + 2 * K + 1] - s       # s_{start+2K} - s
-        if not np.all(w[4] * np.minimum(below, above) ** 2 > dk):
-            return self._take(*local_indices_host(x_loc, self._stack[0], self._stack[3], K,
-                                                  self.config.weight))
-        return self._take(cand.reshape(-1, 2 * K)[laps, pick].ravel(), mask)
+        # certified: every state outside the window is farther in s alone than the K-th
+        # nearest inside it; else the full selection
+        for g, dk in zip(gap, d[laps, pick].max(axis=1).tolist()):
+            if not w_s * g * g > dk:
+                return local_indices_host(x_loc, self._stack[0], self._stack[3], K,
+                                          self.config.weight)
+        return cand[laps, pick].ravel(), mask
 
     def _take(self, flat, mask) -> PolicyData:
         """The samples at flat indices [I * K] of the stacked laps (masked ones zeroed, as
         `local_data_host`); remembered for `plan`."""
         S, U, C = self._flat
         self._selected = (flat, mask)
-        if mask.all():
+        if (self._s is not None and mask is self._s[-1]) or mask.all():
             return PolicyData(S[flat], U[flat], C[flat], mask)
         m = mask.astype(float)
         return PolicyData(S[flat] * m[:, None], U[flat] * m[:, None], C[flat] * m, mask)
@@ -219,7 +232,7 @@ class DataBasedRacer:
         t0 = time.perf_counter()
         data = self.select(x_loc)
         t1 = time.perf_counter()
-        self._policy.set_data(data)
+        self._policy.set_data(data, finite=self._finite)
         s = self._policy(x_loc)
         self._last = (data, s)
         return s, t1 - t0, time.perf_counter() - t1

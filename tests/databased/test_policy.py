@@ -209,6 +209,24 @@ def test_bad_arguments_are_named_errors(data):
                                  np.ones(3, bool)))
 
 
+def test_non_finite_samples_make_the_step_invalid_input(data):
+    """set_data checks the samples it is given (unless the caller vouches for them with
+    finite=True): a NaN sample gives INVALID_INPUT, never a solved step; finite samples set
+    again give the original policy's step."""
+    host = HostDataPolicy(data)
+    clean = PolicyData(*(np.asarray(v) for v in data))
+    x = np.asarray(clean.x)[np.flatnonzero(clean.mask)[:2]].mean(0)   # inside the hull
+    ref = host(x)
+    assert usable(ref.status)
+    bad = clean._replace(u=np.where(np.arange(clean.size)[:, None] == 1, np.nan, clean.u))
+    host.set_data(bad)
+    s = host(x)
+    assert int(s.status) == Status.INVALID_INPUT and np.isnan(s.u).all()
+    host.set_data(clean, finite=True)
+    s = host(x)
+    assert int(s.status) == int(ref.status) and float(s.value) == pytest.approx(ref.value)
+
+
 def test_precomputed_envelope_equals_the_lp(problem, data):
     """The facets of the lifted data give (10.8)'s value and an optimal input: against Clarabel
     on the primal LP; Proposition 1 through the envelope; outside CS^M is infeasible."""
