@@ -12,7 +12,7 @@
    precomputed facets of the lifted data (`envelope_policy`), in evaluations per second at
    each `--batch` size, on the default JAX device (run it on a GPU machine for the GPU row).
 
-    python -m experiments.bench.databased_step [--laps 8] [--batch 1000 10000]
+    python -m experiments.bench.databased_step [--laps 8] [--passes 5] [--batch 1000 10000]
         [--no-racing] [--out results/bench/databased_step.json]
 """
 
@@ -24,11 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
+from experiments._args import positive_int
 from experiments._output import write_json
 from experiments.bench._machine import machine, timing_stats
 
 
-def racing(laps: int, track_name: str) -> dict:
+def racing(laps: int, track_name: str, passes: int = 5) -> dict:
     import jax
 
     from experiments.bench.racing_step import record_steps
@@ -46,25 +47,25 @@ def racing(laps: int, track_name: str) -> dict:
     states = [d for d in rec if d.x[4] >= 0][-(res.lap_starts[j + 1] - res.lap_starts[j]):]
     ctrl = RacingLMPC(cfg, track)
     ctrl.solve(states[0])
-    t_lmpc = []
-    for d in states:
-        t0 = time.perf_counter()
-        ctrl.solve(d)
-        t_lmpc.append(time.perf_counter() - t0)
     racer = DataBasedRacer(dcfg)
     racer.start_lap(res.states, res.inputs, res.lap_starts, j, float(track.length), 256)
     racer.step(states[0].x)
-    t_data, t_sel, t_lp, inside = [], [], [], 0
-    for d in states:
-        t0 = time.perf_counter()
-        s, a, b = racer.step(d.x)
-        t_data.append(time.perf_counter() - t0)
-        t_sel.append(a)
-        t_lp.append(b)
-        inside += int(float(s.residual) <= dcfg.max_residual)
+    t_lmpc, t_data, t_sel, t_lp, inside = [], [], [], [], 0
+    for k in range(passes):          # the two controllers' passes alternate: the same minutes
+        for d in states:
+            t0 = time.perf_counter()
+            ctrl.solve(d)
+            t_lmpc.append(time.perf_counter() - t0)
+        for d in states:
+            t0 = time.perf_counter()
+            s, a, b = racer.step(d.x)
+            t_data.append(time.perf_counter() - t0)
+            t_sel.append(a)
+            t_lp.append(b)
+            inside += int(k == 0 and float(s.residual) <= dcfg.max_residual)
     jax.block_until_ready(0)
     lm, db = timing_stats(t_lmpc), timing_stats(t_data)
-    return {"track": track_name, "replayed_states": len(states), "lap": j,
+    return {"track": track_name, "replayed_states": len(states), "lap": j, "passes": passes,
             "lmpc_step": lm, "data_based_step": db,
             "data_based_select": timing_stats(t_sel), "data_based_lp": timing_stats(t_lp),
             "states_within_max_residual": inside,
@@ -167,6 +168,8 @@ def main(argv=None) -> dict:
     p.add_argument("--laps", type=int, default=8, help="LMPC laps recorded (>= 7)")
     p.add_argument("--track", default="oval", choices=("oval", "l_shape"))
     p.add_argument("--batch", type=int, nargs="+", default=[1000, 10000])
+    p.add_argument("--passes", type=positive_int, default=5, help="replays of the racing lap through "
+                   "each controller (alternating); the step times are over all of them")
     p.add_argument("--no-racing", action="store_true", help="the double integrator only "
                    "(e.g. on a GPU machine without the racing stack)")
     p.add_argument("--float32", action="store_true")
@@ -184,7 +187,7 @@ def main(argv=None) -> dict:
                                  if k != "batched"}, flush=True)
     write_json(args.out, out)
     if not args.no_racing:
-        out["racing"] = racing(args.laps, args.track)
+        out["racing"] = racing(args.laps, args.track, args.passes)
         r = out["racing"]
         print(f"racing: LMPC step median {r['lmpc_step']['median_ms']:.3f} ms, data-based "
               f"{r['data_based_step']['median_ms']:.3f} ms: ratio "
