@@ -74,8 +74,9 @@ def add_arguments(parser):
     parser.add_argument("--progress", type=nonneg_float, default=PROGRESS,
                         help="progress * sum_k |x_k - x_F|^2: a lexicographic tie-breaker "
                              "among the chosen candidate's equal-cost feasible plans (default "
-                             f"{PROGRESS:g}: the thesis' 16 steps; 0: the plain FTOCP (4.21), "
-                             "17 steps; docs/NLP.md)")
+                             f"{PROGRESS:g}: the thesis' 16 steps with every QP backend; 0: the "
+                             "plain FTOCP (4.21): 16 with --backend daqp, 17 with clarabel; "
+                             "docs/NLP.md)")
     parser.add_argument("--norm", type=positive_float, default=2,
                         help="norm of the nearest-neighbour search (4.9) (thesis: 2)")
     parser.add_argument("--goal-tol", type=positive_float, default=1e-6,
