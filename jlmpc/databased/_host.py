@@ -65,7 +65,7 @@ class _DualModel:
 
     def __init__(self, A, lo, hi, settings, second, retry):
         self.A = np.ascontiguousarray(A, np.float64)
-        self.lo, self.hi = _bound(lo), _bound(hi)
+        self.lo, self.hi = _bound(lo).copy(), _bound(hi).copy()    # own copies: `rows` writes hi
         self.f = np.zeros(self.A.shape[1])
         self.f[-1] = -1.0                           # the dual's cost -(x, 1): x set per solve
         self.settings, self.second, self.retry = settings.as_dict(), second, retry
