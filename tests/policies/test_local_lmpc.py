@@ -208,6 +208,30 @@ def test_reachability_pruning_keeps_the_step():
     assert u is None and info.solved == 0
 
 
+def test_applied_input_is_in_U_when_the_plan_is_not(monkeypatch):
+    """A QP backend with a tolerance (OSQP) can leave the plan's inputs up to its eps outside
+    the box (seen: a = 1 + 9.2e-6 from the progress re-solve, which failed the closed loop's
+    check): the applied input is the plan's first input projected onto U; the plan itself is
+    reported as solved."""
+    task = _task(progress=1e-2)
+    x0, u0 = _slow_feasible(task)
+    mem = add_iteration(empty_memory(2, 60, 3, 2), task.cost, x0, u0)
+    pol = LocalLMPC(task, N=6, K=10, num_iterations=2, batch_size=1)
+    refine = LocalLMPC._refine
+    over = np.array([task.u_ub[0] + 1e-5, task.u_lb[1] - 1e-5])
+
+    def outside(self, *args):
+        xp, up, its = refine(self, *args)
+        up = np.array(up)
+        up[0] = over
+        return xp, up, its
+
+    monkeypatch.setattr(LocalLMPC, "_refine", outside)
+    u, _, info = pol.step(pol.init(mem), np.zeros(3))
+    np.testing.assert_array_equal(u, [task.u_ub[0], task.u_lb[1]])
+    np.testing.assert_array_equal(info.u_plan[0], over)
+
+
 def test_trajectory_violation_names_the_first_violated_step():
     task = _task()
     x, u = dubins_first_trajectory(39)
