@@ -43,7 +43,8 @@ from jlmpc.solvers import (
 
 
 def _bound(v):
-    """jlmpc's bounds (|v| >= INF: none) as DAQP's (+-1e30)."""
+    """jlmpc's bounds (|v| >= INF: none) as DAQP's (+-1e30); v itself where all are finite
+    (copy before writing into the result)."""
     v = np.asarray(v, np.float64)
     if np.abs(v).max() < INF:                   # all finite bounds (and no NaN): as they are
         return v
@@ -65,7 +66,7 @@ class _DualModel:
 
     def __init__(self, A, lo, hi, settings, second, retry):
         self.A = np.ascontiguousarray(A, np.float64)
-        self.lo, self.hi = _bound(lo).copy(), _bound(hi).copy()    # own copies: `rows` writes hi
+        self.lo, self.hi = _bound(lo).copy(), _bound(hi).copy()    # `rows` writes hi
         self.f = np.zeros(self.A.shape[1])
         self.f[-1] = -1.0                           # the dual's cost -(x, 1): x set per solve
         self.settings, self.second, self.retry = settings.as_dict(), second, retry

@@ -335,9 +335,9 @@ class LocalLMPC:
             sqp_its += its
             seconds = time.perf_counter() - start
         state = self._advance(state, c, xp, up)._replace(last_cost=cost)
-        # the applied input in U exactly: a QP backend with a tolerance (OSQP) leaves the plan's
-        # inputs up to its eps outside the box (seen: a = 1 + 9.2e-6 from the progress
-        # re-solve), which the closed loop's check (1e-7) rejects; as the time-varying LMPC's
+        # the applied input in U exactly, as the time-varying LMPC's: a QP backend with a
+        # tolerance (OSQP) leaves the plan's inputs up to its eps outside the box (seen:
+        # a = 1 + 9.2e-6 from the progress re-solve), which the closed loop's check rejects
         u0 = np.clip(up[0], self.task.u_lb, self.task.u_ub)
         return u0, state, StepInfo(cost, xp, up, c.iteration,
                                       c.time if c.arrival == 0 else -1, c.arrival, solved,
