@@ -23,6 +23,13 @@
 #   ipm_parts      issue 14: an interior-point iteration's operations timed alone, B = 256, 1024
 #   ch6_variants   the batched engine of ch6_it10 alone with IPMSettings(inverse_factor=True),
 #                  with refine_iters=2 (the default until 2026-12-17, now 1) and with compact=True
+#   warp_a         issue 19, first of two calls on one warm machine: keeps the first half of
+#                  the MJX-Warp bundle (carry .gpu-warp-a) in /tmp/jlmpc-warp; see car_impls
+#   car_impls      issue 19, the second call (carry .gpu-warp-b): joins the halves, unpacks
+#                  warp-lang 1.18.0 (without warp-clang, CPU-only) and the MuJoCo / Brax wheels,
+#                  then runs car_env_impls.py (MJX's jax vs warp implementations, B = 1e4, 1e5)
+#                  and car_env.py (the Brax env on MJX-JAX) in the same call. The bundle is
+#                  116 MB, over the 64 MiB one call carries, hence the two calls
 #   ch6            issue 14: one iteration at iteration 10's data (carry .gpu-data: written by
 #                  experiments/bench/ch6_iteration.py --save-data), jax vs 16 host processes
 #                  vs serial OSQP; then the whole `jlmpc run ch6-exploration` (executor auto)
@@ -111,6 +118,25 @@ for j in "$@"; do
     ch6_full)   # the whole `jlmpc run ch6-exploration` alone
         job ch6_full 400 python3 -m experiments.cli run ch6-exploration \
             --out "$OUT/ch6-exploration" ;;
+    warp_a)
+        mkdir -p /tmp/jlmpc-warp && cp .gpu-warp-a/bundle.part00 /tmp/jlmpc-warp/ \
+            && ls -la /tmp/jlmpc-warp ;;
+    car_impls)
+        W=/tmp/jlmpc-warp
+        if [ -f $W/bundle.part00 ] && [ -f .gpu-warp-b/bundle.part01 ]; then
+            mkdir -p $W/bundle && cat $W/bundle.part00 .gpu-warp-b/bundle.part01 | xz -d \
+                | tar -x -C $W/bundle && python3 -m pip install -q --no-index --no-deps \
+                --no-compile --target $W/site $W/bundle/*.whl || echo "bundle install failed"
+            PYTHONPATH=$W/bundle/site:$W/site:$PYTHONPATH job car_impls 300 python3 -m \
+                experiments.bench.car_env_impls --batch-sizes 10000 100000 \
+                --out "$OUT/car_env_impls.json"
+            grep -v -E "overflow|iterations limit|warn_overflow|^Module" "$OUT/car_impls.log" \
+                | tail -n 20
+            PYTHONPATH=$W/bundle/site:$W/site:$PYTHONPATH job car_env 150 python3 -m \
+                experiments.bench.car_env --batch-sizes 10000,100000 --out "$OUT/car_env.json"
+        else
+            echo "car_impls: the first half (job warp_a, an earlier call on this machine) is missing"
+        fi ;;
     databased_f64)
         job databased_f64 150 python3 -m experiments.bench.databased_step --no-racing \
             --batch 10000 100000 1000000 --out "$OUT/databased_f64.json" ;;
