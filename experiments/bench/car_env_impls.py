@@ -38,7 +38,7 @@ def start_states(car, track, batch: int):
 
     from rollouts.envs import car as carm
 
-    f = jnp.float32
+    f = jnp.zeros(()).dtype    # float32 in the benchmark (MJX-Warp), the default elsewhere
     i = jnp.arange(batch, dtype=f) / max(batch, 1)
     x = jnp.stack([0.5 + 2.0 * i, jnp.zeros_like(i), jnp.zeros_like(i), jnp.zeros_like(i),
                    i * track.length, jnp.zeros_like(i)], axis=1)
