@@ -4,8 +4,8 @@
 start states and the same held controls, stepped `--periods` control periods of `--substeps`
 physics steps, vmapped over the batch in one jitted scan. Prints env steps/s (one env step =
 one 0.1 s control period) per implementation and batch size, and "equal physics": the largest
-difference of the chassis' planar state (X, Y, psi, v_x, v_y, w_z) between the two
-implementations after the last period, over the batch.
+and the median difference of the chassis' planar state (X, Y, psi wrapped to [-pi, pi], v_x,
+v_y, w_z) between the two implementations after the last period, over the batch.
 
 MJX-Warp needs `warp-lang` (`pip install -e ".[warp]"`), runs in float32 only, and on a CPU
 compiles its kernels with warp-clang (slow, for checking only). Example:
@@ -151,6 +151,7 @@ def main(argv: list[str] | None = None) -> dict:
             _write(args.out, {**payload, "partial": True})
         if len(finals) == 2:
             d = np.abs(finals["jax"] - finals["warp"])
+            d[:, 2] = np.abs(np.angle(np.exp(1j * (finals["jax"][:, 2] - finals["warp"][:, 2]))))
             names = ["X", "Y", "psi", "v_x", "v_y", "w_z"]
             eq = {"batch_size": b, "max_abs_diff": dict(zip(names, map(float, d.max(0)))),
                   "median_abs_diff": dict(zip(names, map(float, np.median(d, 0))))}
