@@ -29,7 +29,8 @@
 #                  warp-lang 1.18.0 (without warp-clang, CPU-only) and the MuJoCo / Brax wheels,
 #                  then runs car_env_impls.py (MJX's jax vs warp implementations, B = 1e4, 1e5)
 #                  and car_env.py (the Brax env on MJX-JAX) in the same call. The bundle is
-#                  116 MB, over the 64 MiB one call carries, hence the two calls
+#                  116 MB, over the 64 MiB one call carries, hence the two calls (built here by
+#                  experiments/bench/warp_bundle.sh)
 #   ch6            issue 14: one iteration at iteration 10's data (carry .gpu-data: written by
 #                  experiments/bench/ch6_iteration.py --save-data), jax vs 16 host processes
 #                  vs serial OSQP; then the whole `jlmpc run ch6-exploration` (executor auto)
