@@ -27,8 +27,8 @@
 #                  the MJX-Warp bundle (carry .gpu-warp-a) in /tmp/jlmpc-warp; see car_impls
 #   car_impls      issue 19, the second call (carry .gpu-warp-b): joins the halves, unpacks
 #                  warp-lang 1.18.0 (without warp-clang, CPU-only) and the MuJoCo / Brax wheels,
-#                  then runs car_env_impls.py (MJX's jax vs warp implementations, B = 1e4, 1e5)
-#                  and car_env.py (the Brax env on MJX-JAX) in the same call. The bundle is
+#                  then runs car_env_impls.py (MJX's jax vs warp implementations, B = 1e4, 1e5,
+#                  in the same process). The bundle is
 #                  116 MB, over the 64 MiB one call carries, hence the two calls (built here by
 #                  experiments/bench/warp_bundle.sh)
 #   ch6            issue 14: one iteration at iteration 10's data (carry .gpu-data: written by
@@ -129,12 +129,10 @@ for j in "$@"; do
                 | tar -x -C $W/bundle && python3 -m pip install -q --no-index --no-deps \
                 --no-compile --target $W/site $W/bundle/*.whl || echo "bundle install failed"
             PYTHONPATH=$W/bundle/site:$W/site:$PYTHONPATH job car_impls 300 python3 -m \
-                experiments.bench.car_env_impls --batch-sizes 10000 100000 \
+                experiments.bench.car_env_impls --batch-sizes 10000 100000 --repeats 2 \
                 --out "$OUT/car_env_impls.json"
             grep -v -E "overflow|iterations limit|warn_overflow|^Module" "$OUT/car_impls.log" \
                 | tail -n 20
-            PYTHONPATH=$W/bundle/site:$W/site:$PYTHONPATH job car_env 150 python3 -m \
-                experiments.bench.car_env --batch-sizes 10000,100000 --out "$OUT/car_env.json"
         else
             echo "car_impls: the first half (job warp_a, an earlier call on this machine) is missing"
         fi ;;
