@@ -3,8 +3,10 @@
 From lap j on, the input is the convex combination of stored inputs whose stored states
 combine to the current state x (in lap j's curvilinear coordinates), with the least
 time-to-finish: the LP (10.11) over the K = `points` nearest stored states (in the norm D) of
-each of the latest M = `laps` laps (80 multipliers with the thesis' M = 8, K = 10). The
-stored iterations are those of the racing LMPC (Section 9.4), in their own lap's coordinates,
+each of the latest M = `laps` laps (80 multipliers with the thesis' M = 8, K = 10): the
+racing LMPC's laps (Section 9.4) for the first data lap; from the second on, the data laps
+already driven are among the latest M (the thesis builds SS from the last 8 LMPC laps;
+docs/DATABASED.md says why we keep the latest). Each is stored in its own lap's coordinates,
 with the signed cost-to-go T^i - t (steps to the finish line) of Chapter 9; each is extended
 backwards by the last `history` states of the lap before it (s < 0 in its coordinates, cost
 T^i - t > T^i), so that a state just past the finish line still lies between stored states.
