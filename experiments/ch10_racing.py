@@ -80,6 +80,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the QP solver of the LMPC's steps in the data-based laps (default: "
                              "the LMPC laps' warm-started OSQP; clarabel: an interior point, "
                              "independent of the warm start a hand-over resets)")
+    parser.add_argument("--stored", choices=("lmpc", "latest"), default="lmpc",
+                        help="the M laps the data-based policy stores: the last M laps "
+                             "before the data phase (the LMPC's; with --quick the path-following "
+                             "laps too), as Section 10.4.2 builds SS (default), or the latest M "
+                             "laps (from the second data lap on, data laps among them)")
     parser.add_argument("--seed", type=nonneg_int, default=0)
 
 
@@ -238,7 +243,8 @@ def run_track(args, name: str) -> dict:
     lmpc_backend = getattr(args, "lmpc_backend", None)
     spread = tuple(map(float, getattr(args, "max_spread", (np.inf, np.inf))))
     common = dict(laps=args.M, points=args.K, lmpc_plan=lmpc_plan, lmpc_backend=lmpc_backend,
-                  max_spread=None if np.all(np.isinf(spread)) else spread)
+                  max_spread=None if np.all(np.isinf(spread)) else spread,
+                  stored=getattr(args, "stored", "lmpc"))
     variants = {
         "exact LP (10.11)": DataBasedConfig(max_residual=1e-6, **common),
         "relaxed LP": DataBasedConfig(penalty=(args.penalty,) * 6,

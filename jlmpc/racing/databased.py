@@ -3,10 +3,10 @@
 From lap j on, the input is the convex combination of stored inputs whose stored states
 combine to the current state x (in lap j's curvilinear coordinates), with the least
 time-to-finish: the LP (10.11) over the K = `points` nearest stored states (in the norm D) of
-each of the latest M = `laps` laps (80 multipliers with the thesis' M = 8, K = 10): the
-racing LMPC's laps (Section 9.4) for the first data lap; from the second on, the data laps
-already driven are among the latest M (the thesis builds SS from the last 8 LMPC laps;
-docs/DATABASED.md says why we keep the latest). Each is stored in its own lap's coordinates,
+each of M = `laps` stored laps (80 multipliers with the thesis' M = 8, K = 10): by default
+the last M laps of the racing LMPC (Section 9.4), as the thesis builds SS ("the last 8
+trajectories performed by the LMPC"); `stored="latest"` takes the M laps before the current
+one, data laps included (docs/DATABASED.md compares). Each is stored in its own lap's coordinates,
 with the signed cost-to-go T^i - t (steps to the finish line) of Chapter 9; each is extended
 backwards by the last `history` states of the lap before it (s < 0 in its coordinates, cost
 T^i - t > T^i), so that a state just past the finish line still lies between stored states.
@@ -50,7 +50,10 @@ class DataBasedConfig:
     a step that combines inputs farther apart counts as outside the safe set (the LMPC's
     step). Not in the thesis: on a nonlinear plant the combined input reaches the combined
     successor sum lam x_{k+1} only up to a second-order term in that spread (docs/DATABASED.md,
-    "The spread check")."""
+    "The spread check"). stored: which M laps the policy stores: "lmpc" (default) the last M
+    laps driven by the racing LMPC, as Section 10.4.2 builds SS ("the last 8 trajectories
+    performed by the LMPC"); "latest" the M laps before the current one, data laps included
+    from the second data lap on (the default until 2026-12-18; docs/DATABASED.md compares)."""
 
     laps: int = 8
     points: int = 10
@@ -62,8 +65,12 @@ class DataBasedConfig:
     lmpc_plan: str = "lap"
     lmpc_backend: str | None = None
     max_spread: tuple | None = None
+    stored: str = "lmpc"
 
     def __post_init__(self):
+        if self.stored not in ("latest", "lmpc"):
+            raise ValueError(f"DataBasedConfig: argument 'stored' must be 'latest' or 'lmpc', "
+                             f"got {self.stored!r}")
         if self.max_spread is not None:
             ms = np.asarray(self.max_spread, float)
             if ms.shape != (2,) or not np.all(ms >= 0):
@@ -129,14 +136,27 @@ class DataBasedRacer:
                                       backend=config.backend, penalty=config.penalty)
         self._stack = None
 
-    def start_lap(self, x, u, lap_starts, j: int, length: float, t_cap: int) -> None:
-        """Stacks laps j - M .. j - 1 (x [T, 6] unwrapped, u [T-1, 2], j >= M)."""
+    def start_lap(self, x, u, lap_starts, j: int, length: float, t_cap: int,
+                  lap_kind=None) -> None:
+        """Stacks M of the laps before j (x [T, 6] unwrapped, u [T-1, 2]): with
+        `config.stored == "lmpc"` the last M whose `lap_kind` is not "data" (the racing
+        LMPC's; a race shorter than M LMPC laps adds the path-following laps before them,
+        the LMPC's iteration 0 of Chapter 9), with "latest" (or `lap_kind` None: no lap is a
+        data lap) laps j - M .. j - 1."""
         M = self.config.laps
-        if j < M:
+        if self.config.stored == "lmpc" and lap_kind is not None:
+            if len(lap_kind) < j:
+                raise ValueError(f"DataBasedRacer.start_lap: argument 'lap_kind' must name the "
+                                 f"{j} laps before lap {j}, got {len(lap_kind)}")
+            chosen = [i for i in range(j) if lap_kind[i] != "data"][-M:]
+        else:
+            chosen = list(range(j - M, j)) if j >= M else []
+        if len(chosen) < M:
+            which = "" if self.config.stored == "latest" else " that are not data laps"
             raise ValueError(f"DataBasedRacer.start_lap: lap {j} has fewer than {M} stored "
-                             f"laps before it")
+                             f"laps before it{which}")
         laps = [stored_lap(x, u, lap_starts, i, length, t_cap, self.config.history)
-                for i in range(j - M, j)]
+                for i in chosen]
         states, inputs, cost = (np.stack([lap[k] for lap in laps]) for k in range(3))
         length_ = np.asarray([lap[3] for lap in laps])
         self._stack = (states, inputs, cost, length_)

@@ -355,7 +355,8 @@ def race(plant: Callable, track: trk.Track, config: RacingConfig = RacingConfig(
                           model=ctrl.model)      # the same controller but for its QP solver
     lmpc_last = len(lap_kind) < j0 + n_lmpc_laps or lap_kind[-1] == "lmpc"   # plan is current
     for j in range(len(lap_kind), j0 + n_lmpc_laps + n_data_laps):
-        racer.start_lap(hist.x[: hist.n], hist.u[: hist.n - 1], lap_starts, j, L, t_cap)
+        racer.start_lap(hist.x[: hist.n], hist.u[: hist.n - 1], lap_starts, j, L, t_cap,
+                        lap_kind)
         points_used.append(data_config.laps * data_config.points)
         last_data = None                    # (multipliers, selection) of the last data step
         k = 0

@@ -215,3 +215,41 @@ def test_config_checks_max_spread():
         with pytest.raises(ValueError, match="max_spread"):
             DataBasedConfig(max_spread=bad)
     assert DataBasedConfig(max_spread=(0.005, np.inf)).max_spread == (0.005, np.inf)
+
+
+def test_stored_lmpc_stacks_the_last_lmpc_laps_only(race):
+    """DataBasedConfig(stored="lmpc"), the default: Section 10.4.2's SS from the last M LMPC
+    laps, skipping data laps among the latest; "latest" takes the M laps before j."""
+    from jlmpc.racing import DataBasedConfig, DataBasedRacer
+    from jlmpc.racing.databased import stored_lap
+
+    res, last, length, _ = race
+    j = last + 1                                           # the lap about to start
+    kind = list(res.lap_kind)
+    assert len(kind) == j and kind[j - LAPS - 1:] == ["lmpc"] * (LAPS + 1)
+    kind[j - 1] = "data"                                   # pretend lap j - 1 was a data lap
+
+    def stacked(i_laps):
+        laps = [stored_lap(res.states, res.inputs, res.lap_starts, i, length, 256, 20)
+                for i in i_laps]
+        return np.stack([lap[0] for lap in laps])
+
+    latest = DataBasedRacer(DataBasedConfig(laps=LAPS, stored="latest"))
+    latest.start_lap(res.states, res.inputs, res.lap_starts, j, length, 256, kind)
+    np.testing.assert_array_equal(latest._stack[0], stacked(range(j - LAPS, j)))
+    lmpc = DataBasedRacer(DataBasedConfig(laps=LAPS))                  # the default
+    assert lmpc.config.stored == "lmpc"
+    lmpc.start_lap(res.states, res.inputs, res.lap_starts, j, length, 256, kind)
+    np.testing.assert_array_equal(lmpc._stack[0], stacked(range(j - LAPS - 1, j - 1)))
+    lmpc.start_lap(res.states, res.inputs, res.lap_starts, j, length, 256)   # no kinds given
+    np.testing.assert_array_equal(lmpc._stack[0], stacked(range(j - LAPS, j)))
+    with pytest.raises(ValueError, match="lap_kind"):
+        lmpc.start_lap(res.states, res.inputs, res.lap_starts, j, length, 256, kind[:2])
+    kind_path = ["path"] * (j - 2) + ["lmpc", "data"]          # a short race: path laps count
+    lmpc.start_lap(res.states, res.inputs, res.lap_starts, j, length, 256, kind_path)
+    np.testing.assert_array_equal(lmpc._stack[0], stacked(range(j - LAPS - 1, j - 1)))
+    few = ["data"] * len(kind)
+    with pytest.raises(ValueError, match="fewer than 3 stored laps before it that are not data"):
+        lmpc.start_lap(res.states, res.inputs, res.lap_starts, j, length, 256, few)
+    with pytest.raises(ValueError, match="'stored' must be 'latest' or 'lmpc'"):
+        DataBasedConfig(stored="all")
