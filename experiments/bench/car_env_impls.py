@@ -17,17 +17,12 @@ compiles its kernels with warp-clang (slow, for checking only). Example:
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
+from experiments._output import write_json  # after every measurement: a cut run keeps them
+
 IMPLS = ("jax", "warp")
-
-
-def _write(path: Path, payload: dict) -> None:
-    """Written after every measurement, so a run cut short keeps what it measured."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(payload, indent=2) + "\n")
 
 
 def start_states(car, track, batch: int):
@@ -148,7 +143,7 @@ def main(argv: list[str] | None = None) -> dict:
             print(f"{impl:>4s} B={b:>7d}: {row['env_steps_per_s']:12.4g} env steps/s "
                   f"({row['wall_s']:.3f} s for {args.periods} periods; first call {first:.1f} s)",
                   flush=True)
-            _write(args.out, {**payload, "partial": True})
+            write_json(args.out, {**payload, "partial": True})
         if len(finals) == 2:
             d = np.abs(finals["jax"] - finals["warp"])
             d[:, 2] = np.abs(np.angle(np.exp(1j * (finals["jax"][:, 2] - finals["warp"][:, 2]))))
@@ -158,14 +153,14 @@ def main(argv: list[str] | None = None) -> dict:
             payload["equal_physics"].append(eq)
             print(f"      B={b:>7d}: |jax - warp| max " +
                   ", ".join(f"{k} {v:.2e}" for k, v in eq["max_abs_diff"].items()), flush=True)
-        _write(args.out, {**payload, "partial": True})
+        write_json(args.out, {**payload, "partial": True})
     for b in args.batch_sizes:
         r = {row["impl"]: row for row in payload["rows"] if row["batch_size"] == b}
         if len(r) == 2:
             ratio = r["warp"]["env_steps_per_s"] / r["jax"]["env_steps_per_s"]
             payload.setdefault("warp_over_jax", {})[str(b)] = ratio
             print(f"B={b}: warp / jax env steps/s = {ratio:.2f}")
-    _write(args.out, payload)
+    write_json(args.out, payload)
     print(f"wrote {args.out}")
     return payload
 
