@@ -105,7 +105,7 @@ def run(args) -> dict:
     task = dubins_task(args.goal_tol, args.reg, getattr(args, "progress", 0.0))
     x0_traj, u0_traj = dubins_first_trajectory(args.first_steps)
     limit = getattr(args, "elastic_limit", ELASTIC_LIMIT)
-    settings = SQPSettings(max_iter=30, backend=args.backend,
+    settings = SQPSettings(max_iter=30, backend=args.backend, second_order_correction=True,
                            elastic_limit=limit if limit and limit > 0 else None)
     policy = LocalLMPC(task, args.N, args.K, args.num_iterations, settings=settings,
                        batch_size=None if args.batch_size == 0 else args.batch_size,

@@ -168,8 +168,9 @@ def main(argv=None) -> dict:
     p.add_argument("--laps", type=int, default=8, help="LMPC laps recorded (>= 7)")
     p.add_argument("--track", default="oval", choices=("oval", "l_shape"))
     p.add_argument("--batch", type=int, nargs="+", default=[1000, 10000])
-    p.add_argument("--passes", type=positive_int, default=5, help="replays of the racing lap through "
-                   "each controller (alternating); the step times are over all of them")
+    p.add_argument("--passes", type=positive_int, default=5,
+                   help="replays of the racing lap through each controller (alternating); "
+                        "the step times are over all of them")
     p.add_argument("--no-racing", action="store_true", help="the double integrator only "
                    "(e.g. on a GPU machine without the racing stack)")
     p.add_argument("--float32", action="store_true")

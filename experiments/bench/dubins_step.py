@@ -55,7 +55,7 @@ def main(argv=None) -> dict:
 
     task = dubins_task()
     x0, u0 = first_trajectory(39)
-    settings = SQPSettings(max_iter=30, backend=args.backend)
+    settings = SQPSettings(max_iter=30, backend=args.backend, second_order_correction=True)
     N = 6
 
     def learn(batch, record=None):

@@ -34,7 +34,13 @@ import numpy as np
 
 from jlmpc.nlp.ocp import OCP, Bounds, Guess, make_bounds
 from jlmpc.nlp.status import NLPStatus
-from jlmpc.nlp.subproblem import batched_builder, batched_merit, elastic_qp, unpack_qp
+from jlmpc.nlp.subproblem import (
+    batched_builder,
+    batched_merit,
+    elastic_qp,
+    unpack_merit,
+    unpack_qp,
+)
 from jlmpc.solvers import INF, as_solver, usable
 
 #: the host QP backends the SQP solves its subproblems with
@@ -61,6 +67,17 @@ class SQPSettings:
       line_search_steps: step lengths 1, 1/2, ..., 2^-(steps-1).
       infeasible_patience: elastic iterations in a row without progress on the violation
         (relative decrease < 1e-3) with violation > tol_feas before INFEASIBLE.
+      second_order_correction: where the full step fails the line search's test and raised
+        the l1 violation (the Maratos effect: the l1 merit rejecting full steps near curved
+        constraints), try z + d_hat first, d_hat the QP's solution with the linearised
+        constraints' values replaced by c(z + d) - J_c d and g(z + d) - J_g d (Nocedal and
+        Wright, Section 18.3); accepted by the same sufficient-decrease test, else the
+        backtracking along d goes on. One more QP (same matrices) and one more merit call
+        per such iteration; not on elastic iterations. Off by default; on in the local LMPC
+        (`LocalLMPC`) and the MI candidates' progress re-solve (`TVLMPC.progress_sqp`), where
+        the obstacle's curved constraint makes the line search cut the steps (ch4-dubins:
+        1,626 -> 1,019 SQP iterations, ch5-obstacle: 4,494 -> 3,181, the same closed loops);
+        docs/NLP.md says why not in the relaxed LMPC's hull SQP.
       elastic_limit: None (default), or INFEASIBLE after this many elastic iterations in a
         row (inconsistent linearisations every time) with violation > tol_feas, whatever the
         progress: the early verdict for the many infeasible candidates of a minimum-time
@@ -84,6 +101,7 @@ class SQPSettings:
     armijo: float = 1e-4
     line_search_steps: int = 14
     infeasible_patience: int = 3
+    second_order_correction: bool = False
     elastic_limit: int | None = None
     backend: str = "clarabel"
     qp_settings: object = None
@@ -306,6 +324,32 @@ def _qp(session, P, q, A, l, u, valid=None):
     return r if usable(int(r.status)) else None
 
 
+def _correction(session, merit, z, d, P, q, A, l, u, lin, cg, which, ne: int, ni: int,
+                target, alphas, mu, x0j, params, npdt):
+    """The second-order correction (`SQPSettings.second_order_correction`) for the problems
+    `which` [B] whose full step failed: each one's QP again with the constraint rows' bounds
+    -(c(z + d) - J_c d) (equalities) and -(g(z + d) - J_g d) (upper bound of the
+    inequalities), the box rows unchanged; then phi(z + d_hat) for all of them in one merit
+    call. Returns (accepted [B]: phi(z + d_hat) <= target, d_hat [B, nz], max violation at
+    z + d_hat [B])."""
+    B, nz = d.shape
+    d_soc = np.zeros((B, nz))
+    tried = np.zeros(B, bool)
+    for b in np.nonzero(which)[0]:
+        lb, ub = l[b].copy(), u[b].copy()
+        rc = np.einsum("ij,j->i", lin.Jc[b], d[b]) - cg[b, :ne]
+        lb[:ne] = ub[:ne] = rc
+        ub[ne:ne + ni] = np.einsum("ij,j->i", lin.Jg[b], d[b]) - cg[b, ne:ne + ni]
+        r = _qp(session, P[b], q[b], A[b], lb, ub)
+        if r is not None:
+            d_soc[b], tried[b] = r.x, True
+    if not tried.any():
+        return tried, d_soc, np.zeros(B)
+    phi, mviol, _ = unpack_merit(np.asarray(merit(z.astype(npdt), d_soc.astype(npdt), alphas,
+                                                  mu.astype(npdt), x0j, params)), len(alphas))
+    return tried & (phi[:, 0] <= target), d_soc, mviol[:, 0]
+
+
 def _solve(ocp: OCP, x0, params, bounds: Bounds, guess, s: SQPSettings,
            params_batched: bool, num_problems: int | None = None) -> SQPResult:
     start = time.perf_counter()
@@ -402,12 +446,27 @@ def _solve(ocp: OCP, x0, params, bounds: Bounds, guess, s: SQPSettings,
         v1 = np.sum(np.abs(c_lin), axis=1) + np.sum(np.maximum(g_lin, 0.0), axis=1)
         D = np.einsum("bi,bi->b", lin.grad, d) + mu * (v1 - v0)
         D = np.minimum(D, 0.0)
-        phi, mviol = np.moveaxis(np.asarray(merit(z.astype(npdt), d.astype(npdt), alphas,
-                                                  mu.astype(npdt), x0j, params)), 1, 0)
+        phi, mviol, cg = unpack_merit(np.asarray(merit(
+            z.astype(npdt), d.astype(npdt), alphas, mu.astype(npdt), x0j, params)), len(alph))
         phi0 = lin.F + mu * v0
-        ok = phi <= phi0[:, None] + s.armijo * alph[None, :] * D[:, None] + \
-            1e-12 * np.maximum(1.0, np.abs(phi0))[:, None]
+        slack = 1e-12 * np.maximum(1.0, np.abs(phi0))
+        ok = phi <= phi0[:, None] + s.armijo * alph[None, :] * D[:, None] + slack[:, None]
+        soc = np.zeros(B, bool)
+        if s.second_order_correction:
+            # the Maratos signature: the rejected full step raised the l1 violation
+            v_full = np.sum(np.abs(cg[:, :ne]), axis=1) + \
+                np.sum(np.maximum(cg[:, ne:ne + ni], 0.0), axis=1)
+            soc, d_soc, viol_soc = _correction(session, merit, z, d, P, q, A, l, u, lin, cg,
+                                               active & ~ok[:, 0] & ~elastic & (v_full > v0),
+                                               ne, ni,
+                                               phi0 + s.armijo * D + slack, alphas, mu,
+                                               x0j, params, npdt)
         for b in np.nonzero(active)[0]:
+            if soc[b]:             # the corrected full step passed the test
+                ls_fail[b] = stall[b] = 0
+                z[b] = z[b] + d_soc[b]
+                viol[b] = viol_soc[b]
+                continue
             k = int(np.argmax(ok[b])) if ok[b].any() else len(alph) - 1
             if not ok[b].any():
                 ls_fail[b] += 1
@@ -432,9 +491,9 @@ def _solve(ocp: OCP, x0, params, bounds: Bounds, guess, s: SQPSettings,
     # values at the returned iterate (d = 0: every alpha of the line search's grid gives it;
     # the grid's shape keeps the line search's compiled merit)
     zn = z.astype(npdt)
-    fin = np.asarray(merit(zn, np.zeros_like(zn), alphas, np.zeros(B, npdt), x0j, params))
-    Fval = fin[:, 0, 0]
-    viol = fin[:, 1, 0]
+    Fval, viol, _ = unpack_merit(np.asarray(merit(zn, np.zeros_like(zn), alphas,
+                                                  np.zeros(B, npdt), x0j, params)), len(alph))
+    Fval, viol = Fval[:, 0], viol[:, 0]
     nx, nu = (ocp.N + 1) * ocp.n, ocp.N * ocp.m
     x = z[:, :nx].reshape(B, ocp.N + 1, ocp.n)
     u = z[:, nx:nx + nu].reshape(B, ocp.N, ocp.m)

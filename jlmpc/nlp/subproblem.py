@@ -169,14 +169,24 @@ def unpack_qp(flat, nz: int, ne: int, ni: int):
 
 @lru_cache(maxsize=64)
 def batched_merit(ocp: OCP, params_batched: bool):
-    """jit(vmap): phi(z + alpha d) = F + mu * ||violation||_1 for every alpha of a grid, and
-    the max violation there, stacked: [B, 2, A] (one device-to-host copy)."""
+    """jit(vmap): phi(z + alpha d) = F + mu * ||violation||_1 for every alpha of a grid, the
+    max violation there, and c, g at the full step z + d (what a second-order correction
+    needs), packed: [B, 2 A + ne + ni] (one device-to-host copy; `unpack_merit` splits it)."""
     def one(z, d, alphas, mu, x0, p):
         def at(a):
             v = z + a * d
             return (fn.objective(ocp, v, p) + mu * fn.violation(ocp, v, x0, p),
                     fn.max_violation(ocp, v, x0, p))
-        return jnp.stack(jax.vmap(at)(alphas))
+        full = z + d
+        return jnp.concatenate([jnp.stack(jax.vmap(at)(alphas)).reshape(-1),
+                                fn.equalities(ocp, full, x0, p), fn.inequalities(ocp, full, p)])
 
     in_axes = (0, 0, None, 0, 0, 0 if params_batched else None)
     return jax.jit(jax.vmap(one, in_axes=in_axes))
+
+
+def unpack_merit(flat, num_alphas: int):
+    """(phi [B, A], max violation [B, A], [c; g] at z + d [B, ne + ni]) of `batched_merit`'s
+    packed host array."""
+    grid = flat[:, :2 * num_alphas].reshape(-1, 2, num_alphas)
+    return grid[:, 0], grid[:, 1], flat[:, 2 * num_alphas:]

@@ -173,13 +173,15 @@ class LocalState(NamedTuple):
 class LocalLMPC:
     """The local LMPC (4.21)-(4.23) on a `NonlinearTask`, horizon N, K nearest neighbours in
     each of the last `num_iterations` stored iterations (4.9). A frozen controller:
-    `init(memory) -> state`, `step(state, x) -> (u or None, state, StepInfo)`."""
+    `init(memory) -> state`, `step(state, x) -> (u or None, state, StepInfo)`. `settings`:
+    the SQP's, by default 30 iterations with the second-order correction (docs/NLP.md)."""
 
     task: NonlinearTask
     N: int
     K: int
     num_iterations: int
-    settings: SQPSettings = field(default_factory=lambda: SQPSettings(max_iter=30))
+    settings: SQPSettings = field(default_factory=lambda: SQPSettings(
+        max_iter=30, second_order_correction=True))
     batch_size: int | None = 1
     ord: int | float = 2
 

@@ -48,11 +48,13 @@ class TVLMPC:
     iterations, where the default 50 would stop at MAX_ITER; tol_feas 1e-7 (relative to
     max(1, |z|_inf)): on some racing hull NLPs the violation stalls at 2e-8..4e-8, above the
     default 1e-8. The closed loop is simulated exactly, so this only bounds the plan's
-    terminal error). `lm_batch`: candidates per vmapped LM call of the cost-ordered search
-    (`_search`); 1 (default): on a CPU one call costs about the same per problem whatever
-    the batch (ch5-obstacle: 0.52 ms for 1 problem, 2.7 ms for 8), and most steps stop at
-    their first or second candidate, so batching only solves candidates the argmin never
-    needs; on an accelerator a larger batch costs about what one problem does."""
+    terminal error); `progress_sqp`: the MI candidates' `progress` re-solve, with the
+    SQP's second-order correction (docs/NLP.md). `lm_batch`: candidates per vmapped LM call
+    of the cost-ordered search (`_search`); 1 (default): on a CPU one call costs about the
+    same per problem whatever the batch (ch5-obstacle: 0.52 ms for 1 problem, 2.7 ms for 8),
+    and most steps stop at their first or second candidate, so batching only solves
+    candidates the argmin never needs; on an accelerator a larger batch costs about what
+    one problem does."""
 
     problem: MinTimeProblem
     N: int
@@ -65,7 +67,8 @@ class TVLMPC:
     tol: float = 1e-8
     sqp: SQPSettings = SQPSettings(max_iter=200, tol_feas=1e-7)
     progress: float = 0.0
-    progress_sqp: SQPSettings = SQPSettings(max_iter=50, tol_feas=1e-10, backend="daqp")
+    progress_sqp: SQPSettings = SQPSettings(max_iter=50, tol_feas=1e-10, backend="daqp",
+                                            second_order_correction=True)
     lm_batch: int = 1
 
     def __post_init__(self):
