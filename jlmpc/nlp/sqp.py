@@ -324,6 +324,11 @@ def _qp(session, P, q, A, l, u, valid=None):
     return r if usable(int(r.status)) else None
 
 
+def _l1_violation(c, g):
+    """||c||_1 + ||max(g, 0)||_1 per problem of a batch (c [B, ne], g [B, ni]) -> [B]."""
+    return np.sum(np.abs(c), axis=1) + np.sum(np.maximum(g, 0.0), axis=1)
+
+
 def _correction(session, merit, z, d, P, q, A, l, u, lin, cg, which, ne: int, ni: int,
                 target, alphas, mu, x0j, params, npdt):
     """The second-order correction (`SQPSettings.second_order_correction`) for the problems
@@ -442,8 +447,8 @@ def _solve(ocp: OCP, x0, params, bounds: Bounds, guess, s: SQPSettings,
         # directional derivative of phi along d (upper estimate, S l1 QP theory)
         c_lin = lin.c + np.einsum("bij,bj->bi", lin.Jc, d)
         g_lin = lin.g + np.einsum("bij,bj->bi", lin.Jg, d)
-        v0 = np.sum(np.abs(lin.c), axis=1) + np.sum(np.maximum(lin.g, 0.0), axis=1)
-        v1 = np.sum(np.abs(c_lin), axis=1) + np.sum(np.maximum(g_lin, 0.0), axis=1)
+        v0 = _l1_violation(lin.c, lin.g)
+        v1 = _l1_violation(c_lin, g_lin)
         D = np.einsum("bi,bi->b", lin.grad, d) + mu * (v1 - v0)
         D = np.minimum(D, 0.0)
         phi, mviol, cg = unpack_merit(np.asarray(merit(
@@ -454,8 +459,7 @@ def _solve(ocp: OCP, x0, params, bounds: Bounds, guess, s: SQPSettings,
         soc = np.zeros(B, bool)
         if s.second_order_correction:
             # the Maratos signature: the rejected full step raised the l1 violation
-            v_full = np.sum(np.abs(cg[:, :ne]), axis=1) + \
-                np.sum(np.maximum(cg[:, ne:ne + ni], 0.0), axis=1)
+            v_full = _l1_violation(cg[:, :ne], cg[:, ne:ne + ni])
             soc, d_soc, viol_soc = _correction(session, merit, z, d, P, q, A, l, u, lin, cg,
                                                active & ~ok[:, 0] & ~elastic & (v_full > v0),
                                                ne, ni,
