@@ -50,13 +50,20 @@ def kinematics_substepped(x, track, dt, n_sub: int):
         return p + h * jnp.stack([wz - sdot * kappa, sdot,
                                   vx * jnp.sin(epsi) + vy * jnp.cos(epsi)])
 
-    return jax.lax.fori_loop(0, n_sub, body, x[3:6])
+    # unrolled: n_sub is a small static count, and each pass of an XLA while loop costs
+    # more on the CPU than the few scalar operations of the body
+    return jax.lax.fori_loop(0, n_sub, body, x[3:6], unroll=True)
 
 
 def kinematics_substepped_jacobian(x, track, dt, n_sub: int):
-    """(f [3], df/dx [3, 6]) of `kinematics_substepped` (forward-mode; d kappa / ds = 0)."""
-    fn = lambda y: kinematics_substepped(y, track, dt, n_sub)  # noqa: E731
-    return fn(x), jax.jacfwd(fn)(x)
+    """(f [3], df/dx [3, 6]) of `kinematics_substepped` (forward-mode, the value from the
+    same pass; d kappa / ds = 0)."""
+    def both(y):
+        f = kinematics_substepped(y, track, dt, n_sub)
+        return f, f
+
+    J, f = jax.jacfwd(both, has_aux=True)(x)
+    return f, J
 
 
 def kinematics_jacobian(x, kappa, dt):
@@ -116,6 +123,38 @@ def kth_smallest(d, k: int):
     return jax.lax.bitcast_convert_type(out, d.dtype)
 
 
+def kth_threshold(d, k: int):
+    """A threshold t [...] per row of d [..., W] (entries >= 0, +inf allowed) with
+    {d <= t} = {d <= kth_smallest(d, k)}: the k smallest entries, with ties at the k-th.
+    Bisection on the IEEE-754 bit pattern between the row's minimum and maximum that stops
+    where a midpoint has exactly k entries at or below it (then no entry lies between the k-th
+    and it), else at the k-th smallest itself (ties there). A while loop over the rows not yet
+    done: on the racing sys-ID's distances ~12 passes instead of `kth_smallest`'s 31-63."""
+    ibits = {jnp.dtype(jnp.float64): jnp.int64, jnp.dtype(jnp.float32): jnp.int32}
+    if d.dtype not in ibits:
+        raise TypeError(f"kth_threshold: argument 'd' must be float32 or float64, got "
+                        f"{d.dtype}")
+    bits = jax.lax.bitcast_convert_type(d, ibits[d.dtype])    # monotone: d >= 0
+    lo, hi = jnp.min(bits, axis=-1), jnp.max(bits, axis=-1)
+    # the answer lies in [lo, hi]; done where hi has exactly k entries at or below it
+    done = jnp.sum(bits <= hi[..., None], axis=-1) == k
+
+    def cond(c):
+        lo, hi, done = c
+        return jnp.any(~done & (lo < hi))
+
+    def body(c):
+        lo, hi, done = c
+        mid = lo + (hi - lo) // 2
+        count = jnp.sum(bits <= mid[..., None], axis=-1)
+        big = (count >= k) & ~done
+        return (jnp.where(big | done, lo, mid + 1), jnp.where(big, mid, hi),
+                done | (count == k))
+
+    hi = jax.lax.while_loop(cond, body, (lo, hi, done))[1]
+    return jax.lax.bitcast_convert_type(hi, d.dtype)
+
+
 def spd_solve(G, r):
     """Solves G X = r for small symmetric positive definite G [..., f, f], r [..., f, o] by
     unrolled Gauss-Jordan elimination without pivoting (stable for SPD; ~10x faster than a
@@ -156,11 +195,13 @@ def velocity_models(x_bar, x_data, u_data, x_next, mask, num_neighbours: int, ba
                          f"[1, {W}], got {num_neighbours!r}")
     w_np = np.asarray(weight, dtype=float)
     cols = np.nonzero(w_np)[0]                      # static: only weighted coordinates
-    q = jnp.asarray(w_np[cols], x_data.dtype)
-    d2 = jnp.sum(((x_bar[:, None, cols] - x_data[None, :, cols]) * q[None, None]) ** 2,
-                 axis=-1)                                                    # [B, W]
+    # a sum of one [B, W] term per weighted coordinate: XLA's CPU reduction over a short
+    # minor axis (jnp.sum of [B, W, 3] over the 3) costs ~10x more than the terms
+    d2 = sum(((x_bar[:, c, None] - x_data[None, :, c]) * jnp.asarray(w_np[c], x_data.dtype))
+             ** 2 for c in cols) if cols.size else jnp.zeros((x_bar.shape[0], W),
+                                                               x_data.dtype)  # [B, W]
     d2 = jnp.where(mask[None], d2, jnp.inf)
-    tau = kth_smallest(d2, num_neighbours)                                  # [B]
+    tau = kth_threshold(d2, num_neighbours)                 # [B]: the same set as the k-th
     near = (d2 <= tau[:, None]) & mask[None]
     kern = jnp.where(near, epanechnikov(jnp.where(near, d2, 0.0) / bandwidth), 0.0)
     one = jnp.ones_like(x_data[:, :1])

@@ -128,7 +128,9 @@ def get_track(name: str) -> Track:
 def _segment_index(track: Track, s):
     """Index of the segment holding s (s taken modulo L); s: (...) -> (...) int."""
     s_mod = jnp.mod(s, track.length)
-    idx = jnp.searchsorted(track.seg_s0, s_mod, side="right") - 1
+    # compare_all: one broadcast comparison against the few segment starts; the default
+    # "scan" method is a while loop of log2(#segments) gathers, ~20 us a call on XLA's CPU
+    idx = jnp.searchsorted(track.seg_s0, s_mod, side="right", method="compare_all") - 1
     return jnp.clip(idx, 0, track.seg_s0.shape[0] - 1), s_mod
 
 

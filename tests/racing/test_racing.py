@@ -19,7 +19,12 @@ from jlmpc.racing import (
     velocity_models,
 )
 from jlmpc.racing.lmpc import qp_layout
-from jlmpc.racing.sysid import epanechnikov, kth_smallest, local_linear_regression
+from jlmpc.racing.sysid import (
+    epanechnikov,
+    kth_smallest,
+    kth_threshold,
+    local_linear_regression,
+)
 from rollouts.envs import bicycle as bic
 from rollouts.envs import track as trk
 
@@ -48,6 +53,32 @@ def test_kth_smallest_matches_sort(dtype):
     e = RNG.random((5, 200)).astype(dtype)
     np.testing.assert_array_equal(np.asarray(kth_smallest(jnp.asarray(e), 80)),
                                   np.sort(e, axis=-1)[:, 79])
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_kth_threshold_selects_the_kth_smallest_set(dtype):
+    """The early-stopping bisection's threshold selects the same entries as the exact k-th
+    smallest (ties at the k-th included), and is the k-th itself where ties force it."""
+    d = RNG.random((8, 300))
+    d[0, :5] = np.inf
+    d[1, 10:20] = 0.25          # ties
+    d[2] = 1.0 + 2.3e-16 * RNG.integers(0, 40, 300)
+    d[3] = 0.0                  # every entry tied
+    d[4, :150] = np.inf         # the k-th may be +inf
+    d[5] = RNG.permutation(np.repeat(np.arange(10) / 10, 30))   # 10 values, 30 each
+    d = d.astype(dtype)
+    f = jax.jit(kth_threshold, static_argnums=1)
+    for k in (1, 17, 80, 290, 300):
+        t = np.asarray(f(jnp.asarray(d), k))
+        tau = np.sort(d, axis=-1)[:, k - 1]
+        assert t.dtype == dtype
+        np.testing.assert_array_equal(d <= t[:, None], d <= tau[:, None])
+        assert np.all(np.sum(d <= t[:, None], axis=-1) >= k)
+        tied = np.sum(d <= tau[:, None], axis=-1) > k    # ties across the k-th: no gap
+        assert k == 300 or (tied[3] and tied[5])
+        np.testing.assert_array_equal(t[tied], tau[tied])
+    with pytest.raises(TypeError, match="kth_threshold: argument 'd'"):
+        kth_threshold(jnp.zeros((2, 3), jnp.int32), 1)
 
 
 def test_safe_set_against_brute_force():
