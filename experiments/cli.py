@@ -184,7 +184,7 @@ def run_experiment(name: str, argv: list[str]) -> dict:
     from experiments._output import format_comparison, write_json
     from experiments.bench._machine import machine
 
-    inline = _dispatch.configure()   # before any JAX computation (experiments/_dispatch.py)
+    _dispatch.configure()   # before any JAX computation (experiments/_dispatch.py)
     if name in EXPERIMENTS and not missing_extra(name) and uses_figure_worker(name) \
             and not {"-h", "--help"} & set(argv):
         from experiments import _figworker
@@ -206,8 +206,7 @@ def run_experiment(name: str, argv: list[str]) -> dict:
     check_rows(rows)
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
     payload = {"experiment": name, "wall_time_s": wall, **results, "verdicts": tally(rows),
-               "machine": machine(), "cpu_async_dispatch": not inline,
-               "config": {**config, **results.get("config", {})}}
+               "machine": machine(), "config": {**config, **results.get("config", {})}}
     write_json(args.out / "results.json", payload)
     print(f"== {name}: {module.DESCRIPTION}")
     if rows:

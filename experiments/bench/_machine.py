@@ -16,6 +16,8 @@ def machine() -> dict:
         "cpu_count": os.cpu_count(),
         "jax": jax.__version__,
         "devices": [f"{d.platform}:{getattr(d, 'device_kind', '?')}" for d in jax.devices()],
+        # the setting JAX's CPU client was made with (experiments/_dispatch.py)
+        "cpu_async_dispatch": bool(jax.config.values["jax_cpu_enable_async_dispatch"]),
     }
     try:
         with open("/proc/cpuinfo") as f:

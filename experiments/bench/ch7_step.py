@@ -40,6 +40,9 @@ def main(argv=None) -> dict:
                         "columns^2 x 8 bytes per state: 1e5 states of 256 columns need 52 GB)")
     p.add_argument("--out", type=Path, default=Path("results/bench/ch7_step.json"))
     args = p.parse_args(argv)
+    from experiments import _dispatch
+
+    _dispatch.configure()   # CPU calls inline, as in `jlmpc run` (experiments/_dispatch.py)
     jax.config.update("jax_enable_x64", True)
     from jlmpc.policy_robust.iteration import first_iterations
     from jlmpc.policy_robust.lmpc import (

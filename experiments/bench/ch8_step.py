@@ -39,6 +39,9 @@ def main(argv=None) -> dict:
 
     import jax
 
+    from experiments import _dispatch
+
+    _dispatch.configure()   # CPU calls inline, as in `jlmpc run` (experiments/_dispatch.py)
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
 

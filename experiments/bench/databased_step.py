@@ -179,6 +179,9 @@ def main(argv=None) -> dict:
     args = p.parse_args(argv)
     import jax
 
+    from experiments import _dispatch
+
+    _dispatch.configure()   # CPU calls inline, as in `jlmpc run` (experiments/_dispatch.py)
     jax.config.update("jax_enable_x64", not args.float32)
     out = {"machine": machine(), "command": "python -m experiments.bench.databased_step " +
            " ".join(argv or [])}

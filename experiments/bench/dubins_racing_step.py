@@ -33,6 +33,9 @@ def main(argv=None) -> dict:
     p.add_argument("--configs", nargs="+", default=["15:1", "25:3", "50:4", "200:10"])
     p.add_argument("--iterations", type=int, default=10)
     args = p.parse_args(argv)
+    from experiments import _dispatch
+
+    _dispatch.configure()   # CPU calls inline, as in `jlmpc run` (experiments/_dispatch.py)
     jax.config.update("jax_enable_x64", True)
     from jlmpc.examples import dubins_racing, racing_first_trajectory
     from jlmpc.timevarying import TVLMPC, learn_tv

@@ -43,6 +43,9 @@ def main(argv=None) -> dict:
     p.add_argument("--sample", type=int, default=40,
                    help="recorded steps replayed with IPOPT (evenly spaced)")
     args = p.parse_args(argv)
+    from experiments import _dispatch
+
+    _dispatch.configure()   # CPU calls inline, as in `jlmpc run` (experiments/_dispatch.py)
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
 

@@ -60,6 +60,9 @@ def main(argv=None) -> dict:
                         "ch9-racing experiments; 0 turns it off)")
     p.add_argument("--mu", type=float, default=0.8)
     args = p.parse_args(argv)
+    from experiments import _dispatch
+
+    _dispatch.configure()   # CPU calls inline, as in `jlmpc run` (experiments/_dispatch.py)
     jax.config.update("jax_enable_x64", True)
 
     from jlmpc.racing import RacingConfig, RacingLMPC
