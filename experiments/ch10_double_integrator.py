@@ -77,8 +77,14 @@ def closed_loop(problem, data, x0, max_steps):
                      goal=lambda x: float(x @ x) <= EPS, m=problem.system.m)
     x, u = r.trajectory()
     info = r.infos()
-    q0 = float(info["value"][0]) if r.length else float(r.last_info["value"])
-    return x, u, q0, np.asarray(info["status"]), r.step_time[: r.length], r.stop
+    if r.length:
+        q0 = float(info["value"][0])
+    elif r.stop == "goal":   # x0 is already in the goal ball: no step was taken
+        q0 = float(policy(np.asarray(x0)).value)
+    else:
+        q0 = float(r.last_info["value"])
+    status = np.asarray(info["status"]) if info is not None else np.zeros(0, int)
+    return x, u, q0, status, r.step_time[: r.length], r.stop
 
 
 def table(problem, data, starts, max_steps):
