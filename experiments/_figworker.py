@@ -101,6 +101,9 @@ class FigureWorker:
 
 
 def main() -> int:
+    from experiments._dispatch import unpin_child
+
+    unpin_child()   # started by a command pinned to one CPU: draw on the others too
     import matplotlib
 
     matplotlib.use("Agg")

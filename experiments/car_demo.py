@@ -19,6 +19,7 @@ from rollouts.envs.path_follower import PathFollowerParams, path_follower
 from rollouts.envs.plotting import trajectory_figure
 
 DESCRIPTION = "MJX 1/10 car: two path-following laps per track (1.2 m/s) + bicycle comparison"
+HOST_LOOP = True   # a sequential loop of small JAX calls: run on one CPU (_dispatch.py)
 THESIS = {"path_following_speed": 1.2, "track_violations": 0, "note": (
     "the thesis gives no car-model numbers; the references are kinematic (L / v, v^2 kappa) "
     "or the public code's bicycle model")}

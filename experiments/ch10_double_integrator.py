@@ -23,6 +23,7 @@ from experiments._compare import Close, Equal, Holds, row
 from experiments._output import save_figure
 
 DESCRIPTION = "Sec. 10.4.1: data-based policy on the CLQR (10.18), Tables 10.1-10.2, Fig. 10.1"
+HOST_LOOP = True   # a sequential loop of small JAX calls: run on one CPU (_dispatch.py)
 
 THESIS = {
     "x0": [-1.0, 3.0],

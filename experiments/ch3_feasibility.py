@@ -19,6 +19,7 @@ from jlmpc.sets import box
 from jlmpc.solvers import Status, solve_qp
 
 DESCRIPTION = "Sec. 3.3.1: loss of feasibility (N=3) and of optimality (N=4) without terminal set"
+HOST_LOOP = True   # a sequential loop of small JAX calls: run on one CPU (_dispatch.py)
 
 THESIS = {
     "N_infeasible": 3,

@@ -16,6 +16,7 @@ from jlmpc.examples import clqr_first_trajectory, clqr_optimum, clqr_problem
 from jlmpc.learning import learn
 
 DESCRIPTION = "Sec. 4.6.1: convex LMPC on the constrained LQR (4.25), N=3, 20 iterations"
+HOST_LOOP = True   # a sequential loop of small JAX calls: run on one CPU (_dispatch.py)
 FIGURE_WORKER = True   # the jlmpc command starts the figure worker before importing this
 
 THESIS = {

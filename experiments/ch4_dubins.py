@@ -30,6 +30,7 @@ FIGURE_WORKER = True   # the jlmpc command starts the figure worker before impor
 
 DESCRIPTION = ("Sec. 4.6.2: local LMPC (4.21) by SQP on the minimum-time Dubins car (4.26), "
                "N=6, K=10, last 2 iterations")
+HOST_LOOP = True   # a sequential loop of small JAX calls: run on one CPU (_dispatch.py)
 
 THESIS = {
     "table_4_1_iteration_cost": [39, 19, 17, 16, 16, 16, 16, 16, 16, 16, 16],

@@ -25,6 +25,7 @@ from jlmpc.examples import (
 from jlmpc.timevarying.assumptions import check_assumption4_double_integrator
 
 DESCRIPTION = "Ch. 5.6.2: nonlinear double integrator, relaxed time-varying LMPC (Fig. 5.9-5.11)"
+HOST_LOOP = True   # a sequential loop of small JAX calls: run on one CPU (_dispatch.py)
 CONFIGS = [(12, 1), (25, 3), (50, 4), (200, 10)]
 THESIS = {"converged_steps": 14, "steps_accelerating_braking": [6, 8]}
 

@@ -20,6 +20,7 @@ from jlmpc.timevarying.assumptions import sample_assumption6
 
 DESCRIPTION = ("Ch. 5.6.3: Dubins car racing, relaxed time-varying LMPC + Assumption 6 "
                "(Fig. 5.12-5.17)")
+HOST_LOOP = True   # a sequential loop of small JAX calls: run on one CPU (_dispatch.py)
 CONFIGS = [(15, 1), (25, 3), (50, 4), (200, 10)]
 CHECK_ITERATIONS = (3, 5, 10)
 THESIS = {"converged_steps": 16, "first_s_end": 18.19, "e_max": 2.0,

@@ -19,6 +19,7 @@ from jlmpc.examples import tv_dubins_first_trajectory as dubins_first_trajectory
 
 DESCRIPTION = ("Ch. 5.6.1: Dubins obstacle avoidance, mixed-integer time-varying LMPC "
                "(Fig. 5.5-5.8)")
+HOST_LOOP = True   # a sequential loop of small JAX calls: run on one CPU (_dispatch.py)
 CONFIGS = [(8, 1), (10, 2), (40, 3)]
 #: Default tie-breaker, as ch4-dubins' (docs/NLP.md, docs/TIME_VARYING.md).
 PROGRESS = 1e-2

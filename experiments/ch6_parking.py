@@ -28,6 +28,7 @@ from jlmpc.robust.parking import (
 )
 
 DESCRIPTION = "Sec. 6.6.5: LMPC on Bertsekas' parking problem vs DP (Figs 6.8-6.9)"
+HOST_LOOP = True   # a sequential loop of small JAX calls: run on one CPU (_dispatch.py)
 
 THESIS = {"R": 1000, "C": 100.0, "lmpc_equals_optimal": True}
 

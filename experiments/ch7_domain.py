@@ -14,6 +14,7 @@ from experiments._compare import Equal, Holds, row
 from experiments._output import save_figure
 
 DESCRIPTION = "Sec. 7.5.2: robust LMPC domain enlargement (12 iterations), Figs. 7.4-7.6"
+HOST_LOOP = True   # a sequential loop of small JAX calls: run on one CPU (_dispatch.py)
 THESIS = {"iterations": 12, "monte_carlo": 100, "violations": 0}
 
 

@@ -16,6 +16,7 @@ from experiments._compare import Close, Holds, row
 from experiments._output import save_figure
 
 DESCRIPTION = "Sec. 7.5.1: robust LMPC by policy parametrization, iterative task, Table 7.1"
+HOST_LOOP = True   # a sequential loop of small JAX calls: run on one CPU (_dispatch.py)
 THESIS = {"iteration_cost": [863.4245, 827.9588, 827.9380, 827.9371, 827.9371]}
 X0 = [5.656, 0.0]
 

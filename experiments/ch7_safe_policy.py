@@ -18,6 +18,7 @@ from experiments._compare import Equal, row
 from experiments._output import save_figure
 
 DESCRIPTION = "Sec. 7.5.3: the safe policy (7.21), 1000 Monte Carlo loops, Table 7.2, Fig. 7.7"
+HOST_LOOP = True   # a sequential loop of small JAX calls: run on one CPU (_dispatch.py)
 THESIS = {"loops": 1000, "violations": 0, "time_lmpc_s": 4.6, "time_safe_s": 5e-3,
           "cost_lmpc": 77.1, "cost_safe": 80.0}
 

@@ -33,6 +33,7 @@ from rollouts.disturbances import box_uniform
 X0_DEFAULT = (-14.0, 2.0)   # x_S: not printed in the thesis; ours (inside X - E)
 
 DESCRIPTION = "Sec. 8.4: certainty equivalent tube LMPC, N=3, |w|<=0.1; MC of 1000 loops"
+HOST_LOOP = True   # a sequential loop of small JAX calls: run on one CPU (_dispatch.py)
 
 THESIS = {
     "N": 3,

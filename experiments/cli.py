@@ -75,15 +75,26 @@ def _suggest(word: str, options) -> str:
     return f"; did you mean {close[0]!r}?" if close else ""
 
 
-def uses_figure_worker(name: str) -> bool:
-    """Whether the experiment's source sets `FIGURE_WORKER = True` (`experiments._figworker`;
-    read without importing it, like `description`)."""
+def _module_flag(name: str, flag: str) -> bool:
+    """Whether the experiment's source sets `<flag> = True` (read without importing it, like
+    `description`)."""
     spec = importlib.util.find_spec(EXPERIMENTS[name][0])
     for node in ast.parse(Path(spec.origin).read_text()).body:
-        if isinstance(node, ast.Assign) and any(getattr(t, "id", None) == "FIGURE_WORKER"
+        if isinstance(node, ast.Assign) and any(getattr(t, "id", None) == flag
                                                 for t in node.targets):
             return ast.literal_eval(node.value) is True
     return False
+
+
+def uses_figure_worker(name: str) -> bool:
+    """Whether the experiment sets `FIGURE_WORKER = True` (`experiments._figworker`)."""
+    return _module_flag(name, "FIGURE_WORKER")
+
+
+def is_host_loop(name: str) -> bool:
+    """Whether the experiment sets `HOST_LOOP = True`: a sequential loop of small JAX calls,
+    run on one CPU (`experiments._dispatch`)."""
+    return _module_flag(name, "HOST_LOOP")
 
 
 def description(name: str) -> str:
@@ -184,12 +195,14 @@ def run_experiment(name: str, argv: list[str]) -> dict:
     from experiments._output import format_comparison, write_json
     from experiments.bench._machine import machine
 
-    _dispatch.configure()   # before any JAX computation (experiments/_dispatch.py)
-    if name in EXPERIMENTS and not missing_extra(name) and uses_figure_worker(name) \
-            and not {"-h", "--help"} & set(argv):
+    known = name in EXPERIMENTS and not missing_extra(name) \
+        and not {"-h", "--help"} & set(argv)
+    if known and uses_figure_worker(name):
         from experiments import _figworker
 
         _figworker.prestart()   # matplotlib imported in a child while JAX is imported here
+    # before any JAX computation, after the worker started (it keeps every CPU)
+    _dispatch.configure(host_loop=known and is_host_loop(name))
     module = _load(name)
     args = _parser_for(name, module).parse_args(argv)
     prepare_output(args.out, args.resume)

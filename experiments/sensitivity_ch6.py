@@ -42,6 +42,7 @@ from rollouts.disturbances import box_uniform
 
 TOL = 1e-5   # issue 17: relative 1e-5 where smooth
 DESCRIPTION = "Issue 17: d(iteration cost)/d(w bound) and d/d(x0) of Ch. 6 robust loops vs FD"
+HOST_LOOP = True   # a sequential loop of small JAX calls: run on one CPU (_dispatch.py)
 
 
 def add_arguments(parser):

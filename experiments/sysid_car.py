@@ -24,6 +24,7 @@ from experiments._output import integer_ticks, log_scale, save_figure
 
 DESCRIPTION = ("Issue 17: identify the bicycle model (Pacejka B, C, mu, I_z/m) from MJX car "
                "laps by gradient descent; vs the kernel regression (9.13); race with it")
+HOST_LOOP = True   # a sequential loop of small JAX calls: run on one CPU (_dispatch.py)
 
 G = 9.81
 TRAIN_SPEEDS = (1.2, 1.8, 2.4, 3.0)

@@ -23,6 +23,7 @@ from jlmpc.policies import MPC
 from jlmpc.solvers import IPMSettings
 
 DESCRIPTION = "issue 17: tune an N=3 MPC's weights by gradients through the CLQR closed loop"
+HOST_LOOP = True   # a sequential loop of small JAX calls: run on one CPU (_dispatch.py)
 
 THESIS = {"lmpc_iteration_cost_x0_text": 596.68, "x0_text": [-15.0, 1.0], "N": 3}
 

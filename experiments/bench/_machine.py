@@ -19,6 +19,8 @@ def machine() -> dict:
         # the setting JAX's CPU client was made with (experiments/_dispatch.py)
         "cpu_async_dispatch": bool(jax.config.values["jax_cpu_enable_async_dispatch"]),
     }
+    if hasattr(os, "sched_getaffinity"):   # one CPU: a host loop pinned by _dispatch
+        info["cpus_allowed"] = sorted(os.sched_getaffinity(0))
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:

@@ -35,7 +35,7 @@ def main(argv=None) -> dict:
     args = p.parse_args(argv)
     from experiments import _dispatch
 
-    _dispatch.configure()   # CPU calls inline, as in `jlmpc run` (experiments/_dispatch.py)
+    _dispatch.configure(host_loop=True)   # as `jlmpc run` runs a host loop (_dispatch.py)
     jax.config.update("jax_enable_x64", True)
     from jlmpc.examples import dubins_racing, racing_first_trajectory
     from jlmpc.timevarying import TVLMPC, learn_tv

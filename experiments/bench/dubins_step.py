@@ -45,7 +45,7 @@ def main(argv=None) -> dict:
     args = p.parse_args(argv)
     from experiments import _dispatch
 
-    _dispatch.configure()   # CPU calls inline, as in `jlmpc run` (experiments/_dispatch.py)
+    _dispatch.configure(host_loop=True)   # as `jlmpc run` runs a host loop (_dispatch.py)
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
 

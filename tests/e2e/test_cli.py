@@ -43,6 +43,10 @@ def test_ch4_clqr_smoke(tmp_path):
     assert len(res["runs"]) == 2 and res["runs"][1]["x0"] == [-15.0, 0.0]
     assert (tmp_path / "fig4_6_iteration_cost.png").stat().st_size > 0
     assert figures_problems(tmp_path) == []   # labels, ticks, mathtext (test_figures.py)
+    # a HOST_LOOP experiment: JAX's CPU calls inline, the process on one CPU
+    # (experiments/_dispatch.py), as machine records it
+    assert res["machine"]["cpu_async_dispatch"] is False
+    assert len(res["machine"]["cpus_allowed"]) == 1
 
 
 def test_ch3_feasibility_smoke(tmp_path):
