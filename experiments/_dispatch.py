@@ -12,9 +12,10 @@ experiments that are host loops.
   process, all its threads and the threads JAX's CPU client creates afterwards are pinned to
   one CPU, so XLA's worker threads and the Python loop that waits for them never wake each
   other across cores. Measured on the 2-core development machine: the racing control step
-  1.8-2.2 -> 1.1 ms, `jlmpc run ch4-dubins` 4.0-4.9 -> 3.0-3.1 s (docs/BENCHMARKS.md,
-  "Host loops on one CPU"). The figure worker (`experiments._figworker`) is started before
-  and keeps every CPU. The CPU is the one the process was last scheduled on (Linux's
+  1.8-2.2 -> 1.1 ms, `jlmpc run ch4-dubins` 4.0-4.9 -> 3.0-3.1 s of results.json wall time;
+  the batched `ch6-exploration` is slower on one CPU and keeps them all (docs/BENCHMARKS.md,
+  "Host loops: synchronous dispatch and one CPU"). The figure worker
+  (`experiments._figworker`) is started before and keeps every CPU. The CPU is the one the process was last scheduled on (Linux's
   /proc/self/stat), which spreads concurrent commands over the cores.
 
 Environment: `JLMPC_CPU_ASYNC_DISPATCH=1` keeps JAX's asynchronous default;
