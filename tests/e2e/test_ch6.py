@@ -66,6 +66,5 @@ def test_ch6_improvement_smoke(tmp_path):
     assert len(res["worst_case_cost"]) == 3
     assert res["x0"] == [-9.9, 0.0]
     assert figures_problems(tmp_path) == []
-    # batched, not a HOST_LOOP: inline calls, every CPU kept (experiments/_dispatch.py)
-    assert res["machine"]["cpu_async_dispatch"] is False
+    # batched, not a HOST_LOOP: every CPU kept (experiments/_dispatch.py)
     assert res["machine"]["cpus_allowed"] == sorted(os.sched_getaffinity(0))

@@ -1,6 +1,7 @@
 """Smoke runs of the `jlmpc` command (a subprocess: tests never import `experiments`)."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -44,9 +45,14 @@ def test_ch4_clqr_smoke(tmp_path):
     assert (tmp_path / "fig4_6_iteration_cost.png").stat().st_size > 0
     assert figures_problems(tmp_path) == []   # labels, ticks, mathtext (test_figures.py)
     # a HOST_LOOP experiment: JAX's CPU calls inline, the process on one CPU
-    # (experiments/_dispatch.py), as machine records it
-    assert res["machine"]["cpu_async_dispatch"] is False
-    assert len(res["machine"]["cpus_allowed"]) == 1
+    # (experiments/_dispatch.py), as machine records it, unless the environment opts out
+    env = {k: os.environ.get(k, "").strip().lower()
+           for k in ("JLMPC_CPU_ASYNC_DISPATCH", "JLMPC_HOST_CPU")}
+    assert res["machine"]["cpu_async_dispatch"] is (env["JLMPC_CPU_ASYNC_DISPATCH"]
+                                                    in {"1", "on", "true", "yes"})
+    unpinned = env["JLMPC_HOST_CPU"] in {"off", "none", "no", "false"}
+    assert len(res["machine"]["cpus_allowed"]) == (len(os.sched_getaffinity(0)) if unpinned
+                                                   else 1)
 
 
 def test_ch3_feasibility_smoke(tmp_path):
