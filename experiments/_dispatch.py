@@ -15,8 +15,9 @@ experiments that are host loops.
   1.8-2.2 -> 1.1 ms, `jlmpc run ch4-dubins` 4.0-4.9 -> 3.0-3.1 s of results.json wall time;
   the batched `ch6-exploration` is slower on one CPU and keeps them all (docs/BENCHMARKS.md,
   "Host loops: synchronous dispatch and one CPU"). The figure worker
-  (`experiments._figworker`) is started before and keeps every CPU. The CPU is the one the process was last scheduled on (Linux's
-  /proc/self/stat), which spreads concurrent commands over the cores.
+  (`experiments._figworker`) is started before and keeps every CPU. The CPU is the one the
+  process was last scheduled on (Linux's /proc/self/stat), which spreads concurrent
+  commands over the cores.
 
 Environment: `JLMPC_CPU_ASYNC_DISPATCH=1` keeps JAX's asynchronous default;
 `JLMPC_HOST_CPU=off` keeps every CPU, `JLMPC_HOST_CPU=<n>` pins to CPU n. Both settings must
@@ -93,16 +94,26 @@ def _pin(cpu: int) -> bool:
     return True
 
 
+def _backends_exist() -> bool:
+    """Whether JAX has created its backends (a private function of jax; False where a jax
+    version lacks it: then the settings are applied and take effect if still in time)."""
+    try:
+        from jax._src import xla_bridge
+
+        return bool(xla_bridge.backends_are_initialized())
+    except (ImportError, AttributeError):
+        return False
+
+
 def configure(environ=None, host_loop: bool = False) -> dict:
     """Synchronous CPU dispatch unless `JLMPC_CPU_ASYNC_DISPATCH` keeps JAX's default, and
     with `host_loop` the process pinned to one CPU (module docstring). Returns what applies:
     {"cpu_async_dispatch": bool, "host_cpu": int or None}. Nothing changes once JAX's
     backends exist (then the CPU client keeps what it was made with)."""
     import jax
-    from jax._src import xla_bridge
 
     env = os.environ if environ is None else environ
-    if xla_bridge.backends_are_initialized():
+    if _backends_exist():
         return {"cpu_async_dispatch": bool(jax.config.values["jax_cpu_enable_async_dispatch"]),
                 "host_cpu": None}
     if wanted(env):
