@@ -24,7 +24,6 @@ from rollouts.disturbances import box_uniform
 from rollouts.monte_carlo import proportion
 
 DESCRIPTION = "Sec. 6.6.2: CS~1 and Q~1 from R = 100 / 1000 roll-outs; eps and gamma by Monte Carlo"
-HOST_LOOP = True   # a sequential loop of small JAX calls: run on one CPU (_dispatch.py)
 
 THESIS = {"R": [100, 1000], "eps": [0.036, 0.003], "gamma": [0.101, 0.043],
           "monte_carlo": 1000}

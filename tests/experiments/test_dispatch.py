@@ -81,3 +81,19 @@ def test_configure_pins_a_host_loop_and_its_children_get_the_cpus_back():
             "unpin_child()\n"
             "print(json.dumps(sorted(os.sched_getaffinity(0))))\n")
     assert _child(code, JLMPC_ORIGINAL_CPUS=",".join(map(str, cpus))) == cpus
+
+
+def test_no_host_loop_experiment_starts_worker_processes():
+    """A HOST_LOOP experiment runs pinned to one CPU, and processes it started would inherit
+    that CPU: those with host worker processes (`--workers`, `host_closed_loops`) are not
+    host loops."""
+    import importlib.util
+
+    from experiments.cli import EXPERIMENTS, is_host_loop
+
+    loops = [n for n in EXPERIMENTS if is_host_loop(n)]
+    assert "ch4-dubins" in loops and "ch9-racing-oval" in loops
+    assert not {"ch6-exploration", "ch6-improvement", "ch6-approximation"} & set(loops)
+    for name in loops:
+        src = Path(importlib.util.find_spec(EXPERIMENTS[name][0]).origin).read_text()
+        assert "host_closed_loops" not in src and "add_common_arguments" not in src, name
