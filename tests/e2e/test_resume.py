@@ -19,12 +19,16 @@ WALL = {"wall_time_s", "learning_wall_time_s", "learning_wall_time_warm_s", "set
         "closed_loop_step_time_s", "qp_solve_time_s", "time_s"}
 TIMED_ROWS = ("(s, warm)",)
 PER_RUN = {"out", "resume", "quiet"}          # config entries that name the run itself
+#: machine entries of one process: a host loop's CPU (experiments/_dispatch.py); two runs side
+#: by side are pinned to different CPUs
+PER_PROCESS = {"cpus_allowed"}
 
 
 def untimed(value, key=None):
     if isinstance(value, dict):
         return {k: untimed(v, k) for k, v in value.items()
-                if k not in WALL and not (key == "config" and k in PER_RUN)}
+                if k not in WALL and not (key == "config" and k in PER_RUN)
+                and not (key == "machine" and k in PER_PROCESS)}
     if isinstance(value, list):
         return [untimed(v) for v in value if not (
             isinstance(v, dict) and any(t in str(v.get("quantity")) for t in TIMED_ROWS))]
