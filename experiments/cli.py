@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import ast
 import difflib
+import functools
 import importlib
 import importlib.util
 import os
@@ -75,11 +76,17 @@ def _suggest(word: str, options) -> str:
     return f"; did you mean {close[0]!r}?" if close else ""
 
 
+@functools.cache
+def _module_body(name: str) -> tuple:
+    """The top-level statements of the experiment's source (parsed once per process)."""
+    spec = importlib.util.find_spec(EXPERIMENTS[name][0])
+    return tuple(ast.parse(Path(spec.origin).read_text()).body)
+
+
 def _module_flag(name: str, flag: str) -> bool:
     """Whether the experiment's source sets `<flag> = True` (read without importing it, like
     `description`)."""
-    spec = importlib.util.find_spec(EXPERIMENTS[name][0])
-    for node in ast.parse(Path(spec.origin).read_text()).body:
+    for node in _module_body(name):
         if isinstance(node, ast.Assign) and any(getattr(t, "id", None) == flag
                                                 for t in node.targets):
             return ast.literal_eval(node.value) is True
@@ -100,9 +107,7 @@ def is_host_loop(name: str) -> bool:
 def description(name: str) -> str:
     """An experiment's DESCRIPTION read from its source (no import: `list` stays fast and works
     without the optional extras)."""
-    spec = importlib.util.find_spec(EXPERIMENTS[name][0])
-    tree = ast.parse(Path(spec.origin).read_text())
-    for node in tree.body:
+    for node in _module_body(name):
         if isinstance(node, ast.Assign) and any(getattr(t, "id", None) == "DESCRIPTION"
                                                 for t in node.targets):
             return ast.literal_eval(node.value)

@@ -129,15 +129,15 @@ def kth_threshold(d, k: int):
     Bisection on the IEEE-754 bit pattern between the row's minimum and maximum that stops
     where a midpoint has exactly k entries at or below it (then no entry lies between the k-th
     and it), else at the k-th smallest itself (ties there). A while loop over the rows not yet
-    done: on the racing sys-ID's distances ~12 passes instead of `kth_smallest`'s 31-63."""
+    done: on the racing sys-ID's distances ~19 passes instead of `kth_smallest`'s 31-63."""
     ibits = {jnp.dtype(jnp.float64): jnp.int64, jnp.dtype(jnp.float32): jnp.int32}
     if d.dtype not in ibits:
         raise TypeError(f"kth_threshold: argument 'd' must be float32 or float64, got "
                         f"{d.dtype}")
     bits = jax.lax.bitcast_convert_type(d, ibits[d.dtype])    # monotone: d >= 0
     lo, hi = jnp.min(bits, axis=-1), jnp.max(bits, axis=-1)
-    # the answer lies in [lo, hi]; done where hi has exactly k entries at or below it
-    done = jnp.sum(bits <= hi[..., None], axis=-1) == k
+    # the answer lies in [lo, hi]; every entry is at or below hi, so hi is done when k = W
+    done = jnp.full(lo.shape, d.shape[-1] == k)
 
     def cond(c):
         lo, hi, done = c
@@ -197,9 +197,10 @@ def velocity_models(x_bar, x_data, u_data, x_next, mask, num_neighbours: int, ba
     cols = np.nonzero(w_np)[0]                      # static: only weighted coordinates
     # a sum of one [B, W] term per weighted coordinate: XLA's CPU reduction over a short
     # minor axis (jnp.sum of [B, W, 3] over the 3) costs ~10x more than the terms
-    d2 = sum(((x_bar[:, c, None] - x_data[None, :, c]) * jnp.asarray(w_np[c], x_data.dtype))
-             ** 2 for c in cols) if cols.size else jnp.zeros((x_bar.shape[0], W),
-                                                               x_data.dtype)  # [B, W]
+    d2 = jnp.zeros((x_bar.shape[0], W), x_data.dtype)                      # [B, W]
+    for c in cols:
+        d2 = d2 + ((x_bar[:, c, None] - x_data[None, :, c])
+                   * jnp.asarray(w_np[c], x_data.dtype)) ** 2
     d2 = jnp.where(mask[None], d2, jnp.inf)
     tau = kth_threshold(d2, num_neighbours)                 # [B]: the same set as the k-th
     near = (d2 <= tau[:, None]) & mask[None]
