@@ -52,14 +52,36 @@ def plot_step_time(runs, out_dir, name, title):
 def obstacle(out, thesis: dict, runs: list, first_x) -> None:
     """ch5-obstacle's Figures 5.5-5.8: runs as `experiments._ch5.run_configs` returns them
     (the keys P, i, steps, median_step_ms for all; iterations_x, x_final, u_final for the
-    first), first_x [T0, 3] the first feasible trajectory; thesis: ch5_obstacle.THESIS."""
-    import matplotlib.pyplot as plt
+    first), first_x [T0, 3] the first feasible trajectory; thesis: ch5_obstacle.THESIS.
+    `obstacle_jobs` gives them as four figure-worker jobs (drawn in parallel)."""
+    for fn, *args in obstacle_jobs(out, thesis, runs, first_x):
+        globals()[fn.partition(":")[2]](*args)
 
+
+def obstacle_jobs(out, thesis: dict, runs: list, first_x) -> list[tuple]:
+    """`obstacle` as (function, *arguments) jobs of `experiments._figworker`, one per figure,
+    each with the data it draws."""
+    here = __name__ + ":"
+    per_iteration = [{k: r[k] for k in ("P", "i", "steps", "median_step_ms")} for r in runs]
+    r = runs[0]
+    return [(here + "obstacle_steps", out, thesis, per_iteration),
+            (here + "plot_step_time", per_iteration, out, "fig5_6_time_per_step",
+             "Fig. 5.6 analogue: MI time-varying LMPC, time per step"),
+            (here + "obstacle_trajectories", out, r, first_x),
+            (here + "obstacle_inputs", out, thesis, r)]
+
+
+def obstacle_steps(out, thesis: dict, runs: list) -> None:
+    """Fig. 5.5: T^j against j for every policy, with the thesis' converged T^j."""
     plot_steps(runs, out, "fig5_5_iteration_steps", "Fig. 5.5 analogue: obstacle avoidance",
                thesis_steps=thesis["converged_steps"], thesis_figure="Fig. 5.5")
-    plot_step_time(runs, out, "fig5_6_time_per_step",
-                   "Fig. 5.6 analogue: MI time-varying LMPC, time per step")
-    r = runs[0]
+
+
+def obstacle_trajectories(out, r: dict, first_x) -> None:
+    """Fig. 5.7: the first feasible trajectory, the stored states and the last closed loop of
+    policy `r` (keys P, i, steps, iterations_x, x_final)."""
+    import matplotlib.pyplot as plt
+
     first_x = np.asarray(first_x, dtype=float)
     fig, ax = plt.subplots(figsize=(6, 4))
     th = np.linspace(0, 2 * np.pi, 200)
@@ -79,6 +101,14 @@ def obstacle(out, thesis: dict, runs: list, first_x) -> None:
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     ax.set_title(f"Fig. 5.7 analogue: P={r['P']}, i={r['i']}")
     save_figure(fig, out, "fig5_7_trajectories")
+
+
+def obstacle_inputs(out, thesis: dict, r: dict) -> None:
+    """Fig. 5.8: the acceleration and the speed of policy `r`'s last closed loop (keys P, i,
+    x_final, u_final), with the thesis' braking step."""
+    import matplotlib.pyplot as plt
+
+    x = np.asarray(r["x_final"], dtype=float)
     fig, axs = plt.subplots(2, 1, figsize=(5, 4), sharex=True)
     ua = np.asarray(r["u_final"], dtype=float)
     axs[0].step(range(len(ua)), ua[:, 1], where="post", label="ours")

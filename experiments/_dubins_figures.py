@@ -13,16 +13,37 @@ from experiments._output import integer_ticks, save_figure
 def figures(out, thesis: dict, x_first, x_last, u_last, costs) -> None:
     """The four figures of iteration j = len(costs) - 1: x_first [T0, 3] (the first feasible
     trajectory), x_last [T, 3] and u_last [T - 1, 2] (its closed loop), costs [j + 1];
-    thesis: ch4_dubins.THESIS (obstacle, goal, bounds, Table 4.1)."""
+    thesis: ch4_dubins.THESIS (obstacle, goal, bounds, Table 4.1). `jobs` gives them as four
+    figure-worker jobs (drawn in parallel)."""
+    for fn, *args in jobs(out, thesis, x_first, x_last, u_last, costs):
+        globals()[fn.partition(":")[2]](*args)
+
+
+def jobs(out, thesis: dict, x_first, x_last, u_last, costs) -> list[tuple]:
+    """`figures` as (function, *arguments) jobs of `experiments._figworker`, one per figure."""
+    j = len(costs) - 1
+    here = __name__ + ":"
+    return [(here + "fig4_7", out, thesis, x_first, x_last, j),
+            (here + "fig4_8", out, thesis, u_last, j),
+            (here + "fig4_9", out, x_last, j),
+            (here + "table4_1", out, thesis, costs)]
+
+
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    x0, xl, ul = (np.asarray(a, dtype=float) for a in (x_first, x_last, u_last))
+    return plt
+
+
+def fig4_7(out, thesis: dict, x_first, x_last, j: int) -> None:
+    """Fig. 4.7: the first feasible trajectory and the closed loop of iteration j."""
+    plt = _pyplot()
+    x0, xl = np.asarray(x_first, dtype=float), np.asarray(x_last, dtype=float)
     zo, yo, ae, be = thesis["obstacle"]
     s = np.linspace(0, 2 * np.pi, 200)
-    j = len(costs) - 1
     fig, ax = plt.subplots(figsize=(7, 4))
     ax.fill(zo + ae * np.cos(s), yo + be * np.sin(s), color="0.8", label="obstacle (4.26c)")
     ax.plot(x0[:, 0], x0[:, 1], "o-", ms=3, label=r"first feasible $\mathbf{x}^0$")
@@ -36,6 +57,11 @@ def figures(out, thesis: dict, x_first, x_last, u_last, costs) -> None:
     fig.subplots_adjust(left=0.08, right=0.64, bottom=0.12, top=0.92)
     save_figure(fig, out, "fig4_7_trajectories", tight=False)
 
+
+def fig4_8(out, thesis: dict, u_last, j: int) -> None:
+    """Fig. 4.8: the inputs of iteration j with their bounds."""
+    plt = _pyplot()
+    ul = np.asarray(u_last, dtype=float)
     fig, axs = plt.subplots(2, 1, figsize=(6, 4), sharex=True)
     for ax, col, bound, label, name in (
             (axs[0], 1, thesis["a_max"], rf"bounds $|a| \leq {thesis['a_max']:g}$",
@@ -53,6 +79,11 @@ def figures(out, thesis: dict, x_first, x_last, u_last, costs) -> None:
     fig.subplots_adjust(left=0.13, right=0.66, bottom=0.12, top=0.92, hspace=0.12)
     save_figure(fig, out, "fig4_8_inputs", tight=False)
 
+
+def fig4_9(out, x_last, j: int) -> None:
+    """Fig. 4.9: the speed of iteration j."""
+    plt = _pyplot()
+    xl = np.asarray(x_last, dtype=float)
     fig, ax = plt.subplots(figsize=(6, 3))
     ax.plot(xl[:, 2], "o-", ms=3)
     ax.set_xlabel("time step $t$")
@@ -62,6 +93,10 @@ def figures(out, thesis: dict, x_first, x_last, u_last, costs) -> None:
     fig.subplots_adjust(left=0.1, right=0.97, bottom=0.16, top=0.9)
     save_figure(fig, out, "fig4_9_speed", tight=False)
 
+
+def table4_1(out, thesis: dict, costs) -> None:
+    """Table 4.1 as a figure: T^j against j, ours and the thesis'."""
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5, 3))
     ax.plot(costs, "o-", label="ours")
     tc = thesis["table_4_1_iteration_cost"]

@@ -86,6 +86,11 @@ def format_comparison(rows: list[dict]) -> str:
 
 FIGURES_JSON = "figures.json"
 
+#: Where `save_figure` sends each figure's figures.json entry (out_dir, file, metadata):
+#: None for `record_figure`; the figure worker's forked children set a function that keeps the
+#: entries, which the worker then records in submission order (`experiments._figworker`).
+figure_recorder = None
+
 
 def integer_ticks(ax, which: str = "x") -> None:
     """Integer major ticks on the x and/or y axis of `ax` (`which` in "x", "y", "xy"): for
@@ -201,5 +206,5 @@ def save_figure(fig, out_dir: Path, name: str, tight: bool = True) -> Path:
     fig.savefig(path, dpi=120, **({"bbox_inches": "tight"} if tight else {}))
     meta = figure_metadata(fig)  # after drawing: the limits and ticks the PNG shows
     plt.close(fig)
-    record_figure(out_dir, path.name, meta)
+    (figure_recorder or record_figure)(out_dir, path.name, meta)
     return path

@@ -12,6 +12,7 @@ from experiments import _progress
 from experiments._args import nonneg_float, positive_float, positive_int
 from experiments._checkpoint import Checkpoint
 from experiments._compare import AtMost, Equal, Holds, row
+from experiments._dubins_figures import jobs as dubins_figure_jobs
 from experiments._figworker import FigureWorker
 from jlmpc.examples import dubins_first_trajectory, dubins_task
 from jlmpc.nlp import SQPSettings
@@ -120,8 +121,9 @@ def run(args) -> dict:
     solved = [int(v) for it in res.iterations for v in it.solved]
     sqp_its = [int(v) for it in res.iterations for v in it.sqp_iterations]
     non_increasing = res.non_increasing
-    figures.submit("experiments._dubins_figures:figures", str(args.out), THESIS, trajs[0][0],
-                   trajs[-1][0], trajs[-1][1], costs)
+    for job in dubins_figure_jobs(str(args.out), THESIS, trajs[0][0], trajs[-1][0],
+                                  trajs[-1][1], costs):
+        figures.submit(*job)                      # one job per figure: drawn in parallel
 
     st = np.array(step_times)
     thesis = THESIS["table_4_1_iteration_cost"]

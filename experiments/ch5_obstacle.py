@@ -11,6 +11,7 @@ import numpy as np
 
 from experiments._args import nonneg_float, positive_int
 from experiments._ch5 import common_rows, run_configs, summary
+from experiments._ch5_figures import obstacle_jobs as obstacle_figure_jobs
 from experiments._checkpoint import Checkpoint
 from experiments._compare import Equal, Holds, row
 from experiments._figworker import FigureWorker
@@ -71,7 +72,8 @@ def run(args) -> dict:
                        ckpt=ckpt, args=args)
     plain = [{k: r[k] for k in FIGURE_KEYS} for r in runs]
     plain[0].update({k: runs[0][k] for k in ("iterations_x", "x_final", "u_final")})
-    figures.submit("experiments._ch5_figures:obstacle", str(args.out), THESIS, plain, x0)
+    for job in obstacle_figure_jobs(str(args.out), THESIS, plain, x0):
+        figures.submit(*job)                      # one job per figure: drawn in parallel
     rows = common_rows(runs, THESIS["converged_steps"], "Figure 5.5")
     for conf_row in rows[:len(runs)]:
         if progress > 0:

@@ -1,6 +1,7 @@
 """`experiments._figworker`: figures drawn by the child process equal those drawn here (same
-PNG bytes, same figures.json), in submission order; a child that cannot start or fails
-leaves the drawing to this process (a plotting error is raised here)."""
+PNG bytes, same figures.json), in submission order also when jobs are drawn in parallel; a
+child that cannot start or fails leaves the drawing to this process (a plotting error is
+raised here)."""
 
 import json
 import subprocess
@@ -51,6 +52,49 @@ def test_a_failing_job_is_raised_here(tmp_path):
 def test_only_functions_of_experiments_are_called():
     with pytest.raises(ValueError, match="not of experiments"):
         _figworker._call({"fn": "os:system", "args": ["true"]})
+
+
+def _dubins_data(points: int = 4):
+    t = np.linspace(0.0, 1.0, points)[:, None]
+    x_first = np.column_stack([54.0 * t, 40.0 * np.sin(np.pi * t), 2.0 * t])
+    x_last = np.column_stack([54.0 * t, 6.0 * np.sin(np.pi * t), 2.0 * t])
+    return x_first, x_last, np.column_stack([0.5 * np.cos(7 * t[1:]), np.sin(5 * t[1:])])
+
+
+def test_parallel_jobs_draw_and_record_what_one_at_a_time_draws(tmp_path, monkeypatch):
+    """Four jobs drawn two at a time (a slow figure first, so a later job ends before it)
+    give the PNG bytes and the figures.json of drawing them one after the other here."""
+    from experiments._dubins_figures import figures, jobs
+    from experiments.ch4_dubins import THESIS
+
+    x_first = _dubins_data(200_000)[0]                 # only fig4_7 draws it
+    _, x_last, u_last = _dubins_data(6)
+    names = ["fig4_7_trajectories.png", "fig4_8_inputs.png", "fig4_9_speed.png",
+             "table4_1_iteration_cost.png"]
+    for where, n in (("parallel", "2"), ("serial", "1")):
+        monkeypatch.setenv("JLMPC_FIGURE_JOBS", n)
+        w = FigureWorker()
+        for job in jobs(str(tmp_path / where), THESIS, x_first, x_last, u_last,
+                        [39.0, 17.0, 16.0]):
+            w.submit(*job)
+        w.close()
+        assert w.proc.returncode == 0
+    figures(str(tmp_path / "here"), THESIS, x_first, x_last, u_last, [39.0, 17.0, 16.0])
+    here = json.loads((tmp_path / "here" / "figures.json").read_text())
+    assert [e["file"] for e in here["figures"]] == names
+    for where in ("parallel", "serial"):
+        assert json.loads((tmp_path / where / "figures.json").read_text()) == here
+        for name in names:
+            assert (tmp_path / where / name).read_bytes() == (tmp_path / "here" / name).read_bytes()
+
+
+def test_the_number_of_parallel_jobs():
+    assert _figworker.max_jobs({}, cpus=2) == 2
+    assert _figworker.max_jobs({}, cpus=0) == 1
+    assert _figworker.max_jobs({"JLMPC_FIGURE_JOBS": "3"}, cpus=2) == 3
+    for bad in ("0", "two", "-1"):
+        with pytest.raises(ValueError, match="JLMPC_FIGURE_JOBS: expected an int >= 1"):
+            _figworker.max_jobs({"JLMPC_FIGURE_JOBS": bad}, cpus=2)
 
 
 def test_the_dubins_figures_draw_from_plain_data(tmp_path):
