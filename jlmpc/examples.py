@@ -168,7 +168,8 @@ def dubins_task(goal_tol: float = 1e-6, reg: float = 0.0,
         u_ub=np.array([DUBINS_THETA_MAX, DUBINS_A_MAX]),
         state_ineq=lambda x, p: ellipse_violation(x, obs), minimum_time=True,
         goal_tol=goal_tol, reg=reg, progress=progress,
-        reachable=partial(dubins_reachable, a_lb=-DUBINS_A_MAX, a_ub=DUBINS_A_MAX))
+        reachable=partial(dubins_reachable, a_lb=-DUBINS_A_MAX, a_ub=DUBINS_A_MAX),
+        reachable_many=partial(dubins_reachable_many, a_lb=-DUBINS_A_MAX, a_ub=DUBINS_A_MAX))
 
 
 def dubins_first_trajectory(steps: int = 39, ramp: int = 3):

@@ -53,7 +53,10 @@ class NonlinearTask:
     steps) -> bool` (optional): a necessary condition for reaching `point` from x in `steps`
     steps within U and the boxes; a candidate it rules out is infeasible for (4.21), so the
     search skips it unsolved (the same argmin: it only removes infeasible problems, e.g.
-    `jlmpc.nlp.dubins.dubins_reachable`)."""
+    `jlmpc.nlp.dubins.dubins_reachable`). `reachable_many(x, points [K, n], steps [K]) ->
+    bool [K]` (optional): the same condition for all of a step's candidates in one call
+    (e.g. `jlmpc.nlp.dubins.dubins_reachable_many`); when set, the search uses it instead of
+    `reachable`."""
 
     dynamics: Callable
     n: int
@@ -71,6 +74,7 @@ class NonlinearTask:
     reg: float = 0.0
     progress: float = 0.0
     reachable: Callable | None = None
+    reachable_many: Callable | None = None
 
     def __post_init__(self):
         if not (np.isfinite(self.progress) and self.progress >= 0):
@@ -295,16 +299,29 @@ class LocalLMPC:
         e = np.zeros((B, 0))
         return Bounds(xlb, xub, ulb, uub, e, e)
 
+    def _reachable(self, x, cands: list[Candidate]) -> list[Candidate]:
+        """`cands` without those the task's reachability condition rules out (unsolved:
+        certainly infeasible)."""
+        t = self.task
+        steps = [self.N if c.arrival == 0 else c.arrival for c in cands]
+        if t.reachable_many is not None and cands:
+            keep = np.asarray(t.reachable_many(x, np.stack([c.point for c in cands]),
+                                               np.asarray(steps)), bool).reshape(-1)
+            if keep.shape != (len(cands),):
+                raise ValueError(f"NonlinearTask.reachable_many: expected {len(cands)} bools "
+                                 f"(one per candidate), got shape {keep.shape}")
+            return [c for c, k in zip(cands, keep) if k]
+        if t.reachable is not None:
+            return [c for c, k in zip(cands, steps) if t.reachable(x, c.point, k)]
+        return cands
+
     # ---- one step -------------------------------------------------------------------------
     def step(self, state: LocalState, x) -> tuple[np.ndarray | None, LocalState, StepInfo]:
         """Solves (4.21) at state x; returns (u_t (4.23) or None if no candidate is feasible,
         the next state (z_{t+1} (4.22) and the shifted warm start), info)."""
         start = time.perf_counter()
         x = np.asarray(x, float)
-        cands = self.candidates(state)
-        if self.task.reachable is not None:     # certainly infeasible candidates: unsolved
-            cands = [c for c in cands
-                     if self.task.reachable(x, c.point, self.N if c.arrival == 0 else c.arrival)]
+        cands = self._reachable(x, self.candidates(state))
         chunk = max(1, len(cands)) if (self.batch_size is None or not self.task.minimum_time) \
             else self.batch_size                 # none left: no FTOCP, no feasible candidate
         best, solved, sqp_its = None, 0, 0

@@ -187,25 +187,36 @@ def test_reachability_pruning_keeps_the_step():
     """With the task's `reachable` the search skips certainly infeasible candidates: the
     same input, cost and next state as without it, with fewer FTOCPs solved."""
     task = _task()
+    assert task.reachable is not None and task.reachable_many is not None
     x0, u0 = _slow_feasible(task)
     mem = add_iteration(empty_memory(2, 60, 3, 2), task.cost, x0, u0)
-    plain = dataclasses.replace(task, reachable=None)
+    plain = dataclasses.replace(task, reachable=None, reachable_many=None)
+    single = dataclasses.replace(task, reachable_many=None)   # one call per candidate
     out = []
-    for t in (task, plain):
+    for t in (task, plain, single):
         pol = LocalLMPC(t, N=6, K=10, num_iterations=2, batch_size=4)
         s = pol.init(mem)
         for x in (np.zeros(3), x0[5]):
             out.append(pol.step(s, x))
-    for (u1, s1, i1), (u2, s2, i2) in zip(out[:2], out[2:]):
+    for (u1, s1, i1), (u2, s2, i2) in zip(out[:2], out[2:4]):
         np.testing.assert_array_equal(u1, u2)
         np.testing.assert_array_equal(s1.z, s2.z)
         assert i1.cost == i2.cost and i1.solved <= i2.solved
-    assert sum(i.solved for _, _, i in out[:2]) < sum(i.solved for _, _, i in out[2:])
+    assert sum(i.solved for _, _, i in out[:2]) < sum(i.solved for _, _, i in out[2:4])
+    for (u1, s1, i1), (u3, s3, i3) in zip(out[:2], out[4:]):   # the same candidates left
+        np.testing.assert_array_equal(u1, u3)
+        np.testing.assert_array_equal(s1.z, s3.z)
+        assert (i1.cost, i1.solved) == (i3.cost, i3.solved)
     # every candidate ruled out: no FTOCP is solved and the step has no input
-    none = LocalLMPC(dataclasses.replace(task, reachable=lambda x, p, k: False), N=6, K=10,
-                     num_iterations=2)
-    u, _, info = none.step(none.init(mem), np.zeros(3))
-    assert u is None and info.solved == 0
+    for ruled_out in ({"reachable": lambda x, p, k: False, "reachable_many": None},
+                      {"reachable_many": lambda x, p, k: np.zeros(len(p), bool)}):
+        none = LocalLMPC(dataclasses.replace(task, **ruled_out), N=6, K=10, num_iterations=2)
+        u, _, info = none.step(none.init(mem), np.zeros(3))
+        assert u is None and info.solved == 0
+    bad = LocalLMPC(dataclasses.replace(task, reachable_many=lambda x, p, k: True), N=6, K=10,
+                    num_iterations=2)
+    with pytest.raises(ValueError, match="reachable_many: expected .* bools"):
+        bad.step(bad.init(mem), np.zeros(3))
 
 
 def test_applied_input_is_in_U_when_the_plan_is_not(monkeypatch):
