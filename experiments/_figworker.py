@@ -262,4 +262,9 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    # every figure and figures.json are written and closed: skip the interpreter's teardown
+    # of matplotlib (~0.1 s that the command would wait for in close())
+    os._exit(code)
