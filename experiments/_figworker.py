@@ -66,6 +66,7 @@ class FigureWorker:
         return worker if worker is not None else cls()
 
     def __init__(self):
+        max_jobs()                     # a bad JLMPC_FIGURE_JOBS is an error here, at once
         self.jobs: list[dict] = []
         self._err = tempfile.TemporaryFile()
         env = {**os.environ, "MPLBACKEND": "Agg",

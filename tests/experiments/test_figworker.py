@@ -67,7 +67,7 @@ def test_parallel_jobs_draw_and_record_what_one_at_a_time_draws(tmp_path, monkey
     from experiments._dubins_figures import figures, jobs
     from experiments.ch4_dubins import THESIS
 
-    x_first = _dubins_data(200_000)[0]                 # only fig4_7 draws it
+    x_first = _dubins_data(80_000)[0]                  # only fig4_7 draws it
     _, x_last, u_last = _dubins_data(6)
     names = ["fig4_7_trajectories.png", "fig4_8_inputs.png", "fig4_9_speed.png",
              "table4_1_iteration_cost.png"]
@@ -95,6 +95,12 @@ def test_the_number_of_parallel_jobs():
     for bad in ("0", "two", "-1"):
         with pytest.raises(ValueError, match="JLMPC_FIGURE_JOBS: expected an int >= 1"):
             _figworker.max_jobs({"JLMPC_FIGURE_JOBS": bad}, cpus=2)
+
+
+def test_a_bad_number_of_jobs_is_an_error_before_any_drawing(monkeypatch):
+    monkeypatch.setenv("JLMPC_FIGURE_JOBS", "many")
+    with pytest.raises(ValueError, match="JLMPC_FIGURE_JOBS: expected an int >= 1, got 'many'"):
+        FigureWorker()
 
 
 def test_the_dubins_figures_draw_from_plain_data(tmp_path):
