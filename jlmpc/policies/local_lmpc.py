@@ -131,10 +131,11 @@ class NonlinearTask:
 
 
 def _pad_rows(a) -> np.ndarray:
-    """a [L, k] padded to the next power of two of rows (>= 16) by repeating its last row,
-    so that trajectories of every length share a few compiled shapes."""
+    """a [L, k] padded to the next power of two of rows (>= 64) by repeating its last row,
+    so that trajectories of every length share a few compiled shapes (those of the thesis'
+    examples, up to 64 states, one: each shape more was a compilation and ~20 ms per run)."""
     a = np.asarray(a, float)
-    rows = max(16, 1 << max(0, len(a) - 1).bit_length())
+    rows = max(64, 1 << max(0, len(a) - 1).bit_length())
     return np.concatenate([a, np.repeat(a[-1:], rows - len(a), axis=0)]) if len(a) else a
 
 
