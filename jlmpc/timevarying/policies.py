@@ -34,7 +34,7 @@ from jlmpc.timevarying.goal import in_goal_host, indicator_cost
 from jlmpc.timevarying.hull import solve_hull
 from jlmpc.timevarying.problem import MinTimeProblem, open_loop, trajectory_violation
 from jlmpc.timevarying.reach import residual, solve_reach
-from jlmpc.timevarying.safe_set import TVSafeSet, best_time, compact, segment_inputs, tv_safe_set
+from jlmpc.timevarying.safe_set import TVSafeSet, compact, segment_inputs, tv_safe_set
 from rollouts.host import host_rollout
 
 
@@ -300,14 +300,14 @@ def run_tv_iteration(policy: TVLMPC, memory: Memory,
     """One closed loop (5.14)/(5.17) from x_S with the safe set of the stored iterations, on
     `rollouts.host_rollout` (the controller state: the warm start of the inputs)."""
     pb, N = policy.problem, policy.N
-    t_star = int(best_time(memory))
     J = memory.capacity[0]
     n_its = J if policy.num_iterations is None else min(policy.num_iterations, J)
-    max_steps = t_star if max_steps is None else max_steps
     best = int(np.argmin(np.where(np.arange(memory.capacity[0]) < int(memory.count),
                                   np.asarray(memory.length), np.iinfo(np.int32).max)))
-    u_guess = np.zeros((N, pb.m))
     L = int(np.asarray(memory.length)[best])
+    t_star = L - 1                  # `best_time(memory)` (T^{j,*}) on the host: no eager ops
+    max_steps = t_star if max_steps is None else max_steps
+    u_guess = np.zeros((N, pb.m))
     k = min(N, L - 1)
     u_guess[:k] = np.asarray(memory.u)[best, :k]
 
