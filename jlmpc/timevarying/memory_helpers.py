@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from jlmpc.memory import Memory, add_iteration, empty_memory
-from jlmpc.timevarying.goal import indicator_cost
 from jlmpc.timevarying.problem import MinTimeProblem
 
 
@@ -11,7 +10,6 @@ def memory_from(problem: MinTimeProblem, trajectories, capacity: int | None = No
     """A Memory holding the (x [L, n], u [L-1, m]) trajectories, cost-to-go by (5.8)."""
     steps = max(len(x) for x, _ in trajectories)
     mem = empty_memory(capacity or len(trajectories), steps, problem.n, problem.m)
-    h = indicator_cost(problem.goal)
     for x, u in trajectories:
-        mem = add_iteration(mem, h, x, u)
+        mem = add_iteration(mem, problem.stage_cost, x, u)
     return mem

@@ -30,7 +30,7 @@ import numpy as np
 from jlmpc.memory import Memory, add_iteration, empty_memory
 from jlmpc.nlp import OCP, Guess, NLPStatus, SQPSettings, make_bounds, solve_ocp
 from jlmpc.safe_sets import lower_hull_indices
-from jlmpc.timevarying.goal import in_goal_host, indicator_cost
+from jlmpc.timevarying.goal import in_goal_host
 from jlmpc.timevarying.hull import solve_hull
 from jlmpc.timevarying.problem import MinTimeProblem, open_loop, trajectory_violation
 from jlmpc.timevarying.reach import residual, solve_reach
@@ -364,7 +364,7 @@ def learn_tv(policy: TVLMPC, first_x, first_u, iterations: int,
     if why is not None:
         raise ValueError(f"learn_tv: the first trajectory violates Assumption 3: {why}")
     L0 = len(first_x)
-    h = indicator_cost(pb.goal)
+    h = pb.stage_cost
     if start is None:
         memory = empty_memory(iterations + 1, L0, pb.n, pb.m)
         memory = add_iteration(memory, h, first_x, first_u)

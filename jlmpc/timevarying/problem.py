@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jlmpc.timevarying.goal import Goal
+from jlmpc.timevarying.goal import Goal, indicator_cost
 
 
 @dataclass(frozen=True, eq=False)
@@ -41,6 +41,13 @@ class MinTimeProblem:
         dt = dtype or jnp.result_type(float)
         return (jnp.asarray(self.u_lo, dt), jnp.asarray(self.u_hi, dt),
                 jnp.asarray(self.x_lo, dt), jnp.asarray(self.x_hi, dt))
+
+    @functools.cached_property
+    def stage_cost(self) -> Callable:
+        """h(x, u) = 1_{x_F}(x) (5.3) of this problem's goal (`goal.indicator_cost`): one
+        callable per problem, so that the stored iterations' cost-to-go compiles once for all
+        the policies learnt on it."""
+        return indicator_cost(self.goal)
 
     @functools.cached_property
     def _f_compiled(self):
