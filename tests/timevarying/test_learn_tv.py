@@ -127,3 +127,19 @@ def test_hull_sqp_matches_ipopt():
         opti.solver("ipopt", {"print_time": 0}, {"print_level": 0, "sb": "yes", "tol": 1e-10})
         ref = float(opti.solve().value(opti.f))
         assert abs(ours.objective - ref) <= 1e-5 * (1 + abs(ref)), (t, ours.objective, ref)
+
+
+def test_an_iteration_needs_a_stored_trajectory():
+    """run_tv_iteration on an empty memory is a clear error (not a closed loop of -1 steps),
+    and T^{j,*} it uses is `best_time`'s (the shortest stored iteration)."""
+    from jlmpc.memory import empty_memory
+    from jlmpc.timevarying import best_time, run_tv_iteration
+
+    p = double_integrator()
+    pol = TVLMPC(p, N=4, P=50, num_iterations=4, relaxed=True)
+    with pytest.raises(ValueError, match="run_tv_iteration: argument 'memory' holds no"):
+        run_tv_iteration(pol, empty_memory(3, 40, p.n, p.m))
+    x, u = double_integrator_first_trajectory(p)
+    mem = memory_from(p, [(x, u)], capacity=3)
+    r = run_tv_iteration(pol, mem)
+    assert len(r.u) <= int(best_time(mem))          # no longer than the best stored iteration
