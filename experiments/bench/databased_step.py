@@ -176,12 +176,16 @@ def main(argv=None) -> dict:
     p.add_argument("--float32", action="store_true")
     p.add_argument("--max-iter", type=int, default=None,
                    help="the batched interior point's iteration cap (default: IPMSettings')")
+    p.add_argument("--host-loop", action="store_true",
+                   help="pinned to one CPU, as `jlmpc run ch10-racing-*` runs (a host loop: "
+                        "experiments/_dispatch.py); the racing LMPC step gains more from it "
+                        "than the data-based step")
     args = p.parse_args(argv)
     import jax
 
     from experiments import _dispatch
 
-    _dispatch.configure()   # CPU calls inline, as in `jlmpc run` (experiments/_dispatch.py)
+    _dispatch.configure(host_loop=args.host_loop)   # CPU calls inline, as in `jlmpc run`
     jax.config.update("jax_enable_x64", not args.float32)
     out = {"machine": machine(), "command": "python -m experiments.bench.databased_step " +
            " ".join(argv or [])}
