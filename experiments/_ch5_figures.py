@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from experiments._figworker import _call
 from experiments._output import integer_ticks, save_figure
 
 
@@ -55,7 +56,7 @@ def obstacle(out, thesis: dict, runs: list, first_x) -> None:
     first), first_x [T0, 3] the first feasible trajectory; thesis: ch5_obstacle.THESIS.
     `obstacle_jobs` gives them as four figure-worker jobs (drawn in parallel)."""
     for fn, *args in obstacle_jobs(out, thesis, runs, first_x):
-        globals()[fn.partition(":")[2]](*args)
+        _call({"fn": fn, "args": args})
 
 
 def obstacle_jobs(out, thesis: dict, runs: list, first_x) -> list[tuple]:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from experiments._figworker import _call
 from experiments._output import integer_ticks, save_figure
 
 
@@ -16,7 +17,7 @@ def figures(out, thesis: dict, x_first, x_last, u_last, costs) -> None:
     thesis: ch4_dubins.THESIS (obstacle, goal, bounds, Table 4.1). `jobs` gives them as four
     figure-worker jobs (drawn in parallel)."""
     for fn, *args in jobs(out, thesis, x_first, x_last, u_last, costs):
-        globals()[fn.partition(":")[2]](*args)
+        _call({"fn": fn, "args": args})
 
 
 def jobs(out, thesis: dict, x_first, x_last, u_last, costs) -> list[tuple]:

@@ -300,14 +300,14 @@ def run_tv_iteration(policy: TVLMPC, memory: Memory,
     """One closed loop (5.14)/(5.17) from x_S with the safe set of the stored iterations, on
     `rollouts.host_rollout` (the controller state: the warm start of the inputs)."""
     pb, N = policy.problem, policy.N
-    if int(memory.count) == 0:
+    count, length = int(memory.count), np.asarray(memory.length)     # host copies, once
+    if count == 0:
         raise ValueError("run_tv_iteration: argument 'memory' holds no iteration (store a first "
                          "feasible trajectory, Assumption 3)")
     J = memory.capacity[0]
     n_its = J if policy.num_iterations is None else min(policy.num_iterations, J)
-    best = int(np.argmin(np.where(np.arange(memory.capacity[0]) < int(memory.count),
-                                  np.asarray(memory.length), np.iinfo(np.int32).max)))
-    L = int(np.asarray(memory.length)[best])
+    best = int(np.argmin(np.where(np.arange(J) < count, length, np.iinfo(np.int32).max)))
+    L = int(length[best])
     t_star = L - 1                  # `best_time(memory)` (T^{j,*}) on the host: no eager ops
     max_steps = t_star if max_steps is None else max_steps
     u_guess = np.zeros((N, pb.m))
