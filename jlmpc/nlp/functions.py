@@ -58,16 +58,14 @@ def box(ocp: OCP, bounds: Bounds):
     return lb, ub
 
 
-def violation(ocp: OCP, z, x0, p):
-    """||c(z)||_1 + ||max(g(z), 0)||_1 (the box is kept satisfied by the iterates)."""
-    c = equalities(ocp, z, x0, p)
-    g = inequalities(ocp, z, p)
+def l1_violation(c, g):
+    """||c||_1 + ||max(g, 0)||_1 of given constraint values: the merit function's measure
+    (the box is not in it: the iterates keep it)."""
     return jnp.sum(jnp.abs(c)) + jnp.sum(jnp.maximum(g, 0.0))
 
 
-def max_violation(ocp: OCP, z, x0, p):
-    """max(|c|_inf, max(g, 0)): the feasibility measure of the convergence test."""
-    c = equalities(ocp, z, x0, p)
-    g = inequalities(ocp, z, p)
+def max_abs_violation(c, g):
+    """max(|c|_inf, max(g, 0)) of given constraint values: the feasibility measure of the
+    convergence test."""
     return jnp.maximum(jnp.max(jnp.abs(c), initial=0.0),
                        jnp.max(jnp.maximum(g, 0.0), initial=0.0))

@@ -89,21 +89,31 @@ def _clip_inf(v):
     return jnp.clip(v, -INF, INF)
 
 
+def _lagrangian_gradient(ocp: OCP, y_eq, y_in, x0, p):
+    """v -> ((grad L(v), c(v), g(v)), (c(v), g(v), F(v))), L = F + y_eq'c + y_in'g: one
+    reverse pass through the FTOCP's functions, so that ONE forward-mode Jacobian of it
+    gives the Lagrangian Hessian, J_c and J_g, and its aux the values (what
+    `jax.hessian(L)`, two `jax.jacfwd`s and the plain calls gave, bit for bit, from one
+    trace of each function instead of three)."""
+    def values(v):
+        return fn.equalities(ocp, v, x0, p), fn.inequalities(ocp, v, p), fn.objective(ocp, v, p)
+
+    def grad_and_values(v):
+        (c, g, F), pull = jax.vjp(values, v)
+        (gl,) = pull((y_eq, y_in, jnp.ones((), F.dtype)))
+        return (gl, c, g), (c, g, F)
+
+    return grad_and_values
+
+
 def build_qp(ocp: OCP, z, y_eq, y_in, x0, p, bounds: Bounds, *, reg: float,
              max_step: float):
     """(P, q, A, l, u, Linearization) of the QP subproblem at z; pure JAX. The rows of A are
     [J_c; J_g; I] (equalities, inequalities, the box on d), the layout `elastic_qp` reads."""
-    F, grad = jax.value_and_grad(lambda v: fn.objective(ocp, v, p))(z)
-    c = fn.equalities(ocp, z, x0, p)
-    Jc = jax.jacfwd(lambda v: fn.equalities(ocp, v, x0, p))(z)
-    g = fn.inequalities(ocp, z, p)
-    Jg = jax.jacfwd(lambda v: fn.inequalities(ocp, v, p))(z)
-
-    def lagrangian(v):
-        return (fn.objective(ocp, v, p) + y_eq @ fn.equalities(ocp, v, x0, p)
-                + y_in @ fn.inequalities(ocp, v, p))
-
-    H = _convexify_blocks(jax.hessian(lagrangian)(z), reg, stage_blocks(ocp))
+    grad = jax.grad(lambda v: fn.objective(ocp, v, p))(z)
+    (H, Jc, Jg), (c, g, F) = jax.jacfwd(_lagrangian_gradient(ocp, y_eq, y_in, x0, p),
+                                        has_aux=True)(z)
+    H = _convexify_blocks(H, reg, stage_blocks(ocp))
     lb, ub = fn.box(ocp, bounds)
     d_lo = jnp.maximum(lb - z, -max_step)
     d_hi = jnp.minimum(ub - z, max_step)
@@ -175,8 +185,9 @@ def batched_merit(ocp: OCP, params_batched: bool):
     def one(z, d, alphas, mu, x0, p):
         def at(a):
             v = z + a * d
-            return (fn.objective(ocp, v, p) + mu * fn.violation(ocp, v, x0, p),
-                    fn.max_violation(ocp, v, x0, p))
+            c, g = fn.equalities(ocp, v, x0, p), fn.inequalities(ocp, v, p)
+            return (fn.objective(ocp, v, p) + mu * fn.l1_violation(c, g),
+                    fn.max_abs_violation(c, g))
         full = z + d
         return jnp.concatenate([jnp.stack(jax.vmap(at)(alphas)).reshape(-1),
                                 fn.equalities(ocp, full, x0, p), fn.inequalities(ocp, full, p)])
