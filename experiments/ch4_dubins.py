@@ -105,7 +105,7 @@ def run(args) -> dict:
     ckpt = Checkpoint.open(args, "ch4-dubins")
     iterations = 3 if args.quick else args.iterations
     task = dubins_task(args.goal_tol, args.reg, getattr(args, "progress", 0.0))
-    x0_traj, u0_traj = dubins_first_trajectory(args.first_steps)
+    x0_traj, u0_traj = dubins_first_trajectory(args.first_steps, step=task.step_host)
     limit = getattr(args, "elastic_limit", ELASTIC_LIMIT)
     settings = SQPSettings(max_iter=30, backend=args.backend, second_order_correction=True,
                            elastic_limit=limit if limit and limit > 0 else None)

@@ -172,11 +172,13 @@ def dubins_task(goal_tol: float = 1e-6, reg: float = 0.0,
         reachable_many=partial(dubins_reachable_many, a_lb=-DUBINS_A_MAX, a_ub=DUBINS_A_MAX))
 
 
-def dubins_first_trajectory(steps: int = 39, ramp: int = 3):
+def dubins_first_trajectory(steps: int = 39, ramp: int = 3, step=None):
     """Iteration 0 of Section 4.6.2 (Assumption 1), hand-made: full acceleration for `ramp`
     steps, cruise, full braking for the last `ramp` steps; heading +theta until half of the
     travelled distance, then -theta, so y returns to 0; theta = arccos(54 / distance). Only
     step counts whose half distance falls on a step boundary close exactly (39 does).
+    `step(x [3], u [2]) -> x+`: (4.26b), by default `dubins_step` compiled; a caller that
+    has a `dubins_task` passes its `step_host` (the same values, one compilation less).
     Returns (x [steps+1, 3], u [steps, 2])."""
     a = np.zeros(steps)
     a[:ramp], a[-ramp:] = 1.0, -1.0
@@ -193,7 +195,7 @@ def dubins_first_trajectory(steps: int = 39, ramp: int = 3):
                          f"not fall on a step boundary; use e.g. 39")
     theta = np.arccos(goal[0] / total)
     u = np.stack([np.where(before < total / 2 - 1e-9, theta, -theta), a], axis=1)
-    step = jax.jit(dubins_step)        # one compilation, not each operation's
+    step = jax.jit(dubins_step) if step is None else step   # compiled, not op by op
     x = [np.zeros(3)]
     for t in range(steps):
         x.append(np.asarray(step(x[-1], u[t])))

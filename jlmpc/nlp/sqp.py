@@ -296,9 +296,9 @@ def _sizes(ocp: OCP, p_struct, dtype):
                                           for sh, dt in p_struct[1]])
     z = jax.ShapeDtypeStruct((ocp.num_variables,), dtype)
     x0 = jax.ShapeDtypeStruct((ocp.n,), dtype)
-    ne = jax.eval_shape(lambda v, a, p: fn.equalities(ocp, v, a, p), z, x0, p0).shape[0]
-    ni = jax.eval_shape(lambda v, p: fn.inequalities(ocp, v, p), z, p0).shape[0]
-    return int(ne), int(ni)
+    c, g = jax.eval_shape(lambda v, a, p: (fn.equalities(ocp, v, a, p),
+                                           fn.inequalities(ocp, v, p)), z, x0, p0)
+    return int(c.shape[0]), int(g.shape[0])
 
 
 def _valid(P, q, A, l, u):

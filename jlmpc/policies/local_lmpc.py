@@ -104,9 +104,9 @@ class NonlinearTask:
         return f, h
 
     def step_host(self, x, u) -> np.ndarray:
-        """f(x [n], u [m]) -> [n] as NumPy, for host loops."""
-        f, _ = self._host_functions
-        return np.asarray(f(np.asarray(x, float)[None], np.asarray(u, float)[None]))[0]
+        """f(x [n], u [m]) -> [n] as NumPy, for host loops (padded as `dynamics_host`'s rows:
+        the same compiled function)."""
+        return self.dynamics_host(np.asarray(x, float)[None], np.asarray(u, float)[None])[0]
 
     def dynamics_host(self, x, u) -> np.ndarray:
         """f along a trajectory: x [L, n], u [L, m] -> [L, n] (NumPy)."""

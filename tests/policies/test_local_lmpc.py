@@ -33,6 +33,19 @@ def _slow_feasible(task, steps=39):
     return x, u
 
 
+def test_first_trajectory_with_the_tasks_compiled_step():
+    """ch4-dubins builds iteration 0 with the task's `step_host` (one compiled function for
+    every host step): the same trajectory as with `dubins_step`, bit for bit; step_host of
+    one state is the dynamics."""
+    task = _task()
+    x, u = dubins_first_trajectory(39)
+    xs, us = dubins_first_trajectory(39, step=task.step_host)
+    np.testing.assert_array_equal(xs, x)
+    np.testing.assert_array_equal(us, u)
+    np.testing.assert_allclose(task.step_host(x[5], u[5]), np.asarray(dubins_step(x[5], u[5])),
+                               rtol=1e-15, atol=1e-15)
+
+
 def test_local_lmpc_iteration_improves_and_stays_feasible():
     task = _task()
     x0, u0 = _slow_feasible(task)
