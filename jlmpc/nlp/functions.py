@@ -69,3 +69,13 @@ def max_abs_violation(c, g):
     convergence test."""
     return jnp.maximum(jnp.max(jnp.abs(c), initial=0.0),
                        jnp.max(jnp.maximum(g, 0.0), initial=0.0))
+
+
+def violation(ocp: OCP, z, x0, p):
+    """||c(z)||_1 + ||max(g(z), 0)||_1 at z (`l1_violation` of the FTOCP's values)."""
+    return l1_violation(equalities(ocp, z, x0, p), inequalities(ocp, z, p))
+
+
+def max_violation(ocp: OCP, z, x0, p):
+    """max(|c(z)|_inf, max(g(z), 0)) at z (`max_abs_violation` of the FTOCP's values)."""
+    return max_abs_violation(equalities(ocp, z, x0, p), inequalities(ocp, z, p))

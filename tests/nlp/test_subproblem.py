@@ -64,3 +64,21 @@ def test_one_pass_gives_hessian_jacobians_and_values(case):
                      (F, F_ref)):
         assert got.shape == ref.shape, name
         np.testing.assert_allclose(got, ref, rtol=1e-13, atol=1e-13, err_msg=name)
+
+
+def test_violation_measures():
+    """The merit's l1 measure and the convergence test's max measure, at z and from values."""
+    _, ocp, p = _cases()[0]
+    p = jax.tree.map(jnp.asarray, p)
+    z = np.random.default_rng(5).uniform(-3, 3, ocp.num_variables)
+    z[ocp.n:ocp.n + 2] = np.asarray(p["obstacle"])[:2]          # x_1 inside the ellipse
+    z = jnp.asarray(z)
+    x0 = jnp.zeros(ocp.n)
+    c, g = np.asarray(fn.equalities(ocp, z, x0, p)), np.asarray(fn.inequalities(ocp, z, p))
+    assert np.max(g) > 0 and np.max(np.abs(c)) > 0          # both parts count
+    l1 = np.sum(np.abs(c)) + np.sum(np.maximum(g, 0.0))
+    mx = max(np.max(np.abs(c)), np.max(g))
+    np.testing.assert_allclose(float(fn.violation(ocp, z, x0, p)), l1, rtol=1e-14)
+    np.testing.assert_allclose(float(fn.l1_violation(c, g)), l1, rtol=1e-14)
+    np.testing.assert_allclose(float(fn.max_violation(ocp, z, x0, p)), mx, rtol=1e-14)
+    np.testing.assert_allclose(float(fn.max_abs_violation(c, g)), mx, rtol=1e-14)
